@@ -1,0 +1,202 @@
+"""The Controller protocol every controller follows, its step records, and the Feedforward controller."""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import time
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import casadi as ca
+import numpy as np
+
+if TYPE_CHECKING:
+    from ..model import MecanumModel
+    from ..trajectory import Trajectory
+
+__all__ = [
+    "Controller",
+    "ControlOutput",
+    "StepInfo",
+    "Feedforward",
+    "check_state",
+    "clamp_torques",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class StepInfo:
+    """What happened in one control step.
+
+    Attributes
+    ----------
+    success : bool
+        The controller computed its input as designed (a converged solve, for an optimizer).
+    status : str
+        The solver's or controller's status text.
+    iterations : int
+        Solver iterations (0 for controllers without any).
+    solve_time_s : float
+        Wall time of the step's computation, s.
+    x_pred : ndarray, shape (N + 1, 6), or None
+        The predicted state trajectory, for predictive controllers.
+    fallback : bool
+        A safe fallback input was applied instead of the computed one.
+    clamped : bool
+        The final clamp to the torque limits changed the input by more than 1e-9 N m.
+    """
+
+    success: bool
+    status: str
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    x_pred: np.ndarray | None = None
+    fallback: bool = False
+    clamped: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlOutput:
+    """A controller's answer: wheel torques ``u`` (4,), N m, and the step's :class:`StepInfo`."""
+
+    u: np.ndarray
+    info: StepInfo
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The interface every controller implements; ``sim.simulate`` knows nothing else.
+
+    Attributes ``dt`` (control period, s) and ``model`` (the :class:`MecanumModel` it assumes).
+    ``reset(x0)`` starts a new run from state x0 (6,); ``step(t, x, reference)`` returns the
+    torques to hold for the next ``dt`` given the time t (s), the measured state x (6,) and the
+    reference :class:`~mecanum_mpc.trajectory.Trajectory`. ``step`` never raises on a bad
+    measurement or a failed solve: it returns a safe input and says so in ``info``.
+    """
+
+    dt: float
+    model: "MecanumModel"
+
+    def reset(self, x0: np.ndarray) -> None: ...
+
+    def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput: ...
+
+
+def check_state(x: Any, name: str = "x0") -> np.ndarray:
+    """x as a float array of shape (6,); a pose (3,) means at rest. ValueError if not finite."""
+    try:
+        arr = np.asarray(x, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={x!r} must be 6 numbers [X, Y, theta, vx, vy, omega]") from None
+    if arr.shape == (3,):
+        arr = np.concatenate([arr, np.zeros(3)])
+    if arr.shape != (6,):
+        raise ValueError(f"{name} has {arr.size} entries, expected 6 [X, Y, theta, vx, vy, omega] (or a pose of 3)")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}={arr.tolist()} must be finite")
+    return arr
+
+
+def clamp_torques(u: np.ndarray, torque_max: float) -> tuple[np.ndarray, bool]:
+    """u clipped to [-torque_max, torque_max]; non-finite entries become 0. Returns (u, changed)."""
+    u = np.asarray(u, dtype=float).ravel()
+    finite = np.where(np.isfinite(u), u, 0.0)
+    out = np.clip(finite, -torque_max, torque_max)
+    changed = bool(not np.all(np.isfinite(u)) or np.max(np.abs(out - u)) > 1e-9)
+    return out, changed
+
+
+class FeedforwardMode(str, enum.Enum):
+    INTERVAL = "interval"
+    INSTANTANEOUS = "instantaneous"
+
+
+class Feedforward:
+    """Open-loop inverse dynamics: the torques that make the nominal model follow a reference.
+
+    ``mode="interval"`` (default): the torque held over [t, t + dt] is the one that takes the
+    discretized model from the reference state at t to the reference *velocity* at t + dt (a few
+    Gauss-Newton steps on ``F(x_ref(t), u)[3:6] = v_ref(t + dt)``). ``mode="instantaneous"``: the
+    continuous inverse dynamics at t, ``f(x_ref(t), u)[3:6] = v_ref'(t)``; held over an interval it
+    lags by dt/2.
+
+    Both take the least-norm solution (the four torques have one direction, [1, 1, -1, -1] for the
+    seed mapping, that moves nothing) and clip it to the torque limits. The measured state is
+    ignored: this is a feed-forward, and the simulator's test oracle.
+
+    Parameters
+    ----------
+    model : MecanumModel
+    dt : float
+        Control period, s.
+    mode : {"interval", "instantaneous"}
+    substeps : int
+        RK4 steps of the internal discretization (interval mode).
+    """
+
+    name = "feedforward"
+
+    def __init__(self, model: "MecanumModel", dt: float = 0.05, mode: str = "interval", substeps: int = 4) -> None:
+        dt = float(dt)
+        if not np.isfinite(dt) or dt <= 0:
+            raise ValueError(f"dt={dt!r} must be a positive number of seconds")
+        try:
+            self.mode = FeedforwardMode(mode)
+        except ValueError:
+            raise ValueError(f"mode={mode!r} is not one of: interval, instantaneous") from None
+        self.model = model
+        self.dt = dt
+        x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 4)
+        if self.mode is FeedforwardMode.INTERVAL:
+            v = model.discretize(dt, steps=substeps)(x, u)[3:6]
+        else:
+            v = model.dynamics(x, u)[3:6]
+        # residual map and its Jacobian in u, built once
+        self._vel = ca.Function("ff_velocity", [x, u], [v, ca.jacobian(v, u)])
+        self._u_max = model.params.torque_max
+
+    def reset(self, x0: np.ndarray) -> None:
+        check_state(x0)
+
+    def torques(self, t: float, reference: "Trajectory") -> tuple[np.ndarray, int]:
+        """The unclipped feed-forward torques at time t and the Gauss-Newton iterations used."""
+        if self.mode is FeedforwardMode.INTERVAL:
+            s = reference.sample(np.array([t, t + self.dt]))
+            x_ref, target = s.state[0], s.state[1, 3:6]
+        else:
+            s = reference.sample(float(t))
+            x_ref = s.state
+            # robot-frame acceleration of the reference: v_b' = Rot^T a_g - theta_dot S v_b
+            th, w = x_ref[2], x_ref[5]
+            c, sn = np.cos(th), np.sin(th)
+            ag = s.acceleration_global
+            target = np.array(
+                [
+                    c * ag[0] + sn * ag[1] + w * x_ref[4],
+                    -sn * ag[0] + c * ag[1] - w * x_ref[3],
+                    ag[2],
+                ]
+            )
+        u = np.zeros(4)
+        iterations = 0
+        for iterations in range(1, 6):
+            v, jac = self._vel(x_ref, u)
+            r = np.asarray(v).ravel() - target
+            du = -np.linalg.pinv(np.asarray(jac)) @ r
+            u = u + du
+            if np.max(np.abs(du)) < 1e-12:
+                break
+        return u, iterations
+
+    def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:
+        start = time.perf_counter()
+        u, iterations = self.torques(t, reference)
+        u, clamped = clamp_torques(u, self._u_max)
+        info = StepInfo(
+            success=True,
+            status="ok",
+            iterations=iterations,
+            solve_time_s=time.perf_counter() - start,
+            clamped=clamped,
+        )
+        return ControlOutput(u, info)

@@ -1,0 +1,142 @@
+"""Tracking errors, effort, saturation and solve-time statistics of a closed-loop run.
+
+Definitions (the JSON contract of DESIGN.md):
+
+- ``rmse_position = sqrt(mean_k((X_k - Xref_k)^2 + (Y_k - Yref_k)^2))`` over every recorded sample
+  k = 0..n (the initial one included); ``rmse_heading`` the same with ``wrap(theta - theta_ref)``
+  in (-pi, pi]; ``*_settled`` the same over t_k >= 5 s (``SETTLE_TIME``).
+- Pose metrics use the recorded grid. Torque, effort, energy, saturation and solve-time metrics use
+  every control step: ``effort = sum_j sum_i T_ij^2 dt_c`` and ``energy = sum_j sum_i |T_ij w_ij| dt_c``
+  with the torques the plant received and its wheel speeds at the step; ``saturation_fraction`` is
+  the fraction of control steps in which some commanded torque is within 0.1 % of the limit.
+- Wheel speeds are taken on both grids: ``max_abs_wheel_speed`` and ``wheel_speed_violation``
+  (the largest excess over the limit, 0 if none).
+- A metric with no samples is ``None``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .sim import SimResult
+
+__all__ = [
+    "SETTLE_TIME",
+    "SATURATION_TOLERANCE",
+    "wrap_angle",
+    "position_errors",
+    "heading_errors",
+    "position_rmse",
+    "heading_rmse",
+    "summarize",
+    "FIELDS",
+]
+
+SETTLE_TIME = 5.0
+SATURATION_TOLERANCE = 1e-3
+
+#: Every field :func:`summarize` returns, in order.
+FIELDS: tuple[str, ...] = (
+    "controller",
+    "trajectory",
+    "rmse_position",
+    "rmse_heading",
+    "max_position_error",
+    "rmse_position_settled",
+    "rmse_heading_settled",
+    "max_abs_torque",
+    "max_abs_wheel_speed",
+    "wheel_speed_violation",
+    "saturation_fraction",
+    "effort",
+    "energy",
+    "solve_time_ms",
+    "failures",
+    "fallbacks",
+    "clamps",
+    "steps",
+    "duration",
+    "control_dt",
+    "plant",
+)
+
+
+def wrap_angle(a: Any) -> Any:
+    """Angles wrapped into (-pi, pi]."""
+    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)
+
+
+def position_errors(result: "SimResult") -> np.ndarray:
+    """Euclidean position error at every recorded sample, m, shape (n + 1,)."""
+    return np.hypot(result.x[:, 0] - result.reference[:, 0], result.x[:, 1] - result.reference[:, 1])
+
+
+def heading_errors(result: "SimResult") -> np.ndarray:
+    """Wrapped heading error at every recorded sample, rad, shape (n + 1,)."""
+    return wrap_angle(result.x[:, 2] - result.reference[:, 2])
+
+
+def _rms(values: np.ndarray) -> float | None:
+    return float(math.sqrt(np.mean(values**2))) if values.size else None
+
+
+def position_rmse(result: "SimResult", t_min: float = 0.0) -> float | None:
+    """Position RMSE over recorded samples with t >= t_min, m."""
+    return _rms(position_errors(result)[result.t >= t_min - 1e-12])
+
+
+def heading_rmse(result: "SimResult", t_min: float = 0.0) -> float | None:
+    """Wrapped heading RMSE over recorded samples with t >= t_min, rad."""
+    return _rms(heading_errors(result)[result.t >= t_min - 1e-12])
+
+
+def _max(values: np.ndarray) -> float | None:
+    return float(np.max(values)) if values.size else None
+
+
+def summarize(result: "SimResult") -> dict[str, Any]:
+    """Every metric of the JSON contract, as plain Python values (see the module docstring)."""
+    pos = position_errors(result)
+    dt_c = result.control_dt
+    u = result.u
+    wheel = np.concatenate([np.abs(result.wheel_speeds).ravel(), np.abs(result.wheel_speeds_u).ravel()])
+    max_wheel = _max(wheel)
+    times_ms = np.asarray(result.info.solve_time_s) * 1e3
+    if times_ms.size:
+        solve = {
+            "median": float(np.median(times_ms)),
+            "p95": float(np.percentile(times_ms, 95)),
+            "p99": float(np.percentile(times_ms, 99)),
+            "max": float(np.max(times_ms)),
+        }
+    else:
+        solve = {"median": None, "p95": None, "p99": None, "max": None}
+    at_limit = np.abs(u) >= result.torque_max * (1.0 - SATURATION_TOLERANCE)
+    return {
+        "controller": result.controller,
+        "trajectory": result.trajectory,
+        "rmse_position": _rms(pos),
+        "rmse_heading": heading_rmse(result),
+        "max_position_error": _max(pos),
+        "rmse_position_settled": position_rmse(result, SETTLE_TIME),
+        "rmse_heading_settled": heading_rmse(result, SETTLE_TIME),
+        "max_abs_torque": _max(np.abs(u)),
+        "max_abs_wheel_speed": max_wheel,
+        "wheel_speed_violation": None if max_wheel is None else max(0.0, max_wheel - result.wheel_speed_max),
+        "saturation_fraction": float(np.mean(np.any(at_limit, axis=1))) if u.size else None,
+        "effort": float(np.sum(result.u_applied**2) * dt_c) if u.size else None,
+        "energy": float(np.sum(np.abs(result.u_applied * result.wheel_speeds_u)) * dt_c) if u.size else None,
+        "solve_time_ms": solve,
+        "failures": int(result.failures),
+        "fallbacks": int(result.fallbacks),
+        "clamps": int(result.clamps),
+        "steps": int(u.shape[0]),
+        "duration": float(result.t[-1]),
+        "control_dt": float(dt_c),
+        "plant": result.plant_variant,
+    }

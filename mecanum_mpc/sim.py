@@ -1,0 +1,313 @@
+"""The closed loop: any Controller against a plant model, with noise, disturbances and delay."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, overload
+
+import numpy as np
+
+from . import kinematics
+from .control.base import Controller, StepInfo, check_state
+from .model import MecanumModel
+
+if TYPE_CHECKING:
+    from .trajectory import Trajectory
+
+__all__ = ["simulate", "SimResult", "StepRecord", "force_pulse"]
+
+logger = logging.getLogger(__name__)
+
+#: A disturbance: time (s) -> external wrench [Fx, Fy, T] in the global frame (N, N, N m).
+Disturbance = Callable[[float], Any]
+
+
+class StepRecord(Sequence[StepInfo]):
+    """The :class:`StepInfo` of every control step, stored column-wise in preallocated arrays.
+
+    Indexing gives a :class:`StepInfo`; the arrays ``success``, ``iterations``, ``solve_time_s``,
+    ``fallback``, ``clamped`` (each (m,)), ``status`` (list of m str) and ``x_pred``
+    ((m, N + 1, 6) or None) give the columns.
+    """
+
+    def __init__(self, m: int, keep_predictions: bool = True) -> None:
+        self._m = m
+        self.keep_predictions = keep_predictions
+        self.success = np.zeros(m, dtype=bool)
+        self.iterations = np.zeros(m, dtype=np.int64)
+        self.solve_time_s = np.zeros(m)
+        self.fallback = np.zeros(m, dtype=bool)
+        self.clamped = np.zeros(m, dtype=bool)
+        self._status_code = np.zeros(m, dtype=np.int32)
+        self._status_names: list[str] = []
+        self._status_index: dict[str, int] = {}
+        self.x_pred: np.ndarray | None = None
+
+    def record(self, j: int, info: StepInfo) -> None:
+        self.success[j] = bool(info.success)
+        self.iterations[j] = int(info.iterations)
+        self.solve_time_s[j] = float(info.solve_time_s)
+        self.fallback[j] = bool(info.fallback)
+        self.clamped[j] = bool(info.clamped)
+        code = self._status_index.get(info.status)
+        if code is None:
+            code = self._status_index[info.status] = len(self._status_names)
+            self._status_names.append(info.status)
+        self._status_code[j] = code
+        if self.keep_predictions and info.x_pred is not None:
+            xp = np.asarray(info.x_pred, dtype=float)
+            if self.x_pred is None:
+                self.x_pred = np.full((self._m, *xp.shape), np.nan)
+            if xp.shape == self.x_pred.shape[1:]:
+                self.x_pred[j] = xp
+
+    @property
+    def status(self) -> list[str]:
+        return [self._status_names[c] for c in self._status_code]
+
+    def status_counts(self) -> dict[str, int]:
+        """How often each status occurred."""
+        counts = np.bincount(self._status_code, minlength=len(self._status_names))
+        return {name: int(c) for name, c in zip(self._status_names, counts) if c}
+
+    def __len__(self) -> int:
+        return self._m
+
+    @overload
+    def __getitem__(self, j: int) -> StepInfo: ...
+
+    @overload
+    def __getitem__(self, j: slice) -> list[StepInfo]: ...
+
+    def __getitem__(self, j: int | slice) -> StepInfo | list[StepInfo]:
+        if isinstance(j, slice):
+            return [self[i] for i in range(*j.indices(self._m))]
+        if j < 0:
+            j += self._m
+        if not 0 <= j < self._m:
+            raise IndexError(j)
+        x_pred = None
+        if self.x_pred is not None and not np.isnan(self.x_pred[j, 0, 0]):
+            x_pred = self.x_pred[j]
+        return StepInfo(
+            success=bool(self.success[j]),
+            status=self._status_names[self._status_code[j]] if self._status_names else "",
+            iterations=int(self.iterations[j]),
+            solve_time_s=float(self.solve_time_s[j]),
+            x_pred=x_pred,
+            fallback=bool(self.fallback[j]),
+            clamped=bool(self.clamped[j]),
+        )
+
+    def __iter__(self) -> Iterator[StepInfo]:
+        for j in range(self._m):
+            yield self[j]
+
+
+@dataclasses.dataclass
+class SimResult:
+    """A closed-loop run.
+
+    On the recorded grid (every ``dt``): ``t`` (n+1,), ``x`` (n+1, 6) the true plant state,
+    ``reference`` (n+1, 6) the reference state [pose, robot-frame velocity], ``wheel_speeds``
+    (n+1, 4) rad/s. On the control grid (every ``control_dt``): ``t_u`` (m,), ``u`` (m, 4) the
+    commanded torques, ``u_applied`` (m, 4) the torques the plant received (after the delay),
+    ``wheel_speeds_u`` (m, 4) the plant's wheel speeds when each command was computed, ``info``
+    (m StepInfo). ``failures`` counts unsuccessful steps, ``fallbacks`` and ``clamps`` the steps
+    where the controller fell back or its final clamp acted. ``torque_max`` and
+    ``wheel_speed_max`` are the plant's limits.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    reference: np.ndarray
+    wheel_speeds: np.ndarray
+    t_u: np.ndarray
+    u: np.ndarray
+    u_applied: np.ndarray
+    wheel_speeds_u: np.ndarray
+    info: StepRecord
+    failures: int
+    fallbacks: int
+    clamps: int
+    dt: float
+    control_dt: float
+    torque_max: float
+    wheel_speed_max: float
+    controller: str = ""
+    trajectory: str = ""
+    plant_variant: str = ""
+
+
+def force_pulse(
+    start: float, duration: float, wrench: Sequence[float] = (5.0, 0.0, 0.0)
+) -> Callable[[float], np.ndarray]:
+    """A disturbance: the global-frame wrench ``wrench`` [Fx N, Fy N, T N m] during [start, start + duration)."""
+    w = np.asarray(wrench, dtype=float)
+    if w.shape != (3,) or not np.all(np.isfinite(w)):
+        raise ValueError(f"wrench={wrench!r} must be 3 finite numbers [Fx, Fy, T]")
+    if not (math.isfinite(start) and math.isfinite(duration)) or duration <= 0:
+        raise ValueError(f"force pulse start={start!r}, duration={duration!r}: need finite values, duration > 0")
+    zero = np.zeros(3)
+
+    def disturbance(t: float) -> np.ndarray:
+        return w if start <= t < start + duration else zero
+
+    return disturbance
+
+
+def _multiple(value: float, base: float, what: str) -> int:
+    ratio = value / base
+    k = int(round(ratio))
+    if k < 0 or abs(ratio - k) > 1e-6 * max(1.0, ratio):
+        raise ValueError(f"{what}={value!r} s must be an integer multiple of the control period {base!r} s")
+    return k
+
+
+def simulate(
+    controller: Controller,
+    reference: "Trajectory",
+    x0: Any,
+    duration: float = 20.0,
+    dt: float = 0.05,
+    plant: MecanumModel | None = None,
+    substeps: int = 10,
+    keep_predictions: bool = True,
+    *,
+    noise_std: float | Sequence[float] = 0.0,
+    disturbance: Disturbance | None = None,
+    delay: float = 0.0,
+    measurement: Callable[[float, np.ndarray], np.ndarray] | None = None,
+    seed: int | None = 0,
+) -> SimResult:
+    """Run ``controller`` in closed loop on ``plant`` along ``reference``.
+
+    The controller is stepped every ``controller.dt`` seconds and its torques are held (zero-order
+    hold) over the period, integrated by ``substeps`` RK4 steps of the plant. The state is recorded
+    every ``dt``, which must be an integer multiple of ``controller.dt``.
+
+    Parameters
+    ----------
+    controller : Controller
+    reference : Trajectory
+    x0 : array_like, shape (6,) (or a pose (3,), at rest)
+        Initial plant state.
+    duration : float
+        Simulated time, s; the run records ``n = floor(duration / dt)`` intervals.
+    dt : float
+        Recording period, s.
+    plant : MecanumModel, optional
+        The simulated robot (default: the controller's model). It may differ from the
+        controller's in parameters and variant.
+    substeps : int
+        RK4 steps per control period.
+    keep_predictions : bool
+        Keep each step's predicted trajectory (``info[j].x_pred``); off saves memory in long runs.
+    noise_std : float or (6,) array
+        Standard deviation of white Gaussian noise added to the measured state.
+    disturbance : callable, optional
+        t -> external wrench [Fx, Fy, T] in the global frame, held over each control period
+        (see :func:`force_pulse`).
+    delay : float
+        Actuation delay, s (an integer multiple of ``controller.dt``); the plant receives zero
+        torque until the first command arrives.
+    measurement : callable, optional
+        (t, x_measured) -> x passed to the controller, applied after the noise (fault injection).
+    seed : int or None
+        Seed of the noise generator.
+    """
+    if not isinstance(controller, Controller):
+        raise ValueError(f"controller={controller!r} does not implement reset/step/dt/model")
+    x0 = check_state(x0, "x0")
+    ctrl_dt = float(controller.dt)
+    if not math.isfinite(ctrl_dt) or ctrl_dt <= 0:
+        raise ValueError(f"controller.dt={controller.dt!r} must be positive")
+    for name, value in (("duration", duration), ("dt", dt)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ValueError(f"{name}={value!r} must be a positive number of seconds")
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ValueError(f"substeps={substeps!r} must be an integer >= 1")
+    ratio = _multiple(float(dt), ctrl_dt, "dt")
+    if ratio < 1:
+        raise ValueError(f"dt={dt!r} s must be at least the control period {ctrl_dt!r} s")
+    if not math.isfinite(delay) or delay < 0:
+        raise ValueError(f"delay={delay!r} must be a non-negative number of seconds")
+    delay_steps = _multiple(float(delay), ctrl_dt, "delay")
+    noise = np.broadcast_to(np.asarray(noise_std, dtype=float), (6,)).copy()
+    if not np.all(np.isfinite(noise)) or np.any(noise < 0):
+        raise ValueError(f"noise_std={noise_std!r} must be non-negative and finite")
+    plant = controller.model if plant is None else plant
+    if not isinstance(plant, MecanumModel):
+        raise ValueError(f"plant={plant!r} must be a MecanumModel")
+
+    n = int(math.floor(float(duration) / float(dt) + 1e-9))
+    m = n * ratio
+    step_plant = plant.discretize(ctrl_dt, steps=substeps, disturbance=True)
+    J = kinematics.inverse_kinematics_matrix(plant.params)
+    rng = np.random.default_rng(seed)
+    zero_wrench = np.zeros(3)
+
+    x_rec = np.empty((n + 1, 6))
+    t_u = np.arange(m) * ctrl_dt
+    u_cmd = np.empty((m, 4))
+    u_app = np.empty((m, 4))
+    w_u = np.empty((m, 4))
+    record = StepRecord(m, keep_predictions)
+    pending = [np.zeros(4)] * delay_steps
+
+    controller.reset(x0)
+    x = x0.copy()
+    for j in range(m):
+        t = float(t_u[j])
+        if j % ratio == 0:
+            x_rec[j // ratio] = x
+        w_u[j] = J @ x[3:6]
+        x_meas = x + noise * rng.standard_normal(6) if np.any(noise) else x.copy()
+        if measurement is not None:
+            x_meas = np.asarray(measurement(t, x_meas), dtype=float)
+        out = controller.step(t, x_meas, reference)
+        u = np.asarray(out.u, dtype=float).ravel()
+        if u.shape != (4,) or not np.all(np.isfinite(u)):
+            raise RuntimeError(f"controller {type(controller).__name__} returned u={u!r} at t={t}: need 4 finite torques")
+        u_cmd[j] = u
+        record.record(j, out.info)
+        if delay_steps:
+            pending.append(u)
+            u = pending.pop(0)
+        u_app[j] = u
+        d = zero_wrench if disturbance is None else np.asarray(disturbance(t), dtype=float)
+        x = np.asarray(step_plant(x, u, d)).ravel()
+        if not np.all(np.isfinite(x)):
+            raise RuntimeError(f"the plant state became non-finite at t={t + ctrl_dt}: {x.tolist()}")
+    x_rec[n] = x
+
+    t_rec = np.arange(n + 1) * float(dt)
+    ref = reference.sample(t_rec).state
+    failures = int(np.count_nonzero(~record.success))
+    result = SimResult(
+        t=t_rec,
+        x=x_rec,
+        reference=ref,
+        wheel_speeds=x_rec[:, 3:6] @ J.T,
+        t_u=t_u,
+        u=u_cmd,
+        u_applied=u_app,
+        wheel_speeds_u=w_u,
+        info=record,
+        failures=failures,
+        fallbacks=int(np.count_nonzero(record.fallback)),
+        clamps=int(np.count_nonzero(record.clamped)),
+        dt=float(dt),
+        control_dt=ctrl_dt,
+        torque_max=plant.params.torque_max,
+        wheel_speed_max=plant.params.wheel_speed_max,
+        controller=str(getattr(controller, "name", type(controller).__name__)),
+        trajectory=str(getattr(reference, "name", "")),
+        plant_variant=plant.variant.value,
+    )
+    if failures:
+        logger.info("%d of %d control steps failed (%s)", failures, m, record.status_counts())
+    return result
