@@ -1,0 +1,362 @@
+"""Scenario matrices and Monte Carlo runs, on any ``concurrent.futures.Executor``.
+
+A :class:`Case` is a description (plain data, picklable): which controller, which trajectory,
+which plant and which condition. :func:`run_case` builds everything in the worker and returns the
+run's metrics, so a case can go to a process pool, a ``dask.distributed`` cluster
+(``client.get_executor()``) or anything with ``submit(fn, *args) -> Future``::
+
+    from concurrent.futures import ProcessPoolExecutor
+    from mecanum_mpc import sweep
+    cases = sweep.matrix(["lemniscate", "circle"], ["nominal", "noise"], ["mpc", "pi"])
+    with ProcessPoolExecutor(2) as pool:
+        rows = sweep.run(cases, executor=pool)
+
+    from dask.distributed import Client, LocalCluster      # the same cases on a cluster
+    with LocalCluster(n_workers=2, processes=True) as cluster, Client(cluster) as client:
+        rows = sweep.run(cases, executor=client.get_executor())
+
+Results come back in the order of the cases and do not depend on the executor or the number of
+workers (each case is seeded); only the solve-time fields differ between runs.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import functools
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from .control.base import Controller
+from .model import MecanumModel
+from .params import RobotParams
+
+__all__ = [
+    "Case",
+    "CONDITIONS",
+    "TRAJECTORIES",
+    "build_controller",
+    "build_reference",
+    "run_case",
+    "simulate_case",
+    "run",
+    "matrix",
+    "monte_carlo",
+    "ProgressBar",
+]
+
+#: Trajectories of the comparison matrix; "fast_lemniscate" runs near the wheel-speed limit.
+TRAJECTORIES: tuple[str, ...] = ("lemniscate", "circle", "square", "fast_lemniscate", "s_curve")
+
+#: Conditions of the comparison matrix: changes applied to a :class:`Case`.
+CONDITIONS: dict[str, dict[str, Any]] = {
+    "nominal": {},
+    "rigid_body_plant": {"plant_variant": "rigid_body"},
+    "mass+30%_inertia-20%": {"plant_scale": (("mass", 1.3), ("inertia", 0.8))},
+    "noise": {"noise_std": (0.005, 0.005, 0.005, 0.02, 0.02, 0.05)},
+    "force_pulse": {"pulse": (6.0, 0.5, 8.0, -8.0, 0.5)},
+    "delay_0.05s": {"delay": 0.05},
+}
+
+#: Offset of the default start from the reference's first pose: (+0.3 m, -0.3 m, +0.2 rad).
+DEFAULT_X0_OFFSET = (0.3, -0.3, 0.2)
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One closed-loop run, described as data.
+
+    Parameters
+    ----------
+    controller : {"mpc", "pi"}
+    solver : str
+        The MPC backend ("ipopt", "sqp", "fatrop", "rti") or "codegen:DIR" for a generated solver.
+    trajectory : str
+        A builder name (see :func:`build_reference`) or the path of a CSV file.
+    duration : float or None
+        Simulated time, s; None: 20 s, or a CSV's last time.
+    mpc_dt, pi_dt : float
+        Control periods of the MPC and the PI, s.
+    horizon : int
+        MPC horizon N.
+    params : RobotParams
+        The robot the controller assumes.
+    model_variant, plant_variant : {"seed", "rigid_body"}
+    plant_scale : tuple of (field, factor)
+        The plant's parameters are the controller's with these fields scaled (model mismatch).
+    x0 : (X, Y, theta) or None
+        Absolute start pose at rest; None: the reference's first pose + ``DEFAULT_X0_OFFSET``.
+    noise_std : float or 6 floats
+        Measurement noise standard deviation.
+    pulse : (start s, duration s, Fx N, Fy N, T N m) or None
+        A global-frame force pulse.
+    delay : float
+        Actuation delay, s.
+    record_dt : float
+        Recording period, s.
+    seed : int
+        Seed of the noise.
+    label : str
+        Free text carried into the results (e.g. the condition's name).
+    """
+
+    controller: str = "mpc"
+    solver: str = "rti"
+    trajectory: str = "lemniscate"
+    duration: float | None = None
+    mpc_dt: float = 0.05
+    pi_dt: float = 0.005
+    horizon: int = 20
+    params: RobotParams = dataclasses.field(default_factory=RobotParams)
+    model_variant: str = "seed"
+    plant_variant: str = "seed"
+    plant_scale: tuple[tuple[str, float], ...] = ()
+    x0: tuple[float, float, float] | None = None
+    noise_std: float | tuple[float, ...] = 0.0
+    pulse: tuple[float, float, float, float, float] | None = None
+    delay: float = 0.0
+    record_dt: float = 0.05
+    seed: int = 0
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        if self.controller not in ("mpc", "pi"):
+            raise ValueError(f"controller={self.controller!r} is not one of: mpc, pi")
+        for name in ("mpc_dt", "pi_dt", "record_dt"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}={value!r} must be a positive number of seconds")
+        if self.duration is not None and (not math.isfinite(self.duration) or self.duration <= 0):
+            raise ValueError(f"duration={self.duration!r} must be a positive number of seconds")
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
+            raise ValueError(f"horizon={self.horizon!r} must be an integer >= 1")
+        if self.x0 is not None:
+            if len(self.x0) != 3 or not all(math.isfinite(float(v)) for v in self.x0):
+                raise ValueError(f"x0={self.x0!r} must be 3 finite numbers X,Y,THETA")
+        for field, factor in self.plant_scale:
+            if field not in dataclasses.asdict(self.params) or not (factor > 0 and math.isfinite(factor)):
+                raise ValueError(f"plant_scale entry ({field!r}, {factor!r}) needs a parameter name and a positive factor")
+
+    @property
+    def plant_params(self) -> RobotParams:
+        """The plant's parameters (the controller's, scaled by ``plant_scale``)."""
+        if not self.plant_scale:
+            return self.params
+        return self.params.replace(**{f: getattr(self.params, f) * k for f, k in self.plant_scale})
+
+    def describe(self) -> dict[str, Any]:
+        """The case's fields as plain values (for result tables)."""
+        return {
+            "label": self.label,
+            "controller": self.controller,
+            "solver": self.solver if self.controller == "mpc" else "",
+            "trajectory": self.trajectory,
+            "plant_variant": self.plant_variant,
+            "plant_scale": dict(self.plant_scale),
+            "seed": self.seed,
+        }
+
+
+# -- building blocks, cached per process (build once, call many) ----------------------------------
+def build_reference(name: str) -> Any:
+    """A trajectory by builder name, "fast_lemniscate", or a CSV path (see :mod:`.trajectory`)."""
+    from . import trajectory
+
+    if name == "fast_lemniscate":
+        # period 12 s: following the path exactly needs 44 rad/s at the wheels, 10 % above the limit
+        return trajectory.lemniscate(period=12.0).with_name("fast_lemniscate")
+    if name.lower().endswith(".csv") or os.sep in name:
+        return trajectory.from_csv(name)
+    return trajectory.get(name)
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_controller(kind: str, solver: str, horizon: int, dt: float, params: RobotParams, variant: str) -> Controller:
+    model = MecanumModel(params, variant)
+    if kind == "pi":
+        from .control.pi import CascadedPI
+
+        return CascadedPI(model, dt=dt)
+    if solver.startswith("codegen:"):
+        from . import codegen
+
+        return codegen.load(solver.split(":", 1)[1])
+    from .control.nmpc import NMPC, TrackingOCP
+
+    return NMPC(TrackingOCP(model, horizon=horizon, dt=dt), solver=solver)
+
+
+def build_controller(case: Case) -> Controller:
+    """The case's controller; built once per process and reused (``reset`` starts each run)."""
+    dt = case.mpc_dt if case.controller == "mpc" else case.pi_dt
+    return _cached_controller(case.controller, case.solver, case.horizon, float(dt), case.params, case.model_variant)
+
+
+def _initial_state(case: Case, reference: Any) -> np.ndarray:
+    if case.x0 is not None:
+        pose = np.asarray(case.x0, dtype=float)
+    else:
+        pose = reference.sample(0.0).pose + np.asarray(DEFAULT_X0_OFFSET)
+    return np.concatenate([pose, np.zeros(3)])
+
+
+def _duration(case: Case, reference: Any) -> float:
+    if case.duration is not None:
+        return float(case.duration)
+    t_end = getattr(reference, "t_end", None)
+    return float(t_end) if t_end is not None and getattr(reference, "name", "") not in ("square",) and t_end > 0 else 20.0
+
+
+def simulate_case(case: Case, keep_predictions: bool = False) -> Any:
+    """Run one case and return its :class:`~mecanum_mpc.sim.SimResult`."""
+    from .sim import force_pulse, simulate
+
+    reference = build_reference(case.trajectory)
+    controller = build_controller(case)
+    plant = MecanumModel(case.plant_params, case.plant_variant)
+    disturbance = None
+    if case.pulse is not None:
+        start, length, fx, fy, tz = case.pulse
+        disturbance = force_pulse(start, length, (fx, fy, tz))
+    return simulate(
+        controller,
+        reference,
+        _initial_state(case, reference),
+        duration=_duration(case, reference),
+        dt=case.record_dt,
+        plant=plant,
+        keep_predictions=keep_predictions,
+        noise_std=case.noise_std,
+        disturbance=disturbance,
+        delay=case.delay,
+        seed=case.seed,
+    )
+
+
+def run_case(case: Case) -> dict[str, Any]:
+    """Run one case; its description merged with :func:`~mecanum_mpc.metrics.summarize`."""
+    from .metrics import summarize
+
+    row = case.describe()
+    row.update(summarize(simulate_case(case)))
+    row["controller"] = case.controller
+    return row
+
+
+# -- many cases -------------------------------------------------------------------------------------
+class ProgressBar:
+    """A one-line text progress bar for :func:`run`: ``progress=ProgressBar()`` (writes to stderr)."""
+
+    def __init__(self, stream: IO[str] | None = None, width: int = 30) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.width = width
+        self._start = time.monotonic()
+
+    def __call__(self, done: int, total: int) -> None:
+        filled = int(self.width * done / max(total, 1))
+        elapsed = time.monotonic() - self._start
+        bar = "#" * filled + "." * (self.width - filled)
+        self.stream.write(f"\r[{bar}] {done}/{total} cases, {elapsed:.0f} s")
+        if done == total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def run(
+    cases: Iterable[Case],
+    executor: concurrent.futures.Executor | Any | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    fn: Callable[[Case], Any] = run_case,
+) -> list[Any]:
+    """Run every case and return ``fn(case)`` for each, in the order of ``cases``.
+
+    Parameters
+    ----------
+    cases : iterable of Case
+    executor : Executor, optional
+        Anything with ``submit(fn, case) -> Future``: a ``ProcessPoolExecutor`` (the default, with
+        one worker per core), a ``ThreadPoolExecutor``, ``dask.distributed.Client.get_executor()``.
+        The default pool is shut down on return; a given executor is left open.
+    progress : callable, optional
+        Called as ``progress(done, total)`` as cases finish (e.g. :class:`ProgressBar`).
+    fn : callable
+        What to run per case (picklable for process pools); default :func:`run_case`.
+    """
+    cases = list(cases)
+    for c in cases:
+        if not isinstance(c, Case):
+            raise ValueError(f"{c!r} is not a sweep.Case")
+    own = executor is None
+    if own:
+        executor = concurrent.futures.ProcessPoolExecutor(max_workers=min(len(cases), os.cpu_count() or 1) or 1)
+    try:
+        futures = [executor.submit(fn, c) for c in cases]
+        index = {id(f): i for i, f in enumerate(futures)}
+        results: list[Any] = [None] * len(cases)
+        done = 0
+        for f in concurrent.futures.as_completed(futures):
+            results[index[id(f)]] = f.result()
+            done += 1
+            if progress is not None:
+                progress(done, len(cases))
+        return results
+    finally:
+        if own:
+            executor.shutdown()
+
+
+def matrix(
+    trajectories: Sequence[str] = TRAJECTORIES,
+    conditions: Sequence[str] = tuple(CONDITIONS),
+    controllers: Sequence[str] = ("mpc", "pi"),
+    **common: Any,
+) -> list[Case]:
+    """The scenario matrix: every trajectory x condition x controller, each a :class:`Case`.
+
+    ``common`` fields (e.g. ``duration=10.0``, ``solver="rti"``) apply to every case.
+    """
+    cases = []
+    for traj in trajectories:
+        for cond in conditions:
+            if cond not in CONDITIONS:
+                raise ValueError(f"condition {cond!r} is not one of: {', '.join(CONDITIONS)}")
+            for ctrl in controllers:
+                fields = {**common, **CONDITIONS[cond]}
+                cases.append(Case(controller=ctrl, trajectory=traj, label=cond, **fields))
+    return cases
+
+
+def monte_carlo(
+    base: Case,
+    n: int,
+    spread: float = 0.3,
+    fields: Sequence[str] = ("mass", "inertia", "viscous_friction", "rotational_friction"),
+    seed: int = 0,
+) -> list[Case]:
+    """``n`` copies of ``base`` whose plant parameters are scaled by factors drawn uniformly from
+    [1 - spread, 1 + spread] (seeded), each with its own noise seed."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n={n!r} must be an integer >= 1")
+    if not 0 <= spread < 1:
+        raise ValueError(f"spread={spread!r} must be in [0, 1)")
+    rng = np.random.default_rng(seed)
+    cases = []
+    for i in range(n):
+        factors = rng.uniform(1 - spread, 1 + spread, size=len(fields))
+        scale = tuple((f, float(k)) for f, k in zip(fields, factors))
+        cases.append(dataclasses.replace(base, plant_scale=scale, seed=int(seed * 100003 + i), label=f"mc{i}"))
+    return cases
+
+
+def write_rows(rows: Sequence[dict[str, Any]], path: str | Path) -> None:
+    """Write result rows as JSON (one list)."""
+    import json
+
+    Path(path).write_text(json.dumps(list(rows), indent=2, default=str), encoding="utf-8")
