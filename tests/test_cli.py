@@ -1,0 +1,120 @@
+"""The mecanum-mpc command line, run as a subprocess, and the fairness facts of the comparison."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mecanum_mpc import metrics
+from mecanum_mpc.sweep import Case, simulate_case
+
+CONTRACT_FIELDS = {
+    "controller", "trajectory", "rmse_position", "rmse_heading", "max_position_error", "max_abs_torque",
+    "max_abs_wheel_speed", "solve_time_ms", "failures", "rmse_position_settled", "wheel_speed_violation",
+    "saturation_fraction", "effort", "energy",
+}
+
+
+def cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "mecanum_mpc.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def _is_png(path):
+    import matplotlib.image
+
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = matplotlib.image.imread(path)
+    assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 200
+    assert np.std(img[..., :3]) > 0.01  # not a blank canvas
+
+
+def test_track_writes_json_with_every_contract_field_and_a_png(tmp_path):
+    out, png = tmp_path / "run.json", tmp_path / "run.png"
+    r = cli("track", "--duration", "6", "--json", str(out), "--plot", str(png))
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert CONTRACT_FIELDS <= set(data)
+    assert set(data["solve_time_ms"]) >= {"median", "p95", "max"}
+    assert data["controller"] == "mpc" and data["trajectory"] == "lemniscate"
+    assert data["failures"] == 0 and data["max_abs_torque"] <= 0.5 + 1e-9
+    assert data["rmse_position_settled"] is not None
+    _is_png(png)
+    assert "position RMSE" in r.stdout
+
+
+def test_compare_writes_both_controllers(tmp_path):
+    out, png = tmp_path / "cmp.json", tmp_path / "cmp.png"
+    r = cli("compare", "--duration", "3", "--json", str(out), "--plot", str(png))
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert set(data) == {"mpc", "pi"}
+    for name in ("mpc", "pi"):
+        assert CONTRACT_FIELDS <= set(data[name])
+    assert data["mpc"]["steps"] == 60 and data["pi"]["steps"] == 600  # each at its own rate
+    assert data["mpc"]["rmse_position_settled"] is None  # 3 s < 5 s: no settled samples, reported as null
+    _is_png(png)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["track", "--horizon", "0"], "horizon '0' must be an integer >= 1"),
+        (["track", "--dt", "-0.1"], "dt '-0.1' must be a positive"),
+        (["track", "--solver", "ipop"], "solver 'ipop' is not one of"),
+        (["track", "--controller", "lqr"], "invalid choice: 'lqr'"),
+        (["track", "--trajectory", "spiral"], "trajectory 'spiral' is not one of"),
+        (["track", "--trajectory", "missing.csv"], "does not exist"),
+        (["track", "--x0", "1,nan,0"], "x0 '1,nan,0'"),
+        (["track", "--plant", "rigid"], "invalid choice: 'rigid'"),
+        (["track", "--params", "nope.toml"], "does not exist"),
+        (["compare", "--pi-dt", "0.03"], "no common recording period"),
+        (["track", "--json", "no/such/dir/out.json"], "does not exist"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
+    r = cli(*args, "--duration", "1", cwd=tmp_path)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert message in lines[0]
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_bad_params_file_exits_2_and_writes_nothing(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("mass = -1.0\n")
+    out = tmp_path / "out.json"
+    r = cli("track", "--params", str(bad), "--json", str(out), "--duration", "1")
+    assert r.returncode == 2 and "mass=-1.0 must be positive" in r.stderr
+    assert not out.exists()
+
+
+def test_help_and_version():
+    r = cli("--version")
+    assert r.returncode == 0 and "mecanum-mpc" in r.stdout
+    r = cli("track", "--help")
+    assert r.returncode == 0 and "--trajectory" in r.stdout
+
+
+@pytest.fixture(scope="module")
+def nominal_runs():
+    return {c: simulate_case(Case(controller=c, trajectory="lemniscate")) for c in ("mpc", "pi")}
+
+
+def test_mpc_settles_below_pi_and_respects_the_wheel_limit(nominal_runs):
+    s = {c: metrics.summarize(r) for c, r in nominal_runs.items()}
+    assert s["mpc"]["rmse_position_settled"] < s["pi"]["rmse_position_settled"]
+    assert s["mpc"]["wheel_speed_violation"] <= 1e-3
+    assert s["mpc"]["failures"] == 0 and s["pi"]["failures"] == 0
+    assert s["mpc"]["max_abs_torque"] <= 0.5 + 1e-12 and s["pi"]["max_abs_torque"] <= 0.5 + 1e-12
+
+
+def test_fast_lemniscate_reports_the_pi_violation():
+    res = simulate_case(Case(controller="pi", trajectory="fast_lemniscate", duration=12.0))
+    s = metrics.summarize(res)
+    # oracle: the largest excess over the limit, from the recorded and control-step wheel speeds
+    w = max(np.abs(res.wheel_speeds).max(), np.abs(res.wheel_speeds_u).max())
+    assert s["wheel_speed_violation"] == pytest.approx(max(0.0, w - 40.0))
+    assert s["max_abs_wheel_speed"] == pytest.approx(w)
