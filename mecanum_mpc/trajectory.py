@@ -789,6 +789,8 @@ def _read_csv(p: Path) -> tuple[list[str], list[tuple[int, list[float]]]]:
                 records.append((reader.line_num, [c.strip() for c in cells]))
     except csv.Error as err:
         raise ValueError(f"{p}: row {reader.line_num}: not valid CSV ({err})") from None
+    if not records:
+        raise ValueError(f"{p}: no header row (expected t,x,y,theta[,vx,vy,omega] and data rows)")
     header_line, header = records[0]
     columns = [c.lower() for c in header]
     if all(_is_number(c) for c in header):
