@@ -151,8 +151,8 @@ class Feedforward:
             v = model.discretize(dt, steps=substeps)(x, u)[3:6]
         else:
             v = model.dynamics(x, u)[3:6]
-        # residual map and its Jacobian in u, built once
-        self._vel = ca.Function("ff_velocity", [x, u], [v, ca.jacobian(v, u)])
+        #: casadi.Function (x_ref (6), target (3)) -> u (4), the unclipped torques; ``.map(n)`` for many samples
+        self.function, self.iterations = _least_norm_solve(x, u, v)
         self._u_max = model.params.torque_max
 
     def reset(self, x0: np.ndarray) -> None:
@@ -177,16 +177,7 @@ class Feedforward:
                     ag[2],
                 ]
             )
-        u = np.zeros(4)
-        iterations = 0
-        for iterations in range(1, 6):
-            v, jac = self._vel(x_ref, u)
-            r = np.asarray(v).ravel() - target
-            du = -np.linalg.pinv(np.asarray(jac)) @ r
-            u = u + du
-            if np.max(np.abs(du)) < 1e-12:
-                break
-        return u, iterations
+        return np.asarray(self.function(x_ref, target)).ravel(), self.iterations
 
     def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:
         start = time.perf_counter()
@@ -200,3 +191,23 @@ class Feedforward:
             clamped=clamped,
         )
         return ControlOutput(u, info)
+
+
+def _least_norm_solve(x: Any, u: Any, v: Any) -> tuple[ca.Function, int]:
+    """(x, target) -> u solving v(x, u) = target with the least-norm u, by Gauss-Newton from u = 0.
+
+    Unrolled into one CasADi function (so it maps over many samples): one iteration when v is affine in u
+    with a Jacobian independent of x and u (the seed variant: exact), four otherwise (the rigid-body
+    variant's rotating-frame terms; converged to round-off). Starting at 0, every least-norm step stays in
+    the row space of the Jacobian, so the result is the least-norm solution.
+    """
+    target = ca.SX.sym("target", v.shape[0])
+    jac_u = ca.jacobian(v, u)
+    affine = not ca.depends_on(jac_u, ca.vertcat(x, u))
+    step = ca.Function("ff_step", [x, u], [v, jac_u])
+    iterations = 1 if affine else 4
+    uk: Any = ca.SX.zeros(u.shape[0])
+    for _ in range(iterations):
+        vk, jac = step(x, uk)
+        uk = uk - jac.T @ ca.solve(jac @ jac.T, vk - target)
+    return ca.Function("feedforward", [x, target], [uk], ["x_ref", "target"], ["u"]), iterations
