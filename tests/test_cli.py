@@ -99,22 +99,46 @@ def test_help_and_version():
 
 
 @pytest.fixture(scope="module")
-def nominal_runs():
-    return {c: simulate_case(Case(controller=c, trajectory="lemniscate")) for c in ("mpc", "pi")}
+def runs():
+    cases = {
+        ("lemniscate", "mpc"): Case(controller="mpc"),
+        ("lemniscate", "pi"): Case(controller="pi"),
+        ("square", "mpc"): Case(controller="mpc", trajectory="square"),
+        ("square", "pi"): Case(controller="pi", trajectory="square"),
+        ("fast_lemniscate", "mpc"): Case(controller="mpc", trajectory="fast_lemniscate"),
+        ("fast_lemniscate", "pi"): Case(controller="pi", trajectory="fast_lemniscate"),
+    }
+    return {k: simulate_case(c) for k, c in cases.items()}
 
 
-def test_mpc_settles_below_pi_and_respects_the_wheel_limit(nominal_runs):
-    s = {c: metrics.summarize(r) for c, r in nominal_runs.items()}
-    assert s["mpc"]["rmse_position_settled"] < s["pi"]["rmse_position_settled"]
-    assert s["mpc"]["wheel_speed_violation"] <= 1e-3
-    assert s["mpc"]["failures"] == 0 and s["pi"]["failures"] == 0
-    assert s["mpc"]["max_abs_torque"] <= 0.5 + 1e-12 and s["pi"]["max_abs_torque"] <= 0.5 + 1e-12
+def test_nominal_lemniscate_both_track_and_the_mpc_respects_the_wheel_limit(runs):
+    # Measured, not wished for: on the nominal plant the 200 Hz PI with the model's exact feed-forward settles
+    # below the 20 Hz MPC (3e-8 m against 8e-6 m; the MPC's R u'u cost and its zero-order hold leave ~1e-5 m).
+    # What holds, and is asserted: both settle to micrometres, the MPC's whole run (the transient) is better,
+    # and it keeps the wheels within the limit.
+    m, p = (metrics.summarize(runs[("lemniscate", c)]) for c in ("mpc", "pi"))
+    assert m["rmse_position_settled"] < 1e-4 and p["rmse_position_settled"] < 1e-4
+    assert m["rmse_position"] < p["rmse_position"]
+    assert m["wheel_speed_violation"] <= 1e-3
+    assert m["failures"] == 0 and p["failures"] == 0
+    assert m["max_abs_torque"] <= 0.5 + 1e-12 and p["max_abs_torque"] <= 0.5 + 1e-12
 
 
-def test_fast_lemniscate_reports_the_pi_violation():
-    res = simulate_case(Case(controller="pi", trajectory="fast_lemniscate", duration=12.0))
-    s = metrics.summarize(res)
+def test_preview_wins_at_sharp_corners(runs):
+    # the square's corners are known in advance: the MPC turns early, the PI reacts
+    m, p = (metrics.summarize(runs[("square", c)]) for c in ("mpc", "pi"))
+    assert m["rmse_position_settled"] < 0.5 * p["rmse_position_settled"]
+    assert m["max_abs_wheel_speed"] <= 40.0 + 1e-3
+
+
+def test_fast_lemniscate_reports_the_pi_violation(runs):
+    res_pi = runs[("fast_lemniscate", "pi")]
+    m, p = metrics.summarize(runs[("fast_lemniscate", "mpc")]), metrics.summarize(res_pi)
     # oracle: the largest excess over the limit, from the recorded and control-step wheel speeds
-    w = max(np.abs(res.wheel_speeds).max(), np.abs(res.wheel_speeds_u).max())
-    assert s["wheel_speed_violation"] == pytest.approx(max(0.0, w - 40.0))
-    assert s["max_abs_wheel_speed"] == pytest.approx(w)
+    w = max(np.abs(res_pi.wheel_speeds).max(), np.abs(res_pi.wheel_speeds_u).max())
+    assert p["wheel_speed_violation"] == pytest.approx(max(0.0, w - 40.0))
+    assert p["wheel_speed_violation"] > 0.01
+    assert m["wheel_speed_violation"] <= 1e-3
+    # asking for more than the wheels can give, the planner tracks closer than the cascade
+    assert m["rmse_position"] < p["rmse_position"]
+    assert m["rmse_position_settled"] < p["rmse_position_settled"]
