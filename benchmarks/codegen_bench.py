@@ -28,21 +28,13 @@ from typing import Any
 import numpy as np
 
 from mecanum_mpc import MecanumModel, codegen, metrics, simulate, trajectory
+from mecanum_mpc._util import cpu_model
 from mecanum_mpc.control.nmpc import NMPC, TrackingOCP
 
 X0 = [0.3, -0.3, 0.2, 0.0, 0.0, 0.0]
 REFERENCE_RMSE = 0.05785  # REFERENCE_PROBLEM.md, every converged solver
 RESULTS = Path(__file__).resolve().parent / "results"
 
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def stats_us(values_s: np.ndarray) -> dict[str, float]:

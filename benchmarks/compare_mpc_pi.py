@@ -12,13 +12,13 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import platform
 from pathlib import Path
 
 import casadi
 import numpy as np
 
 from mecanum_mpc import __version__, plotting, sweep
+from mecanum_mpc._util import cpu_model
 
 RESULTS = Path(__file__).resolve().parent / "results"
 COLUMNS = (
@@ -36,15 +36,6 @@ COLUMNS = (
     ("failures", "failures", "{:d}"),
 )
 
-
-def cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def get(row: dict, key: str):
@@ -68,7 +59,7 @@ def main() -> None:
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     cases = sweep.matrix(duration=args.duration, solver=args.solver)
-    print(f"{len(cases)} runs on {args.workers} workers; CPU: {cpu()}")
+    print(f"{len(cases)} runs on {args.workers} workers; CPU: {cpu_model()}")
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(args.workers) as pool:
@@ -79,7 +70,7 @@ def main() -> None:
     lines = [
         "# MPC vs PI: the scenario matrix",
         "",
-        f"mecanum_mpc {__version__}, casadi {casadi.__version__}, {datetime.date.today()}, CPU: {cpu()}, "
+        f"mecanum_mpc {__version__}, casadi {casadi.__version__}, {datetime.date.today()}, CPU: {cpu_model()}, "
         f"{args.workers} worker processes (solve times are per control step, measured inside the run).",
         f"MPC: NMPC backend `{args.solver}`, N = 20, dt = 0.05 s (20 Hz). PI: CascadedPI with default gains at "
         "200 Hz. Same plant, same limits (|T| <= 0.5 N m, |w| <= 40 rad/s), same start (reference start + "
@@ -119,6 +110,14 @@ def main() -> None:
              if by_key[(t, c, "mpc")]["rmse_position_settled"] is not None]
     effort_ratio = [by_key[(t, c, "pi")]["effort"] / by_key[(t, c, "mpc")]["effort"]
                     for t in sweep.TRAJECTORIES for c in sweep.CONDITIONS]
+    per_condition = []
+    for cond in sweep.CONDITIONS:
+        settled = [(by_key[(t, cond, "mpc")]["rmse_position_settled"], by_key[(t, cond, "pi")]["rmse_position_settled"])
+                   for t in sweep.TRAJECTORIES]
+        mpc_better = sum(1 for m_, p_ in settled if m_ is not None and p_ is not None and m_ < p_)
+        effort = np.median([by_key[(t, cond, "pi")]["effort"] / by_key[(t, cond, "mpc")]["effort"] for t in sweep.TRAJECTORIES])
+        per_condition.append(f"  - `{cond}`: MPC settles lower on {mpc_better} of {len(settled)} trajectories; "
+                             f"median effort ratio PI/MPC {effort:.2g}")
     summary = [
         "## Where each controller wins",
         "",
@@ -126,13 +125,20 @@ def main() -> None:
         f"- Settled position RMSE (t >= 5 s): MPC lower in {settled_wins['mpc']}, PI in {settled_wins['pi']}; "
         f"median ratio PI/MPC {np.median(ratio):.3g} (range {min(ratio):.3g} to {max(ratio):.3g}).",
         f"- Effort (sum T^2 dt): median ratio PI/MPC {np.median(effort_ratio):.3g}.",
+        "- By condition (settled RMSE, t >= 5 s):",
+        *per_condition,
+        "- In words: on a nominal plant both settle to micrometres on smooth paths (the 200 Hz PI with the model's "
+        "exact feed-forward lower still); the MPC's preview wins at sharp corners and on paths beyond the wheel-speed "
+        "limit; the PI's integral action wins under model mismatch and force pulses (the MPC has no integral action "
+        "or disturbance observer); under measurement noise the PI's fast wheel loops spend several times the MPC's "
+        "effort; neither compensates an actuation delay.",
         "- The MPC plans with the torque and wheel-speed limits; the PI only saturates torques and scales its "
         "velocity command to the wheel-speed limit, so on paths that ask for more than the limit it is the PI "
         "that exceeds it in transients.",
         "- The MPC costs a solve per step (see the solve-time columns); the PI costs microseconds.",
         "",
     ] + ([f"- {n_}" for n_ in notes] if notes else ["- No failures and no wheel-speed violations above 1e-3 rad/s."]) + [""]
-    text = "\n".join(lines[:9] + summary + lines[9:])
+    text = "\n".join(lines[:8] + summary + lines[8:])
     (RESULTS / "mpc_vs_pi.md").write_text(text)
 
     # figures of three scenarios

@@ -29,21 +29,13 @@ import numpy as np
 import osqp
 
 from mecanum_mpc import MecanumModel, metrics, simulate, trajectory
+from mecanum_mpc._util import cpu_model
 from mecanum_mpc.control.base import ControlOutput
 from mecanum_mpc.control.nmpc import NMPC, TrackingOCP
 
 X0 = np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
 RESULTS = Path(__file__).resolve().parent / "results" / "solve_time.md"
 
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 class SplitTimer:

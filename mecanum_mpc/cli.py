@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any, NoReturn, Sequence
 
+from ._util import cpu_model, current_umask
 from ._version import __version__
 
 SOLVERS = ("ipopt", "sqp", "fatrop", "rti")
@@ -150,6 +151,7 @@ def _write_json(path: Path, data: Any) -> None:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             json.dump(data, fh, indent=2, default=str)
             fh.write("\n")
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -304,7 +306,7 @@ def _bench(args: argparse.Namespace) -> int:
         rows[s] = summary
     base = rows.get("ipopt", {}).get("solve_time_ms", {}).get("median")
     header = f"{'solver':<16}{'median ms':>11}{'p95 ms':>10}{'p99 ms':>10}{'max ms':>10}{'RMSE m':>10}{'fail':>6}{'vs ipopt':>10}"
-    print(f"reference problem, N={args.horizon}, {args.steps} steps; CPU: {_cpu()}")
+    print(f"reference problem, N={args.horizon}, {args.steps} steps; CPU: {cpu_model()}")
     print(header)
     print("-" * len(header))
     for s, r in rows.items():
@@ -315,18 +317,6 @@ def _bench(args: argparse.Namespace) -> int:
     if args.json is not None:
         _write_json(args.json, rows)
     return 0
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or platform.machine()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

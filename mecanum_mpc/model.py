@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 
 from . import kinematics
+from ._util import Choice
 from .params import NUMERIC_FIELDS, RobotParams
 
 __all__ = ["MecanumModel", "ModelVariant", "STATE_NAMES", "STATE_UNITS", "INPUT_NAMES", "INPUT_UNITS"]
@@ -25,7 +26,7 @@ INPUT_NAMES: tuple[str, ...] = ("T1", "T2", "T3", "T4")
 INPUT_UNITS: tuple[str, ...] = ("N m",) * 4
 
 
-class ModelVariant(str, enum.Enum):
+class ModelVariant(Choice, option="variant"):
     """``SEED``: the document's equations. ``RIGID_BODY``: plus the rotating-frame terms
     ``+omega vy`` (to vx') and ``-omega vx`` (to vy') of a rigid body whose velocity is written in
     its own frame."""
@@ -33,13 +34,6 @@ class ModelVariant(str, enum.Enum):
     SEED = "seed"
     RIGID_BODY = "rigid_body"
 
-    @classmethod
-    def parse(cls, value: "ModelVariant | str") -> "ModelVariant":
-        try:
-            return cls(value)
-        except ValueError:
-            valid = ", ".join(m.value for m in cls)
-            raise ValueError(f"variant={value!r} is not one of: {valid}") from None
 
 
 class _Method(str, enum.Enum):

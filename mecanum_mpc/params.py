@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 import tomllib
 from pathlib import Path
@@ -11,10 +10,12 @@ from typing import Any
 
 import numpy as np
 
+from ._util import Choice
+
 __all__ = ["RobotParams", "TorqueMapping", "NUMERIC_FIELDS"]
 
 
-class TorqueMapping(str, enum.Enum):
+class TorqueMapping(Choice, option="torque_mapping"):
     """How wheel torques map to the body wrench [Fx, Fy, T].
 
     ``SEED`` is the document's "direct dynamics" matrix, whose yaw row uses the lever arm
@@ -25,13 +26,6 @@ class TorqueMapping(str, enum.Enum):
     SEED = "seed"
     POWER_CONSISTENT = "power_consistent"
 
-    @classmethod
-    def parse(cls, value: "TorqueMapping | str") -> "TorqueMapping":
-        try:
-            return cls(value)
-        except ValueError:
-            valid = ", ".join(m.value for m in cls)
-            raise ValueError(f"torque_mapping={value!r} is not one of: {valid}") from None
 
 
 #: The numeric fields, in the order of the parameter vector ``RobotParams.to_vector()``.

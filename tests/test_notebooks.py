@@ -1,6 +1,5 @@
 """The notebooks run headless from a clean kernel, without errors."""
 
-import os
 from pathlib import Path
 
 import pytest

@@ -9,13 +9,12 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mecanum_mpc import MecanumModel, RobotParams, kinematics, metrics, simulate, trajectory
+from mecanum_mpc import MecanumModel, RobotParams, metrics, simulate, trajectory
 from mecanum_mpc.control.base import Controller, Feedforward
 from mecanum_mpc.control.pi import (
     AntiWindup,
     CascadedPI,
     GlobalSpeedController,
-    PIGains,
     RobotSpeedController,
     WheelPI,
     default_gains,

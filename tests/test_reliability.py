@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from mecanum_mpc import NMPC, CascadedPI, MecanumModel, RobotParams, TrackingOCP, codegen, simulate, trajectory
-from mecanum_mpc.sim import force_pulse
 
 MODEL = MecanumModel()
 NAN = math.nan

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import enum
 import logging
 import math
 import shutil
@@ -35,6 +34,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .. import kinematics
+from .._util import Choice
 from ..model import MecanumModel
 from ..params import RobotParams
 from .base import ControlOutput, StepInfo, check_state, clamp_torques
@@ -388,7 +388,7 @@ def _bounds(layout: _Layout, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
 
 
 # -- names and results ----------------------------------------------------------------------------------------
-class SolverName(str, enum.Enum):
+class SolverName(Choice, option="solver"):
     """The NMPC backends."""
 
     IPOPT = "ipopt"
@@ -396,29 +396,15 @@ class SolverName(str, enum.Enum):
     FATROP = "fatrop"
     RTI = "rti"
 
-    @classmethod
-    def parse(cls, value: "SolverName | str") -> "SolverName":
-        try:
-            return cls(value)
-        except ValueError:
-            valid = ", ".join(m.value for m in cls)
-            raise ValueError(f"solver={value!r} is not one of: {valid}") from None
 
 
-class QPSolverName(str, enum.Enum):
+class QPSolverName(Choice, option="qp_solver"):
     """QP solvers of the ``"rti"`` backend: OSQP (the osqp package), or HPIPM or DAQP through ``casadi.conic``."""
 
     OSQP = "osqp"
     HPIPM = "hpipm"
     DAQP = "daqp"
 
-    @classmethod
-    def parse(cls, value: "QPSolverName | str") -> "QPSolverName":
-        try:
-            return cls(value)
-        except ValueError:
-            valid = ", ".join(m.value for m in cls)
-            raise ValueError(f"qp_solver={value!r} is not one of: {valid}") from None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -798,7 +784,6 @@ class _RTIBackend:
 
     # -- OSQP: rows [A(zbar); E] with E selecting the bounded variables (x_0, u, s) ------------------------------
     def _setup_osqp(self, layout: _Layout, A_rows: Any, settings: Mapping[str, Any]) -> None:
-        import osqp
 
         nz, ng = layout.nz, layout.ng
         bounded = [layout.x[0], layout.u.ravel()]
@@ -1351,7 +1336,6 @@ class NMPC:
 
         A non-finite reference makes the next feedback a failed step; a non-finite t is a ValueError.
         """
-        start = time.perf_counter()
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"t={t!r} must be finite")

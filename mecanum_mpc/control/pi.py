@@ -23,7 +23,6 @@ and neither the proportional nor the integral action ever acts on the zero mode.
 from __future__ import annotations
 
 import dataclasses
-import enum
 import logging
 import math
 import numbers
@@ -35,6 +34,7 @@ import casadi as ca
 import numpy as np
 
 from .. import kinematics
+from .._util import Choice
 from .base import ControlOutput, Feedforward, StepInfo, check_state, clamp_torques
 
 if TYPE_CHECKING:
@@ -60,7 +60,7 @@ logger = logging.getLogger(__name__)
 
 _TWO_PI = 2.0 * math.pi
 
-class AntiWindup(str, enum.Enum):
+class AntiWindup(Choice, option="anti_windup"):
     """How the wheel PIs' integrators behave while the torques saturate.
 
     ``BACK_CALCULATION``: the integrator is driven back by ``tracking_gain * (u_sat - u)``, the part of the
@@ -73,13 +73,6 @@ class AntiWindup(str, enum.Enum):
     CONDITIONAL = "conditional"
     NONE = "none"
 
-    @classmethod
-    def parse(cls, value: "AntiWindup | str") -> "AntiWindup":
-        try:
-            return cls(value)
-        except ValueError:
-            valid = ", ".join(m.value for m in cls)
-            raise ValueError(f"anti_windup={value!r} is not one of: {valid}") from None
 
 
 # -- the wheel modes ----------------------------------------------------------------------------------------------
