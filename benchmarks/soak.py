@@ -85,7 +85,8 @@ def main() -> None:
 
     times = np.asarray(res.info.solve_time_s) * 1e3
     per_10min = int(600.0 / controller.dt)
-    first, last = np.median(times[:per_10min]), np.median(times[-per_10min:])
+    windows = [float(np.median(times[i : i + per_10min])) for i in range(0, times.size - per_10min + 1, per_10min)]
+    first, last = windows[0], windows[-1]
     s = metrics.summarize(res)
     report = {
         "solver": args.solver,
@@ -98,6 +99,8 @@ def main() -> None:
         "solve_median_first_10min_ms": float(first),
         "solve_median_last_10min_ms": float(last),
         "solve_time_drift": float(last / first - 1.0),
+        "solve_median_per_10min_ms": windows,
+        "window_spread": float((max(windows) - min(windows)) / np.median(windows)),
         "failures": s["failures"],
         "rmse_position_settled": s["rmse_position_settled"],
         "cpu": cpu_model(),
@@ -122,11 +125,13 @@ def main() -> None:
         f"| median solve time, first 10 min | {first:.4f} ms | |",
         f"| median solve time, last 10 min | {last:.4f} ms | |",
         f"| drift | {100 * report['solve_time_drift']:+.1f} % | < 10 % {'(met)' if ok_drift else '(MISSED)'} |",
+        f"| medians of the six 10-min windows | {', '.join(f'{w * 1e3:.1f}' for w in windows)} us | |",
         f"| failures | {report['failures']} | 0 |",
         f"| settled position RMSE | {report['rmse_position_settled']:.3g} m | |",
         "",
         "The simulator's record (states, inputs, per-step info) is allocated for all 72,000 steps before the",
-        "first one, so it is not growth. Solve times include tracemalloc's overhead on both ends alike.",
+        "first one (and its pages written), so it is not growth. Solve times include tracemalloc's overhead on both",
+        "ends alike; the machine is shared with other jobs, so compare the drift with the spread of the windows.",
         "" if ok_mem and ok_drift else "A goal was missed: see the table.",
     ]
     (RESULTS / "soak.md").write_text("\n".join(lines) + "\n")

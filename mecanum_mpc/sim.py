@@ -64,6 +64,10 @@ class StepRecord(Sequence[StepInfo]):
             if xp.shape == self.x_pred.shape[1:]:
                 self.x_pred[j] = xp
 
+    def columns(self) -> tuple[np.ndarray, ...]:
+        """The preallocated column arrays."""
+        return (self.success, self.iterations, self.solve_time_s, self.fallback, self.clamped, self._status_code)
+
     @property
     def status(self) -> list[str]:
         return [self._status_names[c] for c in self._status_code]
@@ -250,21 +254,29 @@ def simulate(
     rng = np.random.default_rng(seed)
     zero_wrench = np.zeros(3)
 
-    x_rec = np.empty((n + 1, 6))
+    # The whole record is allocated, and its pages written, before the first step: a long run's memory does
+    # not grow as it fills (benchmarks/soak.py measures that).
+    t_rec = np.arange(n + 1) * float(dt)
+    ref = reference.sample(t_rec).state
+    x_rec = np.zeros((n + 1, 6))
+    w_rec = np.zeros((n + 1, 4))
     t_u = np.arange(m) * ctrl_dt
-    u_cmd = np.empty((m, 4))
-    u_app = np.empty((m, 4))
-    w_u = np.empty((m, 4))
+    u_cmd = np.zeros((m, 4))
+    u_app = np.zeros((m, 4))
+    w_u = np.zeros((m, 4))
     record = StepRecord(m, keep_predictions)
+    for arr in (x_rec, w_rec, u_cmd, u_app, w_u, *record.columns()):
+        arr.fill(0)
     pending = [np.zeros(4)] * delay_steps
 
     controller.reset(x0)
     x = x0.copy()
     for j in range(m):
         t = float(t_u[j])
+        w_u[j] = J @ x[3:6]
         if j % ratio == 0:
             x_rec[j // ratio] = x
-        w_u[j] = J @ x[3:6]
+            w_rec[j // ratio] = w_u[j]
         x_meas = x + noise * rng.standard_normal(6) if np.any(noise) else x.copy()
         if measurement is not None:
             x_meas = np.asarray(measurement(t, x_meas), dtype=float)
@@ -283,15 +295,14 @@ def simulate(
         if not np.all(np.isfinite(x)):
             raise RuntimeError(f"the plant state became non-finite at t={t + ctrl_dt}: {x.tolist()}")
     x_rec[n] = x
+    w_rec[n] = J @ x[3:6]
 
-    t_rec = np.arange(n + 1) * float(dt)
-    ref = reference.sample(t_rec).state
     failures = int(np.count_nonzero(~record.success))
     result = SimResult(
         t=t_rec,
         x=x_rec,
         reference=ref,
-        wheel_speeds=x_rec[:, 3:6] @ J.T,
+        wheel_speeds=w_rec,
         t_u=t_u,
         u=u_cmd,
         u_applied=u_app,

@@ -63,6 +63,7 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "noise": {"noise_std": (0.005, 0.005, 0.005, 0.02, 0.02, 0.05)},
     "force_pulse": {"pulse": (6.0, 0.5, 8.0, -8.0, 0.5)},
     "delay_0.05s": {"delay": 0.05},
+    "delay_0.05s_compensated": {"delay": 0.05, "compensate_delay": True},
 }
 
 #: Offset of the default start from the reference's first pose: (+0.3 m, -0.3 m, +0.2 rad).
@@ -99,6 +100,8 @@ class Case:
         A global-frame force pulse.
     delay : float
         Actuation delay, s.
+    compensate_delay : bool
+        Wrap the controller in :class:`~mecanum_mpc.control.base.DelayCompensation` for ``delay``.
     record_dt : float
         Recording period, s.
     seed : int
@@ -122,6 +125,7 @@ class Case:
     noise_std: float | tuple[float, ...] = 0.0
     pulse: tuple[float, float, float, float, float] | None = None
     delay: float = 0.0
+    compensate_delay: bool = False
     record_dt: float = 0.05
     seed: int = 0
     label: str = ""
@@ -220,6 +224,10 @@ def simulate_case(case: Case, keep_predictions: bool = False) -> Any:
 
     reference = build_reference(case.trajectory)
     controller = build_controller(case)
+    if case.compensate_delay:
+        from .control.base import DelayCompensation
+
+        controller = DelayCompensation(controller, case.delay)
     plant = MecanumModel(case.plant_params, case.plant_variant)
     disturbance = None
     if case.pulse is not None:

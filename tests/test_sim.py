@@ -144,3 +144,38 @@ def test_measurement_hook_and_keep_predictions(model, lemniscate):
     np.testing.assert_array_equal(res.info[4].x_pred, 0.2)
     res = simulate(ctrl, lemniscate, np.zeros(6), duration=0.5, keep_predictions=False)
     assert res.info.x_pred is None and res.info[4].x_pred is None
+
+
+def test_delay_compensation_restores_the_undelayed_loop(model, lemniscate):
+    from mecanum_mpc import NMPC, TrackingOCP
+    from mecanum_mpc.control.base import DelayCompensation
+
+    x0 = np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
+    mpc = NMPC(TrackingOCP(model))
+    base = metrics.summarize(simulate(mpc, lemniscate, x0, duration=20.0))
+    late = metrics.summarize(simulate(mpc, lemniscate, x0, duration=20.0, delay=0.05))
+    comp = metrics.summarize(simulate(DelayCompensation(mpc, 0.05), lemniscate, x0, duration=20.0, delay=0.05))
+    # uncompensated, a one-period delay costs three orders of magnitude of settled error and hits the limits
+    assert late["rmse_position_settled"] > 100 * base["rmse_position_settled"]
+    assert comp["rmse_position_settled"] < 2 * base["rmse_position_settled"]
+    assert comp["wheel_speed_violation"] <= 1e-3 and comp["failures"] == 0
+    with pytest.raises(ValueError, match="delay=0.03 s must be a non-negative integer multiple"):
+        DelayCompensation(mpc, 0.03)
+
+
+def test_delay_compensation_predicts_with_the_commands_in_flight(model, lemniscate):
+    from mecanum_mpc.control.base import DelayCompensation
+
+    inner = _Constant(model, np.array([0.2, 0.1, -0.1, 0.3]), 0.05)
+    comp = DelayCompensation(inner, 0.1)
+    comp.reset(np.zeros(6))
+    x = np.array([0.0, 0.0, 0.1, 0.2, 0.0, 0.1])
+    comp.step(0.0, x, lemniscate)
+    comp.step(0.05, x, lemniscate)
+    # oracle: two periods of the model under the two commands issued before
+    F = model.discretize(0.05, steps=4)
+    expected = np.asarray(F(F(x, inner._u), inner._u)).ravel()
+    comp.step(0.1, x, lemniscate)
+    t_seen, x_seen = inner.seen[-1]
+    assert t_seen == pytest.approx(0.2)
+    np.testing.assert_allclose(x_seen, expected, atol=1e-12)

@@ -19,6 +19,7 @@ __all__ = [
     "ControlOutput",
     "StepInfo",
     "Feedforward",
+    "DelayCompensation",
     "check_state",
     "clamp_torques",
 ]
@@ -211,3 +212,55 @@ def _least_norm_solve(x: Any, u: Any, v: Any) -> tuple[ca.Function, int]:
         vk, jac = step(x, uk)
         uk = uk - jac.T @ ca.solve(jac @ jac.T, vk - target)
     return ca.Function("feedforward", [x, target], [uk], ["x_ref", "target"], ["u"]), iterations
+
+
+class DelayCompensation:
+    """Any controller, for a plant that applies each command ``delay`` seconds late.
+
+    The commands still in flight are known (this wrapper issued them), so the state at which the next
+    command will take effect is predicted from the measurement with the controller's model (RK4,
+    ``substeps`` per period), and the wrapped controller is asked for the command at ``t + delay`` from
+    that predicted state. With ``delay = 0`` it passes everything through.
+
+    Parameters
+    ----------
+    controller : Controller
+    delay : float
+        Actuation delay, s: an integer multiple of ``controller.dt``.
+    substeps : int
+        RK4 steps per control period of the prediction.
+    """
+
+    def __init__(self, controller: Controller, delay: float, substeps: int = 4) -> None:
+        dt = float(controller.dt)
+        k = float(delay) / dt
+        if not np.isfinite(k) or k < 0 or abs(k - round(k)) > 1e-6 * max(1.0, k):
+            raise ValueError(f"delay={delay!r} s must be a non-negative integer multiple of the control period {dt!r} s")
+        self.inner = controller
+        self.dt = dt
+        self.model = controller.model
+        self.delay_steps = int(round(k))
+        self.name = f"{getattr(controller, 'name', type(controller).__name__)}+delay-comp"
+        self._predict = controller.model.discretize(dt, steps=substeps)
+        self._in_flight: list[np.ndarray] = [np.zeros(4) for _ in range(self.delay_steps)]
+
+    def reset(self, x0: np.ndarray) -> None:
+        self.inner.reset(x0)
+        self._in_flight = [np.zeros(4) for _ in range(self.delay_steps)]
+
+    def predicted_state(self, x: np.ndarray) -> np.ndarray:
+        """The state when the next command takes effect, from the measurement x (6,)."""
+        xk = np.asarray(x, dtype=float).ravel()
+        for u in self._in_flight:
+            xk = np.asarray(self._predict(xk, u)).ravel()
+        return xk
+
+    def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:
+        start = time.perf_counter()
+        x_ahead = self.predicted_state(x)  # a non-finite measurement stays non-finite: the inner step falls back
+        out = self.inner.step(float(t) + self.delay_steps * self.dt, x_ahead, reference)
+        if self.delay_steps:
+            self._in_flight.pop(0)
+            self._in_flight.append(np.asarray(out.u, dtype=float).copy())
+        info = dataclasses.replace(out.info, solve_time_s=time.perf_counter() - start)
+        return ControlOutput(out.u, info)
