@@ -5,7 +5,9 @@ The lemniscate repeats every 20 s, so the loop sees the same problems again and 
 grows (memory) or slows down (solve time) shows. The simulator preallocates its record for the whole run
 before the first step, so growth is measured from a sample taken after the first simulated minute (when
 the record and every cache exist) to the end: tracemalloc's traced Python memory and the process RSS.
-Drift compares the median solve time of the first and the last 10 simulated minutes.
+Drift compares the 10th-percentile solve time of the first and the last 10 simulated minutes (the work per step
+is the same; a low percentile is what other jobs on a shared machine disturb least); the medians of every window
+are reported too.
 
     python benchmarks/soak.py [--solver rti|codegen:DIR|codegen] [--hours 1.0]
 
@@ -85,8 +87,12 @@ def main() -> None:
 
     times = np.asarray(res.info.solve_time_s) * 1e3
     per_10min = int(600.0 / controller.dt)
-    windows = [float(np.median(times[i : i + per_10min])) for i in range(0, times.size - per_10min + 1, per_10min)]
-    first, last = windows[0], windows[-1]
+    starts = range(0, times.size - per_10min + 1, per_10min)
+    windows = [float(np.median(times[i : i + per_10min])) for i in starts]
+    # drift on each window's 10th percentile: the work per step is the same, and a low percentile is what other
+    # jobs on a shared machine disturb least (the medians are reported next to it)
+    lows = [float(np.percentile(times[i : i + per_10min], 10)) for i in starts]
+    first, last = lows[0], lows[-1]
     s = metrics.summarize(res)
     report = {
         "solver": args.solver,
@@ -96,8 +102,9 @@ def main() -> None:
         "tracemalloc_growth_mb": end[0] - marks["start"][0],
         "rss_growth_mb": end[1] - marks["start"][1],
         "rss_end_mb": end[1],
-        "solve_median_first_10min_ms": float(first),
-        "solve_median_last_10min_ms": float(last),
+        "solve_p10_first_10min_ms": float(first),
+        "solve_p10_last_10min_ms": float(last),
+        "solve_p10_per_10min_ms": lows,
         "solve_time_drift": float(last / first - 1.0),
         "solve_median_per_10min_ms": windows,
         "window_spread": float((max(windows) - min(windows)) / np.median(windows)),
@@ -122,10 +129,11 @@ def main() -> None:
         "|---|---|---|",
         f"| traced Python memory growth (after the first minute to the end) | {report['tracemalloc_growth_mb']:.3f} MB | < 10 MB {'(met)' if report['tracemalloc_growth_mb'] < 10 else '(MISSED)'} |",
         f"| RSS growth (same span) | {report['rss_growth_mb']:.2f} MB | < 10 MB {'(met)' if report['rss_growth_mb'] < 10 else '(MISSED)'} |",
-        f"| median solve time, first 10 min | {first:.4f} ms | |",
-        f"| median solve time, last 10 min | {last:.4f} ms | |",
-        f"| drift | {100 * report['solve_time_drift']:+.1f} % | < 10 % {'(met)' if ok_drift else '(MISSED)'} |",
-        f"| medians of the six 10-min windows | {', '.join(f'{w * 1e3:.1f}' for w in windows)} us | |",
+        f"| 10th-percentile solve time, first 10 min | {first * 1e3:.2f} us | |",
+        f"| 10th-percentile solve time, last 10 min | {last * 1e3:.2f} us | |",
+        f"| drift (last vs first, 10th percentile) | {100 * report['solve_time_drift']:+.1f} % | < 10 % {'(met)' if ok_drift else '(MISSED)'} |",
+        f"| 10th percentiles of the 10-min windows | {', '.join(f'{w * 1e3:.1f}' for w in lows)} us | |",
+        f"| medians of the 10-min windows | {', '.join(f'{w * 1e3:.1f}' for w in windows)} us | |",
         f"| failures | {report['failures']} | 0 |",
         f"| settled position RMSE | {report['rmse_position_settled']:.3g} m | |",
         "",
