@@ -12,7 +12,7 @@ from typing import Any
 
 from . import kinematics, metrics
 from ._version import __version__
-from .control.base import Controller, ControlOutput, Feedforward, StepInfo
+from .control.base import Controller, ControlOutput, DelayCompensation, Feedforward, StepInfo
 from .model import MecanumModel
 from .params import RobotParams
 from .sim import SimResult, simulate
@@ -26,6 +26,7 @@ __all__ = [
     "CascadedPI",
     "WheelPI",
     "Feedforward",
+    "DelayCompensation",
     "Controller",
     "ControlOutput",
     "StepInfo",

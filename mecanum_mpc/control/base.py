@@ -227,11 +227,11 @@ class DelayCompensation:
     controller : Controller
     delay : float
         Actuation delay, s: an integer multiple of ``controller.dt``.
-    substeps : int
-        RK4 steps per control period of the prediction.
+    substeps : int, optional
+        RK4 steps per control period of the prediction (default: steps of at most 12.5 ms).
     """
 
-    def __init__(self, controller: Controller, delay: float, substeps: int = 4) -> None:
+    def __init__(self, controller: Controller, delay: float, substeps: int | None = None) -> None:
         dt = float(controller.dt)
         k = float(delay) / dt
         if not np.isfinite(k) or k < 0 or abs(k - round(k)) > 1e-6 * max(1.0, k):
@@ -241,7 +241,11 @@ class DelayCompensation:
         self.model = controller.model
         self.delay_steps = int(round(k))
         self.name = f"{getattr(controller, 'name', type(controller).__name__)}+delay-comp"
-        self._predict = controller.model.discretize(dt, steps=substeps)
+        if substeps is None:
+            substeps = max(1, int(np.ceil(dt / 0.0125 - 1e-9)))
+        step = controller.model.discretize(dt, steps=substeps)
+        # (x, [u_1 .. u_k]) -> the k states after them, in one call
+        self._predict = step.mapaccum("predict_in_flight", self.delay_steps) if self.delay_steps else None
         self._in_flight: list[np.ndarray] = [np.zeros(4) for _ in range(self.delay_steps)]
 
     def reset(self, x0: np.ndarray) -> None:
@@ -251,9 +255,10 @@ class DelayCompensation:
     def predicted_state(self, x: np.ndarray) -> np.ndarray:
         """The state when the next command takes effect, from the measurement x (6,)."""
         xk = np.asarray(x, dtype=float).ravel()
-        for u in self._in_flight:
-            xk = np.asarray(self._predict(xk, u)).ravel()
-        return xk
+        if self._predict is None:
+            return xk
+        states = np.asarray(self._predict(xk, np.column_stack(self._in_flight)))
+        return states[:, -1].copy()
 
     def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:
         start = time.perf_counter()
