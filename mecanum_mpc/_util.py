@@ -6,7 +6,7 @@ import enum
 import os
 import platform
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 __all__ = ["Choice", "cpu_model", "current_umask"]
 
@@ -16,6 +16,8 @@ _C = TypeVar("_C", bound="Choice")
 class Choice(str, enum.Enum):
     """A string option. ``class Mode(Choice, option="mode")``; ``Mode.parse("x")`` accepts a member or its
     value and otherwise raises ``ValueError("mode='x' is not one of: ...")``."""
+
+    _option: ClassVar[str]  # the option's name in error messages, set by __init_subclass__
 
     def __init_subclass__(cls, option: str = "value", **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)

@@ -66,7 +66,7 @@ def _pose(text: str) -> tuple[float, float, float]:
         raise argparse.ArgumentTypeError(f"x0 {text!r} must be X,Y,THETA (three numbers)") from None
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"x0 {text!r} must be X,Y,THETA (three finite numbers)")
-    return values  # type: ignore[return-value]
+    return values
 
 
 def _solver(text: str) -> str:

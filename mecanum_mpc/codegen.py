@@ -215,7 +215,7 @@ def _ocp_data(ocp: "TrackingOCP") -> dict[str, Any]:
     if not isinstance(model, MecanumModel):
         raise ValueError(f"ocp.model={model!r} must be a MecanumModel")
     S = getattr(ocp, "torque_rate_weight", None)
-    data = {
+    data: dict[str, Any] = {
         "horizon": int(ocp.horizon),
         "dt": float(ocp.dt),
         "substeps": int(getattr(ocp, "substeps", 1)),
@@ -525,7 +525,11 @@ def generate(
 
 
 def _versions() -> dict[str, str]:
-    versions = {"mecanum_mpc": __version__, "casadi": ca.__version__, "numpy": np.__version__}
+    versions = {
+        "mecanum_mpc": __version__,
+        "casadi": ca.__version__,  # type: ignore[attr-defined]  # casadi's __init__.pyi omits __version__
+        "numpy": np.__version__,
+    }
     try:
         import osqp
 

@@ -172,7 +172,7 @@ def _rotate(theta: Any, v: Any, sign: float) -> Any:
         if n not in (2, 3) or v.shape[1] != 1:
             raise ValueError(f"vector has shape {v.shape}, expected (2, 1) or (3, 1)")
         c, s = ca.cos(theta), ca.sin(sign * theta)
-        out = [c * v[0] - s * v[1], s * v[0] + c * v[1]]
+        out: Any = [c * v[0] - s * v[1], s * v[0] + c * v[1]]  # a list here, an ndarray in the numpy branch
         if n == 3:
             out.append(v[2])
         return ca.vertcat(*out)

@@ -108,7 +108,7 @@ def summarize(result: "SimResult") -> dict[str, Any]:
     max_wheel = _max(wheel)
     times_ms = np.asarray(result.info.solve_time_s) * 1e3
     if times_ms.size:
-        solve = {
+        solve: dict[str, float | None] = {
             "median": float(np.median(times_ms)),
             "p95": float(np.percentile(times_ms, 95)),
             "p99": float(np.percentile(times_ms, 99)),

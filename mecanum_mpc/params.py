@@ -6,7 +6,7 @@ import dataclasses
 import math
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -112,7 +112,8 @@ class RobotParams:
         p = np.asarray(p, dtype=float).ravel()
         if p.shape != (len(NUMERIC_FIELDS),):
             raise ValueError(f"parameter vector has shape {p.shape}, expected ({len(NUMERIC_FIELDS)},)")
-        return cls(**dict(zip(NUMERIC_FIELDS, p.tolist())), torque_mapping=torque_mapping)
+        # the field is a TorqueMapping once __post_init__ has parsed it; the constructor also takes its string
+        return cls(**dict(zip(NUMERIC_FIELDS, p.tolist())), torque_mapping=cast(TorqueMapping, torque_mapping))
 
     def replace(self, **changes: Any) -> "RobotParams":
         """A copy with some fields changed (validated again)."""

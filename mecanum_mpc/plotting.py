@@ -11,11 +11,11 @@ import os
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Union
+from typing import TYPE_CHECKING, Sequence, Union, cast
 
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.figure import Figure
+from matplotlib.figure import Figure, SubFigure
 
 from . import metrics
 from ._util import current_umask
@@ -52,7 +52,7 @@ def _runs(results: Runs) -> dict[str, "SimResult"]:
     return {results.controller or "run": results}
 
 
-def plot_path(results: Runs, ax: Axes | None = None, heading_every: float = 2.0) -> Figure:
+def plot_path(results: Runs, ax: Axes | None = None, heading_every: float = 2.0) -> Figure | SubFigure:
     """XY path of each run with the reference, and heading arrows every ``heading_every`` s."""
     ax = _axes(ax, (6.0, 5.0))
     runs = _runs(results)
@@ -75,7 +75,7 @@ def plot_path(results: Runs, ax: Axes | None = None, heading_every: float = 2.0)
     return ax.figure
 
 
-def plot_position_error(results: Runs, ax: Axes | None = None) -> Figure:
+def plot_position_error(results: Runs, ax: Axes | None = None) -> Figure | SubFigure:
     """Position error |(X, Y) - (Xref, Yref)| over time, log scale."""
     ax = _axes(ax)
     for (name, res), color in zip(_runs(results).items(), _COLORS):
@@ -87,7 +87,7 @@ def plot_position_error(results: Runs, ax: Axes | None = None) -> Figure:
     return ax.figure
 
 
-def plot_heading_error(results: Runs, ax: Axes | None = None) -> Figure:
+def plot_heading_error(results: Runs, ax: Axes | None = None) -> Figure | SubFigure:
     """Wrapped heading error over time."""
     ax = _axes(ax)
     for (name, res), color in zip(_runs(results).items(), _COLORS):
@@ -103,7 +103,7 @@ def _limits(ax: Axes, limit: float) -> None:
         ax.axhline(sign * limit, color="k", ls="--", lw=1)
 
 
-def plot_torques(result: "SimResult", ax: Axes | None = None, label: str | None = None) -> Figure:
+def plot_torques(result: "SimResult", ax: Axes | None = None, label: str | None = None) -> Figure | SubFigure:
     """The four commanded wheel torques with their limits."""
     ax = _axes(ax)
     for i in range(4):
@@ -116,7 +116,7 @@ def plot_torques(result: "SimResult", ax: Axes | None = None, label: str | None 
     return ax.figure
 
 
-def plot_wheel_speeds(result: "SimResult", ax: Axes | None = None, label: str | None = None) -> Figure:
+def plot_wheel_speeds(result: "SimResult", ax: Axes | None = None, label: str | None = None) -> Figure | SubFigure:
     """The four wheel speeds with their limits."""
     ax = _axes(ax)
     for i in range(4):
@@ -129,7 +129,7 @@ def plot_wheel_speeds(result: "SimResult", ax: Axes | None = None, label: str | 
     return ax.figure
 
 
-def plot_solve_times(results: Runs, ax: Axes | None = None) -> Figure:
+def plot_solve_times(results: Runs, ax: Axes | None = None) -> Figure | SubFigure:
     """Histogram of per-step solve times, ms, log-spaced bins."""
     ax = _axes(ax)
     runs = _runs(results)
@@ -137,7 +137,8 @@ def plot_solve_times(results: Runs, ax: Axes | None = None) -> Figure:
     positive = np.concatenate([t[t > 0] for t in times.values()] + [np.array([1e-3])])
     bins = np.logspace(np.log10(positive.min()), np.log10(max(positive.max(), positive.min() * 10)), 40)
     for (name, t), color in zip(times.items(), _COLORS):
-        ax.hist(np.clip(t, bins[0], bins[-1]), bins=bins, color=color, alpha=0.6,
+        # matplotlib takes an array of edges; its stub says Sequence[float], which ndarray is not
+        ax.hist(np.clip(t, bins[0], bins[-1]), bins=cast(Sequence[float], bins), color=color, alpha=0.6,
                 label=f"{name} (median {np.median(t):.3g} ms)")
     ax.set_xscale("log")
     ax.set_xlabel("solve time per step [ms]")

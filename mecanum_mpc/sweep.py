@@ -304,6 +304,7 @@ def run(
     own = executor is None
     if own:
         executor = concurrent.futures.ProcessPoolExecutor(max_workers=min(len(cases), os.cpu_count() or 1) or 1)
+    assert executor is not None
     try:
         futures = [executor.submit(fn, c) for c in cases]
         index = {id(f): i for i, f in enumerate(futures)}

@@ -25,7 +25,7 @@ import math
 import numbers
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Union
+from typing import Callable, Union, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -173,7 +173,8 @@ class Trajectory:
             self._heading = heading
         else:
             self._heading = _finite("heading", heading)
-        if not isinstance(tangent_samples, numbers.Integral) or tangent_samples < 3:
+        # cast: mypy holds that an int is never a numbers.Integral, and would skip the rest of the function
+        if not isinstance(cast(object, tangent_samples), numbers.Integral) or tangent_samples < 3:
             raise ValueError(f"tangent_samples={tangent_samples!r} must be an integer >= 3")
         self._table: tuple[np.ndarray, np.ndarray, float] | None = None
         if self._heading == "tangent":
@@ -259,7 +260,8 @@ class Trajectory:
         """
         t0 = _finite("t0", t0)
         dt = _positive("dt", dt)
-        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
+        # cast: mypy holds that an int is never a numbers.Integral, and would skip the rest of the function
+        if isinstance(n, bool) or not isinstance(cast(object, n), numbers.Integral) or n < 1:
             raise ValueError(f"n={n!r} must be an integer >= 1")
         return self.sample(t0 + dt * np.arange(int(n), dtype=float))
 
@@ -513,7 +515,7 @@ def circle(
     T = _positive("period", period)
     if not isinstance(clockwise, (bool, np.bool_)):
         raise ValueError(f"clockwise={clockwise!r} must be a bool")
-    mode = _heading_arg(heading)
+    mode = cast("float | str", _heading_arg(heading))  # not None: allow_none is False
     s = -1.0 if clockwise else 1.0
     c = np.array([0.0, s * r]) if center is None else _vector("center", center, 2)
     w = _TWO_PI / T
@@ -600,9 +602,10 @@ def square(side: float = 2.0, speed: float = 0.4, laps: int = 1, heading: float 
     """
     L = _positive("side", side)
     u = _positive("speed", speed)
-    if isinstance(laps, bool) or not isinstance(laps, numbers.Integral) or laps < 1:
+    # cast: mypy holds that an int is never a numbers.Integral, and would skip the rest of the function
+    if isinstance(laps, bool) or not isinstance(cast(object, laps), numbers.Integral) or laps < 1:
         raise ValueError(f"laps={laps!r} must be an integer >= 1")
-    mode = _heading_arg(heading)
+    mode = cast("float | str", _heading_arg(heading))  # not None: allow_none is False
     n_segments = 4 * int(laps)
     t_end = n_segments * L / u
     corners = np.array([[0.0, 0.0], [L, 0.0], [L, L], [0.0, L]])
@@ -672,7 +675,7 @@ def waypoints(
         raise ValueError(
             f"times must be strictly increasing: times[{i}]={t[i]!r} follows times[{i - 1}]={t[i - 1]!r}"
         )
-    mode = _heading_arg(heading)
+    mode = cast("float | str", _heading_arg(heading))  # not None: allow_none is False
     spline = CubicSpline(t, pts[:, :2], bc_type="clamped", axis=0)
     samples = max(4097, 64 * t.shape[0] + 1)
     if pts.shape[1] == 3:

@@ -27,7 +27,7 @@ import shutil
 import tempfile
 import time
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import casadi as ca
 import numpy as np
@@ -40,6 +40,8 @@ from ..params import RobotParams
 from .base import ControlOutput, StepInfo, check_state, clamp_torques
 
 if TYPE_CHECKING:
+    from typing_extensions import Buffer
+
     from ..trajectory import Trajectory
 
 __all__ = [
@@ -334,6 +336,7 @@ def _problem_expressions(ocp: TrackingOCP, layout: _Layout) -> dict[str, Any]:
         return z[layout.u[k].tolist()]
 
     def Sl(k: int) -> Any:  # slack of stage k = 1..N
+        assert layout.s is not None  # only called when layout.soft
         return z[layout.s[k - 1].tolist()]
 
     def r(k: int) -> Any:
@@ -443,11 +446,13 @@ def _bind(function: ca.Function, args: list[np.ndarray], results: list[np.ndarra
     for i, a in enumerate(args):
         if a.size != function.nnz_in(i) or a.dtype != np.float64 or not a.flags.c_contiguous:
             raise RuntimeError(f"argument {i} of {function.name()} does not match its {function.nnz_in(i)} nonzeros")
-        buf.set_arg(i, memoryview(a))
+        # casadi's stub wants a size argument that SWIG takes from the buffer itself; numpy's stub declares
+        # ndarray.__buffer__ only for Python >= 3.12
+        buf.set_arg(i, memoryview(cast("Buffer", a)))  # type: ignore[call-arg]
     for i, r in enumerate(results):
         if r.size != function.nnz_out(i) or r.dtype != np.float64 or not r.flags.c_contiguous:
             raise RuntimeError(f"result {i} of {function.name()} does not match its {function.nnz_out(i)} nonzeros")
-        buf.set_res(i, memoryview(r))
+        buf.set_res(i, memoryview(cast("Buffer", r)))  # type: ignore[call-arg]
     return buf, evaluate
 
 
@@ -717,7 +722,13 @@ class _RTIBackend:
         mapped = stage.map("rti_stages", "serial", N, [2], [])
         if not jit:  # flatten into one SX function: fewer virtual-machine instructions than the map
             Xs, Us = ca.SX.sym("Xbar", NX, N), ca.SX.sym("Ubar", NU, N)
-            mapped = ca.Function("rti_stages", [Xs, Us, p], mapped(Xs, Us, p), ["Xbar", "Ubar", "p"], ["A", "B", "a"])
+            mapped = ca.Function(
+                "rti_stages",
+                [Xs, Us, p],
+                cast("tuple[ca.SX, ...]", mapped(Xs, Us, p)),  # three outputs: a tuple (casadi's stub says one SX)
+                ["Xbar", "Ubar", "p"],
+                ["A", "B", "a"],
+            )
         self.spA_k, self.spB_k = Ak.sparsity(), Bk.sparsity()
         nA, nB = self.spA_k.nnz(), self.spB_k.nnz()
         self.xbar = np.zeros(NX * N)
@@ -858,6 +869,7 @@ class _RTIBackend:
         for i in range(ng):
             parts[int(self.row_pos[i])] = rows_lin[i]
         if self.augment:
+            assert layout.s is not None  # augment implies layout.soft
             sN = zc[layout.s[-1].tolist()]
             sigma = zh[self.sigma_pos.tolist()]
             for i in range(n_aug):
@@ -1029,6 +1041,7 @@ class _RTIBackend:
         x0 = np.zeros(self.nzh)
         x0[self.z_pos] = self.z_bar
         if self.augment:
+            assert self.layout.s is not None  # augment implies layout.soft
             x0[self.sigma_pos] = self.z_bar[self.layout.s[-1]]
         sol = self.conic(
             h=self.Hh,

@@ -28,7 +28,7 @@ import math
 import numbers
 import time
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import casadi as ca
 import numpy as np
@@ -695,7 +695,8 @@ class CascadedPI:
         self.pose_integral = bool(pose_integral)
         self.feedforward = bool(feedforward)
         self.limit_wheel_speed = bool(limit_wheel_speed)
-        if isinstance(lookahead, bool) or not isinstance(lookahead, numbers.Integral) or lookahead < 1:
+        # cast: mypy holds that an int is never a numbers.Integral, and would skip the rest of the function
+        if isinstance(lookahead, bool) or not isinstance(cast(object, lookahead), numbers.Integral) or lookahead < 1:
             raise ValueError(f"lookahead={lookahead!r} must be an integer >= 1")
         self.lookahead = int(lookahead)
         self._torque_max = float(model.params.torque_max)
@@ -952,14 +953,19 @@ def tune_pi(
     duration = _scalar("duration", duration, allow_zero=False)
     dt = _scalar("dt", dt, allow_zero=False)
     heading_weight = _scalar("heading_weight", heading_weight)
-    if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, numbers.Integral) or max_evaluations < 1:
+    # cast: mypy holds that an int is never a numbers.Integral, and would skip the rest of the function
+    if (
+        isinstance(max_evaluations, bool)
+        or not isinstance(cast(object, max_evaluations), numbers.Integral)
+        or max_evaluations < 1
+    ):
         raise ValueError(f"max_evaluations={max_evaluations!r} must be an integer >= 1")
     if evaluation is None:
         others: Sequence[Trajectory] = (trajectory_module.lemniscate(),)
     elif hasattr(evaluation, "sample"):
         others = (evaluation,)  # type: ignore[assignment]
     else:
-        others = tuple(evaluation)  # type: ignore[arg-type]
+        others = tuple(evaluation)
     for other in others:
         if _same_trajectory(training, other, duration):
             raise ValueError(
