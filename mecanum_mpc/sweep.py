@@ -108,6 +108,9 @@ class Case:
         Seed of the noise.
     label : str
         Free text carried into the results (e.g. the condition's name).
+    disturbance_observer : float in (0, 1] or None
+        The NMPC's disturbance-observer gain (offset-free MPC, see :class:`~mecanum_mpc.control.nmpc.NMPC`);
+        None: none. Applies to the Python NMPC only.
     """
 
     controller: str = "mpc"
@@ -129,6 +132,7 @@ class Case:
     record_dt: float = 0.05
     seed: int = 0
     label: str = ""
+    disturbance_observer: float | None = None
 
     def __post_init__(self) -> None:
         if self.controller not in ("mpc", "pi"):
@@ -144,6 +148,8 @@ class Case:
         if self.x0 is not None:
             if len(self.x0) != 3 or not all(math.isfinite(float(v)) for v in self.x0):
                 raise ValueError(f"x0={self.x0!r} must be 3 finite numbers X,Y,THETA")
+        if self.disturbance_observer is not None and self.solver.startswith("codegen:"):
+            raise ValueError("disturbance_observer is an option of the Python NMPC; the generated solver has none")
         for field, factor in self.plant_scale:
             if field not in dataclasses.asdict(self.params) or not (factor > 0 and math.isfinite(factor)):
                 raise ValueError(f"plant_scale entry ({field!r}, {factor!r}) needs a parameter name and a positive factor")
@@ -160,6 +166,7 @@ class Case:
         return {
             "label": self.label,
             "controller": self.controller,
+            "disturbance_observer": self.disturbance_observer if self.controller == "mpc" else None,
             "solver": self.solver if self.controller == "mpc" else "",
             "trajectory": self.trajectory,
             "plant_variant": self.plant_variant,
@@ -182,7 +189,15 @@ def build_reference(name: str) -> Any:
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_controller(kind: str, solver: str, horizon: int, dt: float, params: RobotParams, variant: str) -> Controller:
+def _cached_controller(
+    kind: str,
+    solver: str,
+    horizon: int,
+    dt: float,
+    params: RobotParams,
+    variant: str,
+    disturbance_observer: float | None = None,
+) -> Controller:
     model = MecanumModel(params, variant)
     if kind == "pi":
         from .control.pi import CascadedPI
@@ -194,13 +209,21 @@ def _cached_controller(kind: str, solver: str, horizon: int, dt: float, params: 
         return codegen.load(solver.split(":", 1)[1])
     from .control.nmpc import NMPC, TrackingOCP
 
-    return NMPC(TrackingOCP(model, horizon=horizon, dt=dt), solver=solver)
+    return NMPC(TrackingOCP(model, horizon=horizon, dt=dt), solver=solver, disturbance_observer=disturbance_observer)
 
 
 def build_controller(case: Case) -> Controller:
     """The case's controller; built once per process and reused (``reset`` starts each run)."""
     dt = case.mpc_dt if case.controller == "mpc" else case.pi_dt
-    return _cached_controller(case.controller, case.solver, case.horizon, float(dt), case.params, case.model_variant)
+    return _cached_controller(
+        case.controller,
+        case.solver,
+        case.horizon,
+        float(dt),
+        case.params,
+        case.model_variant,
+        case.disturbance_observer,
+    )
 
 
 def _initial_state(case: Case, reference: Any) -> np.ndarray:
@@ -212,10 +235,13 @@ def _initial_state(case: Case, reference: Any) -> np.ndarray:
 
 
 def _duration(case: Case, reference: Any) -> float:
+    """The case's duration; by default 20 s, or a CSV trajectory's last time (DESIGN.md)."""
     if case.duration is not None:
         return float(case.duration)
     t_end = getattr(reference, "t_end", None)
-    return float(t_end) if t_end is not None and getattr(reference, "name", "") not in ("square",) and t_end > 0 else 20.0
+    if case.trajectory.lower().endswith(".csv") and t_end is not None:
+        return float(t_end)
+    return 20.0
 
 
 def simulate_case(case: Case, keep_predictions: bool = False) -> Any:

@@ -535,3 +535,139 @@ def test_jit_compiles_the_same_linearization(ocp, lemniscate, tmp_path, monkeypa
     np.testing.assert_allclose(compiled.u, plain.u, atol=1e-9)
     assert list(temp.iterdir()) == []  # the build directory is gone
     assert list(cwd.iterdir()) == []  # and nothing was written to the working directory
+
+
+# -- offset-free MPC: the disturbance observer ----------------------------------------------------------------------
+OBSERVER_GAIN = 0.5
+# the settled error (t >= 5 s) the observer must remove, relative to the NMPC without one
+OFFSET_REDUCTION = 10.0
+
+
+@pytest.fixture(scope="module")
+def mismatched_plants(model):
+    p = model.params
+    return {
+        "rigid_body": MecanumModel(variant="rigid_body"),
+        "mass_inertia": MecanumModel(p.replace(mass=1.3 * p.mass, inertia=0.8 * p.inertia)),
+    }
+
+
+@pytest.fixture(scope="module")
+def rti_observer(ocp):
+    return NMPC(ocp, "rti", disturbance_observer=OBSERVER_GAIN)
+
+
+@pytest.mark.parametrize("plant_name", ["rigid_body", "mass_inertia"])
+def test_disturbance_observer_removes_the_offset_of_a_mismatched_plant(
+    ocp, lemniscate, mismatched_plants, rti_observer, plant_name
+):
+    plant = mismatched_plants[plant_name]
+    without = simulate(NMPC(ocp, "rti"), lemniscate, X0, duration=DURATION, plant=plant)
+    with_observer = simulate(rti_observer, lemniscate, X0, duration=DURATION, plant=plant)
+    offset, settled = metrics.position_rmse(without, 5.0), metrics.position_rmse(with_observer, 5.0)
+    # measured: rigid_body 9.97e-4 -> 4.98e-5 m, mass x1.3 and inertia x0.8 1.20e-3 -> 6.95e-5 m
+    assert offset > 5e-4  # the mismatch does leave an offset without the observer
+    assert settled * OFFSET_REDUCTION <= offset
+    assert with_observer.failures == 0
+    assert np.all(np.isfinite(rti_observer.disturbance_estimate))
+
+
+def test_disturbance_observer_on_the_nominal_plant_changes_little(ocp, lemniscate, rti_observer):
+    without = simulate(NMPC(ocp, "rti"), lemniscate, X0, duration=DURATION)
+    estimates = []
+
+    def record(t, x):
+        estimates.append(rti_observer.disturbance_estimate)
+        return x
+
+    with_observer = simulate(rti_observer, lemniscate, X0, duration=DURATION, measurement=record)
+    a, b = metrics.position_rmse(without), metrics.position_rmse(with_observer)
+    assert abs(b - a) <= 0.01 * a
+    # the model is exact: the estimate is round-off (measured below 1e-9 N)
+    assert np.max(np.abs(estimates)) <= 1e-6
+
+
+def test_disturbance_observer_estimates_a_constant_wrench(ocp, lemniscate, rti_observer):
+    wrench = np.array([3.0, -2.0, 0.2])
+    res = simulate(rti_observer, lemniscate, X0, duration=DURATION, disturbance=lambda t: wrench)
+    # the plant is the model plus exactly this wrench: the estimate converges to it (g = 0.5 per step)
+    np.testing.assert_allclose(rti_observer.disturbance_estimate, wrench, atol=1e-6)
+    assert metrics.position_rmse(res, 5.0) <= 1e-4
+
+
+@pytest.mark.parametrize("solver", ["rti", "ipopt"])
+def test_disturbance_observer_none_is_the_plain_nmpc(ocp, lemniscate, mismatched_plants, solver):
+    plant = mismatched_plants["rigid_body"]
+    plain = simulate(NMPC(ocp, solver), lemniscate, X0, duration=0.5, plant=plant)
+    explicit = NMPC(ocp, solver, disturbance_observer=None)
+    off = simulate(explicit, lemniscate, X0, duration=0.5, plant=plant)
+    np.testing.assert_array_equal(off.u, plain.u)
+    np.testing.assert_array_equal(explicit.disturbance_estimate, np.zeros(3))
+
+
+def test_disturbance_observer_with_ipopt_removes_the_offset(ocp, lemniscate, mismatched_plants):
+    plant = mismatched_plants["rigid_body"]
+    without = simulate(NMPC(ocp, "ipopt"), lemniscate, X0, duration=10.0, plant=plant)
+    ctrl = NMPC(ocp, "ipopt", disturbance_observer=OBSERVER_GAIN)
+    with_observer = simulate(ctrl, lemniscate, X0, duration=10.0, plant=plant)
+    # measured: 9.59e-4 -> 5.01e-5 m (sqp and fatrop alike)
+    assert metrics.position_rmse(with_observer, 5.0) * OFFSET_REDUCTION <= metrics.position_rmse(without, 5.0)
+    assert with_observer.failures == 0
+
+
+@pytest.mark.parametrize("qp_solver", ["daqp", "hpipm"])
+def test_disturbance_observer_with_conic_qp_solvers(ocp, lemniscate, qp_solver):
+    wrench = np.array([3.0, -2.0, 0.2])
+    ctrl = NMPC(ocp, "rti", qp_solver=qp_solver, disturbance_observer=1.0)
+    res = simulate(ctrl, lemniscate, X0, duration=5.0, disturbance=lambda t: wrench)
+    assert res.failures == 0
+    np.testing.assert_allclose(ctrl.disturbance_estimate, wrench, atol=1e-4)
+
+
+def test_rti_disturbance_update_moves_the_prediction_to_first_order(ocp, lemniscate):
+    ctrl = NMPC(ocp, "rti", disturbance_observer=OBSERVER_GAIN)
+    ctrl.reset(X0)
+    ctrl.step(0.0, X0, lemniscate)
+    ctrl.prepare(0.05, lemniscate)
+    backend = ctrl._backend
+    z = backend.z_bar.copy()
+    A, B, a_before = backend.linearization(z)
+    d_new = np.array([0.3, -0.2, 0.01])
+    backend.set_disturbance(d_new)
+    a = backend.a.reshape(ocp.horizon, 6)
+    xbar, ubar = z[ctrl._layout.x[:-1]], z[ctrl._layout.u]
+    linear = np.einsum("kij,kj->ki", A, xbar) + np.einsum("kij,kj->ki", B, ubar) + a
+    exact = np.array([np.asarray(ctrl._F(xk, uk, ctrl._p, d_new)).ravel() for xk, uk in zip(xbar, ubar)])
+    before = np.einsum("kij,kj->ki", A, xbar) + np.einsum("kij,kj->ki", B, ubar) + a_before.reshape(ocp.horizon, 6)
+    # the QP's prediction at the guess follows d to first order: the residual is second order (measured 1.4e-8 m
+    # or m/s) against a move of 1.4e-3
+    assert np.max(np.abs(exact - before)) >= 1e-3
+    assert np.max(np.abs(linear - exact)) <= 1e-7
+
+
+def test_disturbance_observer_skips_failed_steps_and_resets(ocp, lemniscate):
+    ctrl = NMPC(ocp, "rti", disturbance_observer=1.0)
+    plant = ocp.model.discretize(0.05, disturbance=True)  # the model plus a constant wrench
+    wrench = np.array([3.0, -2.0, 0.2])
+    ctrl.reset(X0)
+    x = X0.copy()
+    for k in range(5):
+        u = ctrl.step(0.05 * k, x, lemniscate).u
+        x = np.asarray(plant(x, u, wrench)).ravel()
+    estimate = ctrl.disturbance_estimate
+    assert np.linalg.norm(estimate - wrench) < 1e-6  # g = 1: exact after one update
+    bad = x.copy()
+    bad[4] = np.nan
+    assert not ctrl.step(0.25, bad, lemniscate).info.success
+    np.testing.assert_array_equal(ctrl.disturbance_estimate, estimate)  # non-finite: kept
+    out = ctrl.step(0.3, x, lemniscate)  # the previous step failed: kept once more
+    assert out.info.success
+    np.testing.assert_array_equal(ctrl.disturbance_estimate, estimate)
+    ctrl.reset(X0)
+    np.testing.assert_array_equal(ctrl.disturbance_estimate, np.zeros(3))
+
+
+@pytest.mark.parametrize("gain", [0.0, -0.5, 1.5, math.nan, math.inf, True, "0.5"])
+def test_disturbance_observer_gain_is_validated(ocp, gain):
+    with pytest.raises(ValueError, match=r"disturbance_observer=.*\(0, 1\]"):
+        NMPC(ocp, "rti", disturbance_observer=gain)

@@ -312,15 +312,22 @@ class _Layout:
         return z[self.x], z[self.u], (z[self.s] if self.s is not None else None)
 
 
-def _problem_expressions(ocp: TrackingOCP, layout: _Layout) -> dict[str, Any]:
+def _problem_expressions(ocp: TrackingOCP, layout: _Layout, disturbance: bool = False) -> dict[str, Any]:
     """The problem in CasADi SX symbols, stage-wise (one source for every backend).
 
     Returns a dict with the symbols ``z`` (nz), ``ref`` (6 (N+1), stage-major), ``p`` (8), ``u_prev`` (4),
     ``x_hat`` (6), the cost ``f`` and the row expressions ``rows`` (ng, in :class:`_Layout` order), plus
-    ``F``, the discretization Function.
+    ``F``, the discretization Function, and ``d``: None, or with ``disturbance`` the symbol (3) of a constant
+    global-frame wrench [Fx N, Fy N, T N m] in every stage's prediction ``F(x_k, u_k, p, d)`` (then ``F`` takes d
+    as its last argument).
     """
     N = ocp.horizon
-    F = ocp.discretization()
+    if disturbance:
+        F = ocp.model.discretize(ocp.dt, steps=ocp.substeps, parametric=True, disturbance=True)
+        d = ca.SX.sym("d", 3)
+    else:
+        F = ocp.discretization()
+        d = None
     z = ca.SX.sym("z", layout.nz)
     ref = ca.SX.sym("ref", NX * (N + 1))
     p = ca.SX.sym("p", NP)
@@ -358,7 +365,8 @@ def _problem_expressions(ocp: TrackingOCP, layout: _Layout) -> dict[str, Any]:
     J = kinematics.inverse_kinematics_matrix(ocp.model.symbolic_params(p))
     g: list[Any] = [None] * layout.ng
     for k in range(N):
-        gap = X(k + 1) - F(X(k), U(k), p)  # written x_{k+1} - F(x_k, u_k) so that fatrop detects the gaps
+        pred = F(X(k), U(k), p) if d is None else F(X(k), U(k), p, d)
+        gap = X(k + 1) - pred  # written x_{k+1} - F(x_k, u_k) so that fatrop detects the gaps
         for i in range(NX):
             g[layout.gap[k, i]] = gap[i]
     for k in range(1, N + 1):
@@ -367,7 +375,7 @@ def _problem_expressions(ocp: TrackingOCP, layout: _Layout) -> dict[str, Any]:
         for i in range(layout.n_wheel):
             g[layout.wheel[k - 1, i]] = wheel[i]
     rows = ca.vertcat(*g)
-    return {"z": z, "ref": ref, "p": p, "u_prev": u_prev, "x_hat": x_hat, "f": f, "rows": rows, "F": F}
+    return {"z": z, "ref": ref, "p": p, "u_prev": u_prev, "x_hat": x_hat, "f": f, "rows": rows, "F": F, "d": d}
 
 
 def _bounds(layout: _Layout, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -511,8 +519,9 @@ _FATROP_INTERFACE_OPTIONS = frozenset({"convexify_strategy", "convexify_margin",
 class _NLPBackend:
     """The multiple-shooting NLP handed to ``casadi.nlpsol`` (IPOPT, sqpmethod or fatrop).
 
-    Parameters of the NLP: ``[x_hat (6), ref (6 (N+1)), p (8), u_prev (4)]``. The constraints are
-    ``x_0 - x_hat = 0`` followed by the :class:`_Layout` rows.
+    Parameters of the NLP: ``[x_hat (6), ref (6 (N+1)), p (8), u_prev (4)]``, followed by the wrench
+    ``d (3)`` when the problem has one. The constraints are ``x_0 - x_hat = 0`` followed by the :class:`_Layout`
+    rows.
     """
 
     def __init__(
@@ -529,6 +538,10 @@ class _NLPBackend:
         init = z[layout.x[0].tolist()] - ex["x_hat"]
         g = ca.vertcat(init, ex["rows"])
         P = ca.vertcat(ex["x_hat"], ex["ref"], ex["p"], ex["u_prev"])
+        self.has_disturbance = ex["d"] is not None
+        if self.has_disturbance:
+            P = ca.vertcat(P, ex["d"])
+        self.d = np.zeros(3)
         nlp = {"x": z, "f": ex["f"], "g": g, "p": P}
         self.ng = NX + layout.ng
         opts: dict[str, Any] = {"print_time": False}
@@ -584,6 +597,8 @@ class _NLPBackend:
         _, _, lbg, ubg = self._row_bounds(ocp.model.p_nominal)
         lbz, ubz, _, _ = self._row_bounds(ocp.model.p_nominal)
         P = np.concatenate([np.zeros(NX), np.zeros(NX * (ocp.horizon + 1)), ocp.model.p_nominal, np.zeros(NU)])
+        if self.has_disturbance:
+            P = np.concatenate([P, self.d])
         try:
             self.solver(x0=np.zeros(layout.nz), p=P, lbx=lbz, ubx=ubz, lbg=lbg, ubg=ubg)
         except RuntimeError as exc:
@@ -613,6 +628,10 @@ class _NLPBackend:
 
     reset = reset_duals
 
+    def set_disturbance(self, d: np.ndarray) -> None:
+        """The wrench (3) of the next solve (a problem with a disturbance parameter only)."""
+        self.d[:] = d
+
     def prepare(self, z_guess: np.ndarray, warm: bool, window: np.ndarray, u_prev: np.ndarray) -> None:
         self.z_guess = z_guess
         if warm:
@@ -626,6 +645,8 @@ class _NLPBackend:
 
     def solve(self, x_hat: np.ndarray, window: np.ndarray) -> _Outcome:
         P = np.concatenate([x_hat, window.ravel(), self.p, self.u_prev])
+        if self.has_disturbance:
+            P = np.concatenate([P, self.d])
         sol = self.solver(
             x0=self.z_guess,
             p=P,
@@ -709,25 +730,34 @@ class _RTIBackend:
         self.N = N = ocp.horizon
         self.qp_solver = qp_solver
         self.iterations = iterations
-        z, p, ref, u_prev, F = ex["z"], ex["p"], ex["ref"], ex["u_prev"], ex["F"]
+        z, p, ref, u_prev, F, d = ex["z"], ex["p"], ex["ref"], ex["u_prev"], ex["F"], ex["d"]
         nz, ng = layout.nz, layout.ng
+        self.has_disturbance = d is not None
 
-        # the stage linearization (A_k, B_k, a_k) = lin(xbar_k, ubar_k, p), mapped over the stages
+        # the stage linearization (A_k, B_k, a_k) = lin(xbar_k, ubar_k, p), mapped over the stages; with a
+        # disturbance parameter d: lin(xbar_k, ubar_k, p, d), also giving E_k = dF/dd (dense, 6 x 3), with which a
+        # new estimate of d corrects the affine terms between linearizations
         xs, us = ca.SX.sym("xbar", NX), ca.SX.sym("ubar", NU)
-        Fk = F(xs, us, p)
+        Fk = F(xs, us, p) if d is None else F(xs, us, p, d)
         Ak, Bk = ca.jacobian(Fk, xs), ca.jacobian(Fk, us)
         ak = Fk - ca.mtimes(Ak, xs) - ca.mtimes(Bk, us)
         stage_opts: dict[str, Any] = dict(jit) if jit else {}
-        stage = ca.Function("rti_stage", [xs, us, p], [Ak, Bk, ak], ["xbar", "ubar", "p"], ["A", "B", "a"], stage_opts)
-        mapped = stage.map("rti_stages", "serial", N, [2], [])
+        ins, in_names, outs, out_names = [xs, us, p], ["xbar", "ubar", "p"], [Ak, Bk, ak], ["A", "B", "a"]
+        if d is not None:
+            ins, in_names = ins + [d], in_names + ["d"]
+            outs, out_names = outs + [ca.densify(ca.jacobian(Fk, d))], out_names + ["E"]
+        stage = ca.Function("rti_stage", ins, outs, in_names, out_names, stage_opts)
+        constant_inputs = [2] if d is None else [2, 3]
+        mapped = stage.map("rti_stages", "serial", N, constant_inputs, [])
         if not jit:  # flatten into one SX function: fewer virtual-machine instructions than the map
             Xs, Us = ca.SX.sym("Xbar", NX, N), ca.SX.sym("Ubar", NU, N)
+            sym_ins = [Xs, Us, p] if d is None else [Xs, Us, p, d]
             mapped = ca.Function(
                 "rti_stages",
-                [Xs, Us, p],
-                cast("tuple[ca.SX, ...]", mapped(Xs, Us, p)),  # three outputs: a tuple (casadi's stub says one SX)
-                ["Xbar", "Ubar", "p"],
-                ["A", "B", "a"],
+                sym_ins,
+                cast("tuple[ca.SX, ...]", mapped(*sym_ins)),  # several outputs: a tuple (casadi's stub says one SX)
+                ["Xbar", "Ubar", *in_names[2:]],
+                out_names,
             )
         self.spA_k, self.spB_k = Ak.sparsity(), Bk.sparsity()
         nA, nB = self.spA_k.nnz(), self.spB_k.nnz()
@@ -737,7 +767,14 @@ class _RTIBackend:
         self.A_nz = np.zeros(nA * N)
         self.B_nz = np.zeros(nB * N)
         self.a = np.zeros(NX * N)
-        self._stages = _bind(mapped, [self.xbar, self.ubar, self.p], [self.A_nz, self.B_nz, self.a])
+        self.d = np.zeros(3)
+        self.E = np.zeros(NX * 3 * N)
+        if d is None:
+            self._stages = _bind(mapped, [self.xbar, self.ubar, self.p], [self.A_nz, self.B_nz, self.a])
+        else:
+            self._stages = _bind(
+                mapped, [self.xbar, self.ubar, self.p, self.d], [self.A_nz, self.B_nz, self.a, self.E]
+            )
         self._lin_function = mapped
 
         # the linearized rows in terms of placeholder symbols for the A_k, B_k nonzeros
@@ -948,13 +985,34 @@ class _RTIBackend:
         lay = self.layout
         X = np.asarray(z, dtype=float)[lay.x[: self.N]]
         U = np.asarray(z, dtype=float)[lay.u]
-        A, B, a = self._lin_function(X.T, U.T, self.p)
+        args = [X.T, U.T, self.p] if not self.has_disturbance else [X.T, U.T, self.p, self.d]
+        A, B, a = self._lin_function(*args)[:3]
         A, B = np.asarray(ca.densify(A)), np.asarray(ca.densify(B))
         return (
             A.reshape(NX, self.N, NX).transpose(1, 0, 2),
             B.reshape(NX, self.N, NU).transpose(1, 0, 2),
             np.asarray(a).T.copy(),
         )
+
+    def set_disturbance(self, d: np.ndarray) -> None:
+        """A new wrench d (3) for the QP: the affine terms of the current linearization move by ``E_k (d - d_lin)``
+        (first order; the next preparation linearizes at the new d)."""
+        delta = np.asarray(d, dtype=float) - self.d
+        if not np.any(delta):
+            return
+        self.d[:] = d
+        E = self.E.reshape(self.N, 3, NX)  # stage k: E_k column-major
+        self.a += np.einsum("kji,j->ki", E, delta).ravel()
+        self._set_gap_rhs()
+
+    def _set_gap_rhs(self) -> None:
+        if self.qp_solver is QPSolverName.OSQP:
+            self.l[self.gap_rows] = self.a
+            self.u[self.gap_rows] = self.a
+        else:
+            rows = self.row_pos[self.gap_rows]
+            self.lba[rows] = self.a
+            self.uba[rows] = self.a
 
     def _linearize(self) -> None:
         lay = self.layout
@@ -1072,6 +1130,18 @@ class _RTIBackend:
 
 
 # -- the controller ------------------------------------------------------------------------------------------
+def _observer_gain(value: Any) -> float | None:
+    """The disturbance observer's gain: None, or a number in (0, 1]. ValueError naming the value."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"disturbance_observer={value!r} must be a gain in (0, 1] or None")
+    g = float(value)
+    if not (math.isfinite(g) and 0.0 < g <= 1.0):
+        raise ValueError(f"disturbance_observer={value!r} must be a gain in (0, 1] or None")
+    return g
+
+
 class NMPC:
     """Nonlinear model predictive control of a mecanum-drive robot along a global-frame reference.
 
@@ -1145,12 +1215,26 @@ class NMPC:
         removed right after the build: the RTI's linearization (0.2 s) or the whole NLP (15-30 s). For the NLP
         backends the build runs with that directory as the working directory (CasADi writes the NLP's source
         into the working directory), so construct them outside of threads that depend on it.
+    disturbance_observer : float in (0, 1], optional
+        Offset-free MPC: the gain g of a disturbance estimate. None (default): no estimate, the problem above.
+        With a gain, the problem gets a constant global-frame wrench ``d_hat`` (3, [Fx N, Fy N, T N m], as
+        ``MecanumModel.discretize(..., disturbance=True)``) in every stage's prediction
+        ``x_{k+1} = F(x_k, u_k, p, d_hat)``, estimated from each new measurement x_hat: with the previous
+        (successful) step's measurement x' and applied input u', the predicted velocity
+        ``v_pred = F_v(x', u', p, d_hat)`` (F_v the velocity rows of F) and ``G = dF_v/dd`` there (3 x 3),
+        ``d_hat <- d_hat + g * argmin_delta |G delta - (v_hat - v_pred)|^2``: the wrench that explains the velocity
+        mismatch, filtered. The update is skipped (``d_hat`` kept) when the measurement is not finite, the previous
+        step failed, or there is no previous step; ``reset`` sets ``d_hat = 0``. The ``"rti"`` backend, whose
+        preparation precedes the measurement, moves its linearization's affine terms by ``E_k (d_new - d_old)``
+        (``E_k = dF/dd`` at the guess) and linearizes at the new estimate from the next preparation on. Not
+        supported by the generated C solver (:mod:`mecanum_mpc.codegen`).
 
     Raises
     ------
     ValueError
         An unknown solver name, options for another backend, an option a solver rejects, a torque-rate weight
-        with a stage-wise solver (fatrop, HPIPM), or ``jit=True`` without a C compiler.
+        with a stage-wise solver (fatrop, HPIPM), ``jit=True`` without a C compiler, or a
+        ``disturbance_observer`` gain outside (0, 1].
 
     Attributes
     ----------
@@ -1164,6 +1248,8 @@ class NMPC:
         The robot parameters the problem currently uses (see :meth:`set_params`).
     solution : Plan or None
         The latest successful solution.
+    disturbance_estimate : ndarray, shape (3,)
+        The current wrench estimate ``d_hat`` [Fx N, Fy N, T N m], global frame (zeros without an observer).
     """
 
     def __init__(
@@ -1179,9 +1265,11 @@ class NMPC:
         qp_options: Mapping[str, Any] | None = None,
         rti_iterations: int = 1,
         jit: bool = False,
+        disturbance_observer: float | None = None,
     ) -> None:
         if not isinstance(ocp, TrackingOCP):
             raise ValueError(f"ocp={ocp!r} must be a TrackingOCP")
+        self.disturbance_observer = _observer_gain(disturbance_observer)
         self.solver = SolverName.parse(solver)
         self.qp_solver = QPSolverName.parse(qp_solver)
         given = {
@@ -1245,7 +1333,8 @@ class NMPC:
         self.params = ocp.model.params
         self._p = ocp.model.p_nominal.copy()
         self._layout = _Layout(ocp.horizon, ocp.soft_wheel_speed)
-        ex = _problem_expressions(ocp, self._layout)
+        observer = self.disturbance_observer is not None
+        ex = _problem_expressions(ocp, self._layout, disturbance=observer)
         self._backend: _NLPBackend | _RTIBackend
         if self.solver is SolverName.RTI:
             self._backend = _RTIBackend(
@@ -1265,7 +1354,29 @@ class NMPC:
         self._shift_x = np.zeros(NX)
         self._shift_u = np.zeros(NU)
         self._shift_out = np.zeros(NX)
-        self._shift_buf = _bind(self._F, [self._shift_x, self._shift_u, self._p], [self._shift_out])
+        self._d_hat = np.zeros(3)
+        shift_args = [self._shift_x, self._shift_u, self._p] + ([self._d_hat] if observer else [])
+        self._shift_buf = _bind(self._F, shift_args, [self._shift_out])
+        # the observer's one-step prediction of the velocity and its Jacobian in d, at the previous step's
+        # measurement and applied input (valid only after a successful step)
+        self._obs_x = np.zeros(NX)
+        self._obs_u = np.zeros(NU)
+        self._obs_valid = False
+        self._obs_v = np.zeros(3)
+        self._obs_G = np.zeros(9)
+        self._obs_buf: Any = None
+        if observer:
+            xs, us, ps, ds = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("d", 3)
+            v_next = self._F(xs, us, ps, ds)[3:6]
+            predict = ca.Function(
+                "disturbance_observer",
+                [xs, us, ps, ds],
+                [v_next, ca.densify(ca.jacobian(v_next, ds))],
+                ["x", "u", "p", "d"],
+                ["v_next", "G"],
+            )
+            observer_args = [self._obs_x, self._obs_u, self._p, self._d_hat]
+            self._obs_buf = _bind(predict, observer_args, [self._obs_v, self._obs_G])
         self._x_start: np.ndarray | None = None
         self._z: np.ndarray | None = None
         self._plan: Plan | None = None
@@ -1321,7 +1432,30 @@ class NMPC:
         self._plan_index = 0
         self._u_prev = np.zeros(NU)
         self._pending = None
+        self._d_hat[:] = 0.0
+        self._obs_valid = False
+        if self.disturbance_observer is not None:
+            self._backend.set_disturbance(self._d_hat)
         self._backend.reset()
+
+    @property
+    def disturbance_estimate(self) -> np.ndarray:
+        """The wrench estimate d_hat, shape (3,), [Fx N, Fy N, T N m] in the global frame (a copy; zeros without
+        an observer)."""
+        return self._d_hat.copy()
+
+    def _update_disturbance(self, x_hat: np.ndarray) -> None:
+        """``d_hat += g * delta``, delta the least-squares wrench change explaining the velocity mismatch between
+        x_hat (finite) and its one-step prediction from the previous successful step."""
+        gain = self.disturbance_observer
+        if gain is None or not self._obs_valid:
+            return
+        self._obs_buf[1]()
+        G = self._obs_G.reshape(3, 3, order="F")
+        delta = np.linalg.lstsq(G, x_hat[3:6] - self._obs_v, rcond=None)[0]
+        if np.all(np.isfinite(delta)):
+            self._d_hat += gain * delta
+            self._backend.set_disturbance(self._d_hat)
 
     @property
     def solution(self) -> Plan | None:
@@ -1392,9 +1526,12 @@ class NMPC:
         x_hat = np.asarray(x, dtype=float).ravel()
         if x_hat.shape != (NX,):
             raise ValueError(f"x has {x_hat.size} entries, expected 6 [X, Y, theta, vx, vy, omega]")
+        finite = bool(np.all(np.isfinite(x_hat)))
+        if finite:
+            self._update_disturbance(x_hat)
         if pending["error"] is not None:
             outcome = _Outcome(False, pending["error"], 0, None)
-        elif not np.all(np.isfinite(x_hat)):
+        elif not finite:
             outcome = _Outcome(False, f"the measured state is not finite: {x_hat.tolist()}", 0, None)
         else:
             if pending["z"] is None:  # no reset(): start from the measurement
@@ -1418,6 +1555,11 @@ class NMPC:
             fallback = True
         u, clamped = clamp_torques(u, tmax)
         self._u_prev = u
+        if self.disturbance_observer is not None:
+            self._obs_valid = outcome.success
+            if outcome.success:
+                self._obs_x[:] = x_hat
+                self._obs_u[:] = u
         info = StepInfo(
             success=outcome.success,
             status=outcome.status,
@@ -1492,4 +1634,5 @@ class NMPC:
         return self._feedback(x, start)
 
     def __repr__(self) -> str:
-        return f"NMPC({self.ocp!r}, solver={self.solver.value!r}, qp_solver={self.qp_solver.value!r})"
+        observer = "" if self.disturbance_observer is None else f", disturbance_observer={self.disturbance_observer!r}"
+        return f"NMPC({self.ocp!r}, solver={self.solver.value!r}, qp_solver={self.qp_solver.value!r}{observer})"
