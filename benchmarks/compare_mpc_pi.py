@@ -10,6 +10,7 @@ wins), benchmarks/results/mpc_vs_pi.json, and figures of a few scenarios.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 from pathlib import Path
@@ -59,6 +60,8 @@ def main() -> None:
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     cases = sweep.matrix(duration=args.duration, solver=args.solver)
+    # the offset-free MPC (disturbance observer, gain 0.5) as a third controller on every scenario
+    cases += [dataclasses.replace(c, disturbance_observer=0.5) for c in cases if c.controller == "mpc"]
     print(f"{len(cases)} runs on {args.workers} workers; CPU: {cpu_model()}")
     from concurrent.futures import ProcessPoolExecutor
 
@@ -72,7 +75,8 @@ def main() -> None:
         "",
         f"mecanum_mpc {__version__}, casadi {casadi.__version__}, {datetime.date.today()}, CPU: {cpu_model()}, "
         f"{args.workers} worker processes (solve times are per control step, measured inside the run).",
-        f"MPC: NMPC backend `{args.solver}`, N = 20, dt = 0.05 s (20 Hz). PI: CascadedPI with default gains at "
+        f"MPC: NMPC backend `{args.solver}`, N = 20, dt = 0.05 s (20 Hz); `mpc+obs`: the same with its disturbance "
+        "observer (offset-free MPC, gain 0.5). PI: CascadedPI with default gains at "
         "200 Hz. Same plant, same limits (|T| <= 0.5 N m, |w| <= 40 rad/s), same start (reference start + "
         f"(0.3 m, -0.3 m, 0.2 rad)), {args.duration:g} s.",
         "",
@@ -81,7 +85,10 @@ def main() -> None:
         "measurement or the actuation.",
         "",
     ]
-    by_key = {(r["trajectory"], r["label"], r["controller"]): r for r in rows}
+    def name(r: dict) -> str:
+        return "mpc+obs" if r["controller"] == "mpc" and r.get("disturbance_observer") else r["controller"]
+
+    by_key = {(r["trajectory"], r["label"], name(r)): r for r in rows}
     wins = {"mpc": 0, "pi": 0}
     settled_wins = {"mpc": 0, "pi": 0}
     notes = []
@@ -89,7 +96,7 @@ def main() -> None:
         lines += [f"## {traj}", "", "| condition | ctrl | " + " | ".join(c[1] for c in COLUMNS) + " |",
                   "|---|---|" + "---|" * len(COLUMNS)]
         for cond in sweep.CONDITIONS:
-            for ctrl in ("mpc", "pi"):
+            for ctrl in ("mpc", "mpc+obs", "pi"):
                 r = by_key[(traj, cond, ctrl)]
                 lines.append(f"| {cond} | {ctrl} | " + " | ".join(fmt(get(r, k), s) for k, _, s in COLUMNS) + " |")
             m, p = by_key[(traj, cond, "mpc")], by_key[(traj, cond, "pi")]
@@ -110,6 +117,10 @@ def main() -> None:
              if by_key[(t, c, "mpc")]["rmse_position_settled"] is not None]
     effort_ratio = [by_key[(t, c, "pi")]["effort"] / by_key[(t, c, "mpc")]["effort"]
                     for t in sweep.TRAJECTORIES for c in sweep.CONDITIONS]
+    obs_pairs = [(by_key[(t, c, "mpc+obs")]["rmse_position_settled"], by_key[(t, c, "mpc")]["rmse_position_settled"],
+                  by_key[(t, c, "pi")]["rmse_position_settled"]) for t in sweep.TRAJECTORIES for c in sweep.CONDITIONS]
+    obs_wins = sum(1 for o, _, p_ in obs_pairs if o is not None and p_ is not None and o < p_)
+    obs_ratio = [o / max(m_, 1e-15) for o, m_, _ in obs_pairs if o is not None and m_ is not None]
     per_condition = []
     for cond in sweep.CONDITIONS:
         settled = [(by_key[(t, cond, "mpc")]["rmse_position_settled"], by_key[(t, cond, "pi")]["rmse_position_settled"])
@@ -125,6 +136,8 @@ def main() -> None:
         f"- Settled position RMSE (t >= 5 s): MPC lower in {settled_wins['mpc']}, PI in {settled_wins['pi']}; "
         f"median ratio PI/MPC {np.median(ratio):.3g} (range {min(ratio):.3g} to {max(ratio):.3g}).",
         f"- Effort (sum T^2 dt): median ratio PI/MPC {np.median(effort_ratio):.3g}.",
+        f"- With its disturbance observer (`mpc+obs`, gain 0.5) the MPC settles lower than the PI in {obs_wins} of {n} "
+        f"scenarios (median settled RMSE ratio mpc+obs/mpc {np.median(obs_ratio):.3g}).",
         "- By condition (settled RMSE, t >= 5 s):",
         *per_condition,
         "- In words: on a nominal plant both settle to micrometres on smooth paths (the 200 Hz PI with the model's "
