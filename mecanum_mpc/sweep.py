@@ -29,7 +29,6 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
-from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
@@ -389,9 +388,3 @@ def monte_carlo(
         cases.append(dataclasses.replace(base, plant_scale=scale, seed=int(seed * 100003 + i), label=f"mc{i}"))
     return cases
 
-
-def write_rows(rows: Sequence[dict[str, Any]], path: str | Path) -> None:
-    """Write result rows as JSON (one list)."""
-    import json
-
-    Path(path).write_text(json.dumps(list(rows), indent=2, default=str), encoding="utf-8")

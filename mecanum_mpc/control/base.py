@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
+from ..kinematics import global_to_local
+
 if TYPE_CHECKING:
     from ..model import MecanumModel
     from ..trajectory import Trajectory
@@ -168,16 +170,8 @@ class Feedforward:
             s = reference.sample(float(t))
             x_ref = s.state
             # robot-frame acceleration of the reference: v_b' = Rot^T a_g - theta_dot S v_b
-            th, w = x_ref[2], x_ref[5]
-            c, sn = np.cos(th), np.sin(th)
-            ag = s.acceleration_global
-            target = np.array(
-                [
-                    c * ag[0] + sn * ag[1] + w * x_ref[4],
-                    -sn * ag[0] + c * ag[1] - w * x_ref[3],
-                    ag[2],
-                ]
-            )
+            w = x_ref[5]
+            target = global_to_local(x_ref[2], s.acceleration_global) + np.array([w * x_ref[4], -w * x_ref[3], 0.0])
         return np.asarray(self.function(x_ref, target)).ravel(), self.iterations
 
     def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:

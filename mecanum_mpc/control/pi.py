@@ -560,8 +560,7 @@ class GlobalSpeedController:
     @staticmethod
     def to_body(theta: float, v_global: np.ndarray) -> np.ndarray:
         """``Rot(theta)^T`` applied to ``[vgx, vgy]``; theta_dot passes through. Shape (3,)."""
-        c, s = math.cos(theta), math.sin(theta)
-        return np.array([c * v_global[0] + s * v_global[1], -s * v_global[0] + c * v_global[1], v_global[2]])
+        return kinematics.global_to_local(theta, v_global)
 
     def update(self, v_global: np.ndarray, x: np.ndarray, u_ff: np.ndarray | None = None) -> np.ndarray:
         """Torques (4,) N m for the global-frame command v_global (3,) at the measured state x (6,)."""
