@@ -1,14 +1,19 @@
-"""Small shared helpers: string-valued option enums with clear errors, the CPU model for reports, the umask."""
+"""Small shared helpers: one validation rule for numbers and one for string choices (each with an error naming
+the value and what was expected), the CPU model for reports, the umask."""
 
 from __future__ import annotations
 
 import enum
+import math
+import numbers
 import os
 import platform
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
-__all__ = ["Choice", "cpu_model", "current_umask"]
+import numpy as np
+
+__all__ = ["Choice", "real", "positive", "nonnegative", "integer", "cpu_model", "current_umask"]
 
 _C = TypeVar("_C", bound="Choice")
 
@@ -30,6 +35,74 @@ class Choice(str, enum.Enum):
         except ValueError:
             valid = ", ".join(m.value for m in cls)
             raise ValueError(f"{cls._option}={value!r} is not one of: {valid}") from None
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def real(
+    value: Any,
+    name: str,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    high_open: bool = False,
+    allow_inf: bool = False,
+    unit: str = "",
+) -> float:
+    """``value`` as a float, checked: a real number (not a bool), finite unless ``allow_inf``, within the bounds.
+
+    ``low``/``high`` bound the value (``low_open``/``high_open``: strictly). The ValueError names the
+    value and what was expected, e.g. ``"dt=-1.0 must be positive and finite (s)"``.
+    """
+    suffix = f" ({unit})" if unit else ""
+    if not _is_real(value):
+        raise ValueError(f"{name}={value!r} must be a real number{suffix}")
+    v = float(value)
+    ok = not math.isnan(v) and (allow_inf or math.isfinite(v))
+    if low is not None:
+        ok = ok and (v > low if low_open else v >= low)
+    if high is not None:
+        ok = ok and (v < high if high_open else v <= high)
+    if not ok:
+        raise ValueError(f"{name}={value!r} must be {_describe(low, high, low_open, high_open, allow_inf)}{suffix}")
+    return v
+
+
+def _describe(low: float | None, high: float | None, low_open: bool, high_open: bool, allow_inf: bool) -> str:
+    finite = "" if allow_inf else " and finite"
+    if high is None:
+        if low is None:
+            return "finite" if not allow_inf else "a number"
+        if low == 0:
+            return ("positive" if low_open else "non-negative") + finite
+        return f"{'>' if low_open else '>='} {low:g}{finite}"
+    if low is None:
+        return f"{'<' if high_open else '<='} {high:g}"
+    return f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+
+
+def positive(value: Any, name: str, unit: str = "") -> float:
+    """A positive, finite real number (see :func:`real`)."""
+    return real(value, name, low=0.0, low_open=True, unit=unit)
+
+
+def nonnegative(value: Any, name: str, unit: str = "") -> float:
+    """A non-negative, finite real number (see :func:`real`)."""
+    return real(value, name, low=0.0, unit=unit)
+
+
+def integer(value: Any, name: str, minimum: int | None = None, maximum: int | None = None) -> int:
+    """``value`` as an int (an integral number, not a bool), within ``[minimum, maximum]``."""
+    if not isinstance(value, numbers.Integral) or isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name}={value!r} must be an integer" + (f" >= {minimum}" if minimum is not None else ""))
+    v = int(value)
+    if (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
+        bounds = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
+        raise ValueError(f"{name}={value!r} must be an integer {bounds}")
+    return v
 
 
 def cpu_model() -> str:
