@@ -5,7 +5,6 @@ This is the single source of truth for the controllers, the simulator and the ge
 
 from __future__ import annotations
 
-import enum
 import hashlib
 import json
 from types import SimpleNamespace
@@ -15,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from . import kinematics
-from ._util import Choice
+from ._util import Choice, integer, positive
 from .params import NUMERIC_FIELDS, RobotParams
 
 __all__ = ["MecanumModel", "ModelVariant", "STATE_NAMES", "STATE_UNITS", "INPUT_NAMES", "INPUT_UNITS"]
@@ -36,7 +35,7 @@ class ModelVariant(Choice, option="variant"):
 
 
 
-class _Method(str, enum.Enum):
+class _Method(Choice, option="method"):
     RK4 = "rk4"
     EULER = "euler"
 
@@ -165,23 +164,17 @@ class MecanumModel:
         casadi.Function
             ``(x, u[, p][, d]) -> x_next``.
         """
-        dt = float(dt)
-        if not np.isfinite(dt) or dt <= 0:
-            raise ValueError(f"dt={dt!r} must be a positive number of seconds")
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-            raise ValueError(f"steps={steps!r} must be an integer >= 1")
-        try:
-            m = _Method(method)
-        except ValueError:
-            raise ValueError(f"method={method!r} is not one of: rk4, euler") from None
+        dt = positive(dt, "dt", "s")
+        steps = integer(steps, "steps", 1)
+        m = _Method.parse(method)
         x, u, p, d = self._x, self._u, self._p, self._d
 
         def f(xx: Any) -> Any:
             return self.symbolic_dynamics(xx, u, p, d if disturbance else None)
 
-        h = dt / int(steps)
+        h = dt / steps
         xk = x
-        for _ in range(int(steps)):
+        for _ in range(steps):
             if m is _Method.RK4:
                 k1 = f(xk)
                 k2 = f(xk + h / 2 * k1)

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
 
-from ._util import Choice
+from ._util import Choice, positive
 
 __all__ = ["RobotParams", "TorqueMapping", "NUMERIC_FIELDS"]
 
@@ -92,13 +91,7 @@ class RobotParams:
 
     def __post_init__(self) -> None:
         for name in NUMERIC_FIELDS:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise ValueError(f"{name}={value!r} must be a real number ({_UNITS[name]})")
-            value = float(value)
-            if not math.isfinite(value) or value <= 0.0:
-                raise ValueError(f"{name}={value!r} must be positive and finite ({_UNITS[name]})")
-            object.__setattr__(self, name, value)
+            object.__setattr__(self, name, positive(getattr(self, name), name, _UNITS[name]))
         object.__setattr__(self, "torque_mapping", TorqueMapping.parse(self.torque_mapping))
 
     # -- parameter vector -------------------------------------------------------------------
@@ -151,13 +144,12 @@ class RobotParams:
             raise ValueError(
                 f"{source}: unknown key {unknown[0]!r}; known keys are: {', '.join(sorted(known))}"
             )
-        for key, value in data.items():
-            if key == "torque_mapping":
-                if not isinstance(value, str):
-                    raise ValueError(f"{source}: torque_mapping={value!r} must be a string")
-            elif isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{source}: {key}={value!r} must be a number ({_UNITS[key]})")
-        return cls(**data)
+        if "torque_mapping" in data and not isinstance(data["torque_mapping"], str):
+            raise ValueError(f"{source}: torque_mapping={data['torque_mapping']!r} must be a string")
+        try:
+            return cls(**data)
+        except ValueError as exc:
+            raise ValueError(f"{source}: {exc}") from None
 
     def to_toml(self, path: str | Path | None = None) -> str:
         """The parameters as TOML text; written to ``path`` when one is given."""

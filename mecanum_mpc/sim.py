@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any, overload
 import numpy as np
 
 from . import kinematics
+from ._util import integer, nonnegative, positive
 from .control.base import Controller, StepInfo, check_state
 from .model import MecanumModel
 
@@ -226,20 +227,14 @@ def simulate(
     if not isinstance(controller, Controller):
         raise ValueError(f"controller={controller!r} does not implement reset/step/dt/model")
     x0 = check_state(x0, "x0")
-    ctrl_dt = float(controller.dt)
-    if not math.isfinite(ctrl_dt) or ctrl_dt <= 0:
-        raise ValueError(f"controller.dt={controller.dt!r} must be positive")
-    for name, value in (("duration", duration), ("dt", dt)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-            raise ValueError(f"{name}={value!r} must be a positive number of seconds")
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise ValueError(f"substeps={substeps!r} must be an integer >= 1")
-    ratio = _multiple(float(dt), ctrl_dt, "dt")
+    ctrl_dt = positive(controller.dt, "controller.dt", "s")
+    duration = positive(duration, "duration", "s")
+    dt = positive(dt, "dt", "s")
+    substeps = integer(substeps, "substeps", 1)
+    ratio = _multiple(dt, ctrl_dt, "dt")
     if ratio < 1:
         raise ValueError(f"dt={dt!r} s must be at least the control period {ctrl_dt!r} s")
-    if not math.isfinite(delay) or delay < 0:
-        raise ValueError(f"delay={delay!r} must be a non-negative number of seconds")
-    delay_steps = _multiple(float(delay), ctrl_dt, "delay")
+    delay_steps = _multiple(nonnegative(delay, "delay", "s"), ctrl_dt, "delay")
     noise = np.broadcast_to(np.asarray(noise_std, dtype=float), (6,)).copy()
     if not np.all(np.isfinite(noise)) or np.any(noise < 0):
         raise ValueError(f"noise_std={noise_std!r} must be non-negative and finite")
@@ -247,7 +242,7 @@ def simulate(
     if not isinstance(plant, MecanumModel):
         raise ValueError(f"plant={plant!r} must be a MecanumModel")
 
-    n = int(math.floor(float(duration) / float(dt) + 1e-9))
+    n = int(math.floor(duration / dt + 1e-9))
     m = n * ratio
     step_plant = plant.discretize(ctrl_dt, steps=substeps, disturbance=True)
     J = kinematics.inverse_kinematics_matrix(plant.params)
@@ -256,7 +251,7 @@ def simulate(
 
     # The whole record is allocated, and its pages written, before the first step: a long run's memory does
     # not grow as it fills (benchmarks/soak.py measures that).
-    t_rec = np.arange(n + 1) * float(dt)
+    t_rec = np.arange(n + 1) * dt
     ref = reference.sample(t_rec).state
     x_rec = np.zeros((n + 1, 6))
     w_rec = np.zeros((n + 1, 4))
@@ -311,7 +306,7 @@ def simulate(
         failures=failures,
         fallbacks=int(np.count_nonzero(record.fallback)),
         clamps=int(np.count_nonzero(record.clamped)),
-        dt=float(dt),
+        dt=dt,
         control_dt=ctrl_dt,
         torque_max=plant.params.torque_max,
         wheel_speed_max=plant.params.wheel_speed_max,

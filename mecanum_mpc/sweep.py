@@ -33,6 +33,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from ._util import integer, positive
 from .control.base import Controller
 from .model import MecanumModel
 from .params import RobotParams
@@ -137,13 +138,10 @@ class Case:
         if self.controller not in ("mpc", "pi"):
             raise ValueError(f"controller={self.controller!r} is not one of: mpc, pi")
         for name in ("mpc_dt", "pi_dt", "record_dt"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-                raise ValueError(f"{name}={value!r} must be a positive number of seconds")
-        if self.duration is not None and (not math.isfinite(self.duration) or self.duration <= 0):
-            raise ValueError(f"duration={self.duration!r} must be a positive number of seconds")
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
-            raise ValueError(f"horizon={self.horizon!r} must be an integer >= 1")
+            positive(getattr(self, name), name, "s")
+        if self.duration is not None:
+            positive(self.duration, "duration", "s")
+        integer(self.horizon, "horizon", 1)
         if self.x0 is not None:
             if len(self.x0) != 3 or not all(math.isfinite(float(v)) for v in self.x0):
                 raise ValueError(f"x0={self.x0!r} must be 3 finite numbers X,Y,THETA")
@@ -376,8 +374,7 @@ def monte_carlo(
 ) -> list[Case]:
     """``n`` copies of ``base`` whose plant parameters are scaled by factors drawn uniformly from
     [1 - spread, 1 + spread] (seeded), each with its own noise seed."""
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"n={n!r} must be an integer >= 1")
+    integer(n, "n", 1)
     if not 0 <= spread < 1:
         raise ValueError(f"spread={spread!r} must be in [0, 1)")
     rng = np.random.default_rng(seed)

@@ -45,11 +45,11 @@ def test_toml_round_trip(tmp_path):
     "text, match",
     [
         ("mas = 10.0\n", "unknown key 'mas'"),
-        ('mass = "heavy"\n', "mass='heavy' must be a number"),
+        ('mass = "heavy"\n', "mass='heavy' must be a real number"),
         ("torque_mapping = 3\n", "torque_mapping=3 must be a string"),
         ("mass = -2.0\n", "mass=-2.0 must be positive"),
         ("mass = \n", "is not valid TOML"),
-        ("wheel_radius = true\n", "wheel_radius=True must be a number"),
+        ("wheel_radius = true\n", "wheel_radius=True must be a real number"),
     ],
 )
 def test_bad_toml_is_rejected(tmp_path, text, match):

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import enum
 import time
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
+from .._util import Choice, integer, positive
 from ..kinematics import global_to_local
 
 if TYPE_CHECKING:
@@ -109,7 +109,9 @@ def clamp_torques(u: np.ndarray, torque_max: float) -> tuple[np.ndarray, bool]:
     return out, changed
 
 
-class FeedforwardMode(str, enum.Enum):
+class FeedforwardMode(Choice, option="mode"):
+    """How :class:`Feedforward` inverts the dynamics: over the control interval, or instantaneously."""
+
     INTERVAL = "interval"
     INSTANTANEOUS = "instantaneous"
 
@@ -140,13 +142,9 @@ class Feedforward:
     name = "feedforward"
 
     def __init__(self, model: "MecanumModel", dt: float = 0.05, mode: str = "interval", substeps: int = 4) -> None:
-        dt = float(dt)
-        if not np.isfinite(dt) or dt <= 0:
-            raise ValueError(f"dt={dt!r} must be a positive number of seconds")
-        try:
-            self.mode = FeedforwardMode(mode)
-        except ValueError:
-            raise ValueError(f"mode={mode!r} is not one of: interval, instantaneous") from None
+        dt = positive(dt, "dt", "s")
+        self.mode = FeedforwardMode.parse(mode)
+        substeps = integer(substeps, "substeps", 1)
         self.model = model
         self.dt = dt
         x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 4)
