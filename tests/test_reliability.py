@@ -51,7 +51,7 @@ API_CATALOG = [
     ("csv_single_row", lambda p: trajectory.from_csv(_csv(p, "t,x,y,theta\n0,0,0,0\n")), r"(1 data row|at least 4)"),
     ("csv_huge_value", lambda p: trajectory.from_csv(_csv(p, "t,x,y,theta\n" + GOOD_ROWS + "3.0,1e300,0,0\n")), r"out of range"),
     ("toml_unknown_key", lambda p: RobotParams.from_toml(_csv(p, "weight = 3.0\n", "r.toml")), r"unknown key 'weight'"),
-    ("toml_wrong_type", lambda p: RobotParams.from_toml(_csv(p, 'inertia = "big"\n', "r.toml")), r"inertia='big' must be a number"),
+    ("toml_wrong_type", lambda p: RobotParams.from_toml(_csv(p, 'inertia = "big"\n', "r.toml")), r"inertia='big' must be a real number"),
     ("sim_x0_nan", lambda p: simulate(CascadedPI(MODEL), trajectory.circle(), [0, 0, NAN, 0, 0, 0], 1.0), r"x0=.*must be finite"),
     ("sim_dt_not_multiple", lambda p: simulate(CascadedPI(MODEL), trajectory.circle(), np.zeros(6), 1.0, dt=0.0123), r"dt=0.0123"),
     ("reset_x0_nan", lambda p: NMPC(TrackingOCP(MODEL, horizon=5)).reset([NAN] * 6), r"x0=.*must be finite"),

@@ -1,0 +1,53 @@
+"""`mecanum-mpc bench`: the solve-time table of every MPC backend on the reference problem."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from .._util import cpu_model
+from ._common import UsageError, check_output, horizon, write_json
+from .track import SOLVERS
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: Any) -> None:
+    """The ``bench`` subcommand."""
+    bench = sub.add_parser("bench", help="solve-time table of every MPC backend on the reference problem")
+    bench.add_argument("--steps", type=horizon, default=100, help="closed-loop steps per backend (default 100)")
+    bench.add_argument("--horizon", type=horizon, default=20)
+    bench.add_argument("--solvers", default=",".join(SOLVERS), help="comma-separated backends")
+    bench.add_argument("--json", type=Path, default=None)
+    bench.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run every backend on the reference problem and print the solve-time table."""
+    from .. import metrics
+    from ..sweep import Case, simulate_case
+
+    check_output(args.json, "json")
+    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+    for s in solvers:
+        if s not in SOLVERS and not s.startswith("codegen:"):
+            raise UsageError(f"solver {s!r} is not one of: {', '.join(SOLVERS)}, codegen:DIR")
+    rows = {}
+    for s in solvers:
+        case = Case(controller="mpc", solver=s, horizon=args.horizon, duration=args.steps * 0.05)
+        summary = metrics.summarize(simulate_case(case))
+        rows[s] = summary
+    base = rows.get("ipopt", {}).get("solve_time_ms", {}).get("median")
+    header = f"{'solver':<16}{'median ms':>11}{'p95 ms':>10}{'p99 ms':>10}{'max ms':>10}{'RMSE m':>10}{'fail':>6}{'vs ipopt':>10}"
+    print(f"reference problem, N={args.horizon}, {args.steps} steps; CPU: {cpu_model()}")
+    print(header)
+    print("-" * len(header))
+    for s, r in rows.items():
+        t = r["solve_time_ms"]
+        ratio = f"{base / t['median']:.1f}x" if base and t["median"] else "n/a"
+        print(f"{s:<16}{t['median']:>11.3f}{t['p95']:>10.3f}{t['p99']:>10.3f}{t['max']:>10.3f}"
+              f"{r['rmse_position']:>10.4f}{r['failures']:>6d}{ratio:>10}")
+    if args.json is not None:
+        write_json(args.json, rows)
+    return 0

@@ -1,0 +1,52 @@
+"""The `mecanum-mpc` command line: track, compare, codegen, bench.
+
+Bad input prints one line on stderr and exits with status 2; no output file is written then. Each command
+lives in its own module with ``add_parser(subparsers)`` and a handler; this module only dispatches.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from typing import Sequence
+
+from .._version import __version__
+from . import bench, codegen, track
+from ._common import Parser, UsageError
+
+__all__ = ["build_parser", "main"]
+
+
+def build_parser() -> Parser:
+    """The parser of every command."""
+    parser = Parser(
+        prog="mecanum-mpc",
+        description="Model predictive control of mecanum-drive robots: track, compare, codegen, bench.",
+    )
+    parser.add_argument("--version", action="version", version=f"mecanum-mpc {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    track.add_parsers(sub)
+    codegen.add_parser(sub)
+    bench.add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (0, 2 for bad input, 130 when interrupted)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.verbose:
+        logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return int(args.handler(args))
+    except (UsageError, ValueError, OSError, ImportError) as exc:
+        first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        sys.stderr.write(f"mecanum-mpc: error: {first_line}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("mecanum-mpc: interrupted\n")
+        return 130
