@@ -1,6 +1,6 @@
 """Solve time of every NMPC backend on the reference problem, in one process, as a Markdown table.
 
-The reference problem (``../shared/REFERENCE_PROBLEM.md``): the lemniscate, x0 = [0.3, -0.3, 0.2, 0, 0, 0],
+The reference problem (``docs/reference_problem.md``): the lemniscate, x0 = [0.3, -0.3, 0.2, 0, 0, 0],
 N = 20, dt = 0.05 s, 400 steps, nominal plant with 10 RK4 substeps. Per backend: the per-step solve time
 (preparation + feedback, as ``StepInfo.solve_time_s``) median / p95 / p99 / max, the feedback alone for the RTI,
 position RMSE, failures, and the ratio of IPOPT's median to the backend's. A second table surveys the QP solvers
@@ -189,7 +189,7 @@ def main() -> None:
         "'jit': the CasADi functions compiled with the system C compiler (`NMPC(..., jit=True)`; for the RTI only",
         "the stage linearization is compiled). HPIPM and DAQP go through `casadi.conic` with DM conversions on every",
         "call: they are the exact QP solvers for parity checks, not the fast path.",
-        "For orientation, peers measured on this machine kind (REFERENCE_PROBLEM.md): CasADi IPOPT 3.5-4.7 ms,",
+        "For orientation, peers measured on this machine kind (docs/reference_problem.md): CasADi IPOPT 3.5-4.7 ms,",
         "rockit + IPOPT 4.1 ms, CasADi fatrop compiled 0.83 ms, an RTI prototype (compiled linearization + OSQP",
         "from Python) 0.40 ms, acados SQP-RTI + HPIPM 0.135 ms.",
         "",

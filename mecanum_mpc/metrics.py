@@ -1,6 +1,6 @@
 """Tracking errors, effort, saturation and solve-time statistics of a closed-loop run.
 
-Definitions (the JSON contract of DESIGN.md):
+Definitions (the fields of the command line's JSON output, see the README):
 
 - ``rmse_position = sqrt(mean_k((X_k - Xref_k)^2 + (Y_k - Yref_k)^2))`` over every recorded sample
   k = 0..n (the initial one included); ``rmse_heading`` the same with ``wrap(theta - theta_ref)``

@@ -76,7 +76,7 @@ class RobotParams:
     torque_mapping : TorqueMapping or str
         ``"seed"`` (the document's matrix, default) or ``"power_consistent"``.
 
-    The defaults are the reference robot of ``REFERENCE_PROBLEM.md``.
+    The defaults are the reference robot (``docs/reference_problem.md``).
     """
 
     mass: float = 10.0

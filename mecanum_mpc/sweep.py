@@ -232,7 +232,7 @@ def _initial_state(case: Case, reference: Any) -> np.ndarray:
 
 
 def _duration(case: Case, reference: Any) -> float:
-    """The case's duration; by default 20 s, or a CSV trajectory's last time (DESIGN.md)."""
+    """The case's duration; by default 20 s, or a CSV trajectory's last time."""
     if case.duration is not None:
         return float(case.duration)
     t_end = getattr(reference, "t_end", None)

@@ -15,7 +15,7 @@ def test_readme_python_example(capsys):
     exec(compile(blocks[0], "README.md", "exec"), namespace)
     from mecanum_mpc import metrics
 
-    # the reference problem's closed loop (REFERENCE_PROBLEM.md: 0.05785 m for a converged solver)
+    # the reference problem's closed loop (docs/reference_problem.md: 0.05785 m for a converged solver)
     assert metrics.summarize(namespace["res"])["rmse_position"] == pytest.approx(0.0578, abs=0.002)
     assert namespace["late"].failures == 0
     assert "0.05" in capsys.readouterr().out

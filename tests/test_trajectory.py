@@ -17,7 +17,7 @@ FD_TOL = 1e-6
 
 
 def rot(theta: float) -> np.ndarray:
-    """Rot(theta), typed from DESIGN.md: [[c, -s], [s, c]]."""
+    """Rot(theta), typed from the document: [[c, -s], [s, c]]."""
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, -s], [s, c]])
 
