@@ -37,6 +37,8 @@ __all__ = [
     "metrics",
     "kinematics",
     "sweep",
+    "logs",
+    "tuning",
 ]
 
 # Heavier parts load on first use, so that `import mecanum_mpc` and `mecanum-mpc --help` stay fast.
@@ -49,6 +51,8 @@ _LAZY = {
     "sweep": ("mecanum_mpc.sweep", None),
     "trajectory": ("mecanum_mpc.trajectory", None),
     "plotting": ("mecanum_mpc.plotting", None),
+    "logs": ("mecanum_mpc.logs", None),
+    "tuning": ("mecanum_mpc.tuning", None),
 }
 
 

@@ -1,5 +1,5 @@
 """Small shared helpers: one validation rule for numbers and one for string choices (each with an error naming
-the value and what was expected), the CPU model for reports, the umask."""
+the value and what was expected), the CPU model for reports, files written whole or not at all."""
 
 from __future__ import annotations
 
@@ -8,12 +8,13 @@ import math
 import numbers
 import os
 import platform
+import tempfile
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, Callable, ClassVar, TypeVar
 
 import numpy as np
 
-__all__ = ["Choice", "real", "positive", "nonnegative", "integer", "cpu_model", "current_umask"]
+__all__ = ["Choice", "real", "positive", "nonnegative", "integer", "atomic_write", "cpu_model", "current_umask"]
 
 _C = TypeVar("_C", bound="Choice")
 
@@ -114,6 +115,22 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> Path:
+    """Create ``path`` whole or not at all: ``write(tmp)`` fills a temporary file in the same folder, which then
+    replaces ``path`` (with the permissions a plain ``open`` would give). Returns ``path``."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=path.suffix, dir=path.parent if str(path.parent) else ".")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp's 0600 is for the temporary name only
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
 
 
 def current_umask() -> int:

@@ -120,8 +120,9 @@ class SimResult:
     ``reference`` (n+1, 6) the reference state [pose, robot-frame velocity], ``wheel_speeds``
     (n+1, 4) rad/s. On the control grid (every ``control_dt``): ``t_u`` (m,), ``u`` (m, 4) the
     commanded torques, ``u_applied`` (m, 4) the torques the plant received (after the delay),
-    ``wheel_speeds_u`` (m, 4) the plant's wheel speeds when each command was computed, ``info``
-    (m StepInfo). ``failures`` counts unsuccessful steps, ``fallbacks`` and ``clamps`` the steps
+    ``x_measured`` (m, 6) the state the controller was given (after noise and the measurement hook),
+    ``reference_u`` (m, 6) the reference state at each control time, ``wheel_speeds_u`` (m, 4) the
+    plant's wheel speeds when each command was computed, ``info`` (m StepInfo). ``failures`` counts unsuccessful steps, ``fallbacks`` and ``clamps`` the steps
     where the controller fell back or its final clamp acted. ``torque_max`` and
     ``wheel_speed_max`` are the plant's limits.
     """
@@ -145,6 +146,8 @@ class SimResult:
     controller: str = ""
     trajectory: str = ""
     plant_variant: str = ""
+    x_measured: np.ndarray | None = None
+    reference_u: np.ndarray | None = None
 
 
 def force_pulse(
@@ -259,9 +262,11 @@ def simulate(
     u_cmd = np.zeros((m, 4))
     u_app = np.zeros((m, 4))
     w_u = np.zeros((m, 4))
+    x_seen = np.zeros((m, 6))
     record = StepRecord(m, keep_predictions)
-    for arr in (x_rec, w_rec, u_cmd, u_app, w_u, *record.columns()):
+    for arr in (x_rec, w_rec, u_cmd, u_app, w_u, x_seen, *record.columns()):
         arr.fill(0)
+    ref_u = reference.sample(t_u).state if m else np.zeros((0, 6))
     pending = [np.zeros(4)] * delay_steps
 
     controller.reset(x0)
@@ -275,6 +280,7 @@ def simulate(
         x_meas = x + noise * rng.standard_normal(6) if np.any(noise) else x.copy()
         if measurement is not None:
             x_meas = np.asarray(measurement(t, x_meas), dtype=float)
+        x_seen[j] = x_meas if np.shape(x_meas) == (6,) else np.nan  # a bad hook: the controller says so
         out = controller.step(t, x_meas, reference)
         u = np.asarray(out.u, dtype=float).ravel()
         if u.shape != (4,) or not np.all(np.isfinite(u)):
@@ -313,6 +319,8 @@ def simulate(
         controller=str(getattr(controller, "name", type(controller).__name__)),
         trajectory=str(getattr(reference, "name", "")),
         plant_variant=plant.variant.value,
+        x_measured=x_seen,
+        reference_u=ref_u,
     )
     if failures:
         logger.info("%d of %d control steps failed (%s)", failures, m, record.status_counts())

@@ -7,11 +7,10 @@ import json
 import math
 import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any, NoReturn
 
-from .._util import current_umask
+from .._util import atomic_write
 
 __all__ = [
     "UsageError",
@@ -79,16 +78,12 @@ def check_output(path: Path | None, what: str) -> None:
 
 def write_json(path: Path, data: Any) -> None:
     """Write ``data`` as JSON through a temporary file in the same folder: never a half-written file."""
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent if str(path.parent) else ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+    def dump(tmp: str) -> None:
+        with open(tmp, "w", encoding="utf-8") as fh:
             json.dump(data, fh, indent=2, default=str)
             fh.write("\n")
-        os.chmod(tmp, 0o666 & ~current_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    atomic_write(path, dump)
 
 
 def load_params(path: Path | None) -> Any:

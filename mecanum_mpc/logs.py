@@ -1,0 +1,255 @@
+"""Run logs: what a robot (or the simulator) records, in and out, as CSV or NPZ.
+
+A log has one row per control step: the time ``t`` (s), the *measured* state at t
+``x, y, theta, vx, vy, omega`` (m, m, rad, robot-frame m/s, m/s, rad/s) and the torques ``T1..T4`` (N m) applied
+from t until the next row's time. The CSV form has a header row naming these columns (any order, case-insensitive);
+t is strictly increasing, uniform or not. Optional columns ``x_ref, y_ref, theta_ref, vx_ref, vy_ref, omega_ref``
+hold the reference state at t; other columns are ignored. The NPZ form holds the same names as arrays, plus the
+per-step solver record (``status``, ``success``, ``iterations``, ``solve_time_s``, ``fallback``, ``clamped``,
+``u_commanded``, and ``x_pred`` when predictions were kept) and ``meta``, a JSON text describing the run.
+
+Note that ``vx, vy, omega`` here are the state's robot-frame velocities; a trajectory CSV's are global-frame.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ._util import atomic_write
+
+if TYPE_CHECKING:
+    from .sim import SimResult
+
+__all__ = ["LOG_COLUMNS", "REFERENCE_COLUMNS", "RunLog", "from_result", "write_log", "read_log"]
+
+#: The required columns, in the order they are written.
+STATE_COLUMNS: tuple[str, ...] = ("x", "y", "theta", "vx", "vy", "omega")
+TORQUE_COLUMNS: tuple[str, ...] = ("T1", "T2", "T3", "T4")
+LOG_COLUMNS: tuple[str, ...] = ("t", *STATE_COLUMNS, *TORQUE_COLUMNS)
+#: The optional reference columns.
+REFERENCE_COLUMNS: tuple[str, ...] = tuple(f"{c}_ref" for c in STATE_COLUMNS)
+#: The solver record's arrays in the NPZ form.
+RECORD_FIELDS: tuple[str, ...] = (
+    "status", "success", "iterations", "solve_time_s", "fallback", "clamped", "u_commanded", "x_pred",
+)
+SUFFIXES = (".csv", ".npz")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RunLog:
+    """A run log (see the module docstring).
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,)
+        Times, s, strictly increasing.
+    x : ndarray, shape (n, 6)
+        The measured state at each time.
+    u : ndarray, shape (n, 4)
+        The torques applied from ``t[k]`` until ``t[k + 1]``, N m.
+    reference : ndarray, shape (n, 6), or None
+        The reference state at each time.
+    record : dict of ndarray
+        The per-step solver record (NPZ logs written from a run; empty otherwise).
+    meta : dict
+        What the run was (controller, solver, settings); empty when unknown.
+    source : str
+        Where the log came from (a file name, or "simulation").
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    reference: np.ndarray | None = None
+    record: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        _check_arrays(self.t, self.x, self.u, self.reference, self.source or "log")
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+def from_result(result: "SimResult", meta: dict[str, Any] | None = None) -> RunLog:
+    """The log of a simulated run: the measured states, the applied torques, the reference, the solver record."""
+    if result.x_measured is None:
+        raise ValueError("this SimResult has no measured states (it was not made by mecanum_mpc.simulate)")
+    info = result.info
+    record: dict[str, np.ndarray] = {
+        "status": np.array(info.status, dtype=str),
+        "success": info.success.copy(),
+        "iterations": info.iterations.copy(),
+        "solve_time_s": info.solve_time_s.copy(),
+        "fallback": info.fallback.copy(),
+        "clamped": info.clamped.copy(),
+        "u_commanded": result.u.copy(),
+    }
+    if info.x_pred is not None:
+        record["x_pred"] = info.x_pred.copy()
+    described = {"controller": result.controller, "trajectory": result.trajectory, "plant": result.plant_variant,
+                 "control_dt": result.control_dt}
+    described.update(meta or {})
+    return RunLog(result.t_u.copy(), result.x_measured.copy(), result.u_applied.copy(),
+                  None if result.reference_u is None else result.reference_u.copy(), record, described, "simulation")
+
+
+def write_log(log: "RunLog | SimResult", path: str | Path) -> Path:
+    """Write a log (or a run's log) as CSV or NPZ, by the suffix of ``path``; the file appears whole or not at all.
+
+    Every float of the CSV is written with ``repr``, so that reading it back gives the same numbers.
+    """
+    if not isinstance(log, RunLog):
+        log = from_result(log)
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:
+        raise ValueError(f"log file {str(path)!r} must end in .csv or .npz")
+    if suffix == ".csv":
+        return atomic_write(path, lambda tmp: _write_csv(log, tmp))
+    return atomic_write(path, lambda tmp: _write_npz(log, tmp))
+
+
+def _write_csv(log: RunLog, tmp: str) -> None:
+    header = list(LOG_COLUMNS) + (list(REFERENCE_COLUMNS) if log.reference is not None else [])
+    parts = [log.t[:, None], log.x, log.u] + ([log.reference] if log.reference is not None else [])
+    table = np.hstack(parts)
+    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        writer.writerows([[repr(float(v)) for v in row] for row in table])
+
+
+def _write_npz(log: RunLog, tmp: str) -> None:
+    arrays: dict[str, np.ndarray] = {"t": log.t}
+    arrays.update({name: log.x[:, i] for i, name in enumerate(STATE_COLUMNS)})
+    arrays.update({name: log.u[:, i] for i, name in enumerate(TORQUE_COLUMNS)})
+    if log.reference is not None:
+        arrays.update({name: log.reference[:, i] for i, name in enumerate(REFERENCE_COLUMNS)})
+    arrays.update(log.record)
+    arrays["meta"] = np.array(json.dumps(log.meta, default=str))
+    with open(tmp, "wb") as fh:  # an open file: np.savez would otherwise append ".npz" to the name
+        np.savez_compressed(fh, allow_pickle=False, **arrays)
+
+
+def read_log(path: str | Path) -> RunLog:
+    """Read a log written by :func:`write_log`, or a robot's own CSV in the same format.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the problem: no such file, an unknown suffix, no header, a missing column (with the
+        unknown columns that may be it misnamed), a cell that is not a finite number (row and column), fewer
+        than 2 rows, a time that does not increase (row).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"log {str(path)!r}: no such file")
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        return _read_csv(path)
+    if suffix == ".npz":
+        return _read_npz(path)
+    raise ValueError(f"log {str(path)!r} must end in .csv or .npz")
+
+
+def _missing_message(path: Path, columns: list[str], missing: list[str]) -> str:
+    unknown = [c for c in columns if c.lower() not in {k.lower() for k in (*LOG_COLUMNS, *REFERENCE_COLUMNS)}]
+    hint = f"; unknown column(s) {', '.join(map(repr, unknown))}" if unknown else ""
+    return (f"log {str(path)!r}: missing column(s) {', '.join(map(repr, missing))} "
+            f"(required: {', '.join(LOG_COLUMNS)}){hint}")
+
+
+def _read_csv(path: Path) -> RunLog:
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"log {str(path)!r} cannot be read as UTF-8 text: {exc}") from None
+    reader = csv.reader(io.StringIO(text))
+    rows = [(reader.line_num, [c.strip() for c in cells]) for cells in reader if any(c.strip() for c in cells)]
+    if not rows:
+        raise ValueError(f"log {str(path)!r} is empty (expected a header {','.join(LOG_COLUMNS)} and rows)")
+    header = rows[0][1]
+    index = {name.lower(): i for i, name in enumerate(header)}
+    missing = [c for c in LOG_COLUMNS if c.lower() not in index]
+    if missing:
+        raise ValueError(_missing_message(path, header, missing))
+    wanted = list(LOG_COLUMNS) + [c for c in REFERENCE_COLUMNS if c in index]
+    has_reference = len(wanted) == len(LOG_COLUMNS) + len(REFERENCE_COLUMNS)
+    values = np.empty((len(rows) - 1, len(wanted)))
+    for r, (line, cells) in enumerate(rows[1:]):
+        if len(cells) != len(header):
+            raise ValueError(f"log {str(path)!r}: row {line} has {len(cells)} cells, the header has {len(header)}")
+        for c, name in enumerate(wanted):
+            cell = cells[index[name.lower()]]
+            try:
+                v = float(cell)
+            except ValueError:
+                raise ValueError(f"log {str(path)!r}: row {line}, column {name!r}: {cell!r} is not a number") from None
+            if not math.isfinite(v):
+                raise ValueError(f"log {str(path)!r}: row {line}, column {name!r}: {cell!r} is not finite")
+            values[r, c] = v
+    ref = values[:, len(LOG_COLUMNS):] if has_reference else None
+    _check_arrays(values[:, 0], values[:, 1:7], values[:, 7:11], ref, f"log {str(path)!r}", [r[0] for r in rows[1:]])
+    return RunLog(values[:, 0], values[:, 1:7], values[:, 7:11], ref, source=str(path))
+
+
+def _read_npz(path: Path) -> RunLog:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"log {str(path)!r} is not a readable NPZ file: {exc}") from None
+    missing = [c for c in LOG_COLUMNS if c not in arrays]
+    if missing:
+        raise ValueError(_missing_message(path, list(arrays), missing))
+    try:
+        t = np.asarray(arrays["t"], dtype=float)
+        x = np.column_stack([np.asarray(arrays[c], dtype=float) for c in STATE_COLUMNS])
+        u = np.column_stack([np.asarray(arrays[c], dtype=float) for c in TORQUE_COLUMNS])
+        ref = None
+        if all(c in arrays for c in REFERENCE_COLUMNS):
+            ref = np.column_stack([np.asarray(arrays[c], dtype=float) for c in REFERENCE_COLUMNS])
+    except ValueError as exc:
+        raise ValueError(f"log {str(path)!r}: the columns do not form a table: {exc}") from None
+    meta: dict[str, Any] = {}
+    if "meta" in arrays:
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except json.JSONDecodeError:
+            raise ValueError(f"log {str(path)!r}: its 'meta' entry is not JSON") from None
+    record = {k: arrays[k] for k in RECORD_FIELDS if k in arrays}
+    return RunLog(t, x, u, ref, record, meta, str(path))
+
+
+def _check_arrays(
+    t: np.ndarray, x: np.ndarray, u: np.ndarray, ref: np.ndarray | None, source: str, lines: list[int] | None = None
+) -> None:
+    """Shapes, finiteness and increasing times, each error naming the source and the first bad row (the file's
+    line numbers when given, else "data row k", counted from 1)."""
+
+    def row(k: int) -> str:
+        return f"row {lines[k]}" if lines is not None else f"data row {k + 1}"
+
+    n = t.shape[0] if t.ndim == 1 else -1
+    if n < 0 or x.shape != (n, 6) or u.shape != (n, 4) or (ref is not None and ref.shape != (n, 6)):
+        raise ValueError(f"{source}: t (n,), x (n, 6), u (n, 4) expected, got {t.shape}, {x.shape}, {u.shape}")
+    if n < 2:
+        raise ValueError(f"{source}: {n} row(s), at least 2 are needed")
+    for name, arr in (("t", t), ("state", x), ("torque", u)) + ((("reference", ref),) if ref is not None else ()):
+        finite = np.isfinite(arr.reshape(n, -1)).all(axis=1)
+        if not finite.all():
+            raise ValueError(f"{source}: {row(int(np.argmin(finite)))}: a {name} entry is not finite")
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        k = int(np.argmax(steps <= 0)) + 1
+        raise ValueError(f"{source}: {row(k)}: t = {float(t[k])!r} does not increase (previous {float(t[k - 1])!r})")
