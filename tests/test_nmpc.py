@@ -4,6 +4,7 @@ penalty of the slacks, spinning and wrapped headings, infeasible starts, fallbac
 
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
@@ -11,6 +12,7 @@ from scipy.linalg import solve_discrete_are
 from mecanum_mpc import MecanumModel, RobotParams, metrics, simulate, trajectory
 from mecanum_mpc.control.base import Controller, Feedforward
 from mecanum_mpc.control.nmpc import NMPC, TrackingOCP, anchor_reference
+from mecanum_mpc.control.nmpc.rti import stage_linearization
 from mecanum_mpc.trajectory import ReferenceSample
 
 # The reference problem (REFERENCE_PROBLEM.md): lemniscate, start at rest off the path, 400 steps.
@@ -155,7 +157,7 @@ def test_rti_linearization_matches_finite_differences(ocp):
     ctrl = NMPC(ocp, "rti")
     rng = np.random.default_rng(3)
     z = rng.normal(size=ctrl._layout.nz) * 0.3
-    A, B, a = ctrl._backend.linearization(z)
+    A, B, a = _linearization(ctrl, z)
     F = ocp.model.discretize(ocp.dt)
     h = 1e-6
     for k in (0, 7, ocp.horizon - 1):
@@ -169,6 +171,20 @@ def test_rti_linearization_matches_finite_differences(ocp):
         np.testing.assert_allclose(A[k], fx, atol=1e-8)
         np.testing.assert_allclose(B[k], fu, atol=1e-8)
         np.testing.assert_allclose(a[k] + A[k] @ x + B[k] @ u, np.asarray(F(x, u)).ravel(), atol=1e-12)
+
+
+def _linearization(ctrl, z):
+    """(A (N, 6, 6), B (N, 6, 4), a (N, 6)): the RTI's stage linearization at the stages of z (with the wrench
+    estimate its backend holds)."""
+    lin = stage_linearization(ctrl._F)
+    d = [ctrl._backend.d] if ctrl._backend.has_disturbance else []
+    A, B, a = [], [], []
+    for k in range(ctrl.horizon):
+        Ak, Bk, ak = lin(z[ctrl._layout.x[k]], z[ctrl._layout.u[k]], ctrl._p, *d)[:3]
+        A.append(np.asarray(ca.densify(Ak)))
+        B.append(np.asarray(ca.densify(Bk)))
+        a.append(np.asarray(ak).ravel())
+    return np.array(A), np.array(B), np.array(a)
 
 
 # -- the LQR gain near a straight line ---------------------------------------------------------------------------
@@ -439,8 +455,8 @@ def test_ocp_accepts_diagonal_vectors(model):
         ({"torque_rate_weight": -np.eye(4)}, "torque_rate_weight=.* must be positive semidefinite"),
         ({"horizon": 0}, "horizon=0 must be an integer >= 1"),
         ({"horizon": 2.5}, r"horizon=2.5 must be an integer >= 1"),
-        ({"dt": 0.0}, "dt=0.0 must be a positive"),
-        ({"dt": float("nan")}, "dt=nan must be a positive"),
+        ({"dt": 0.0}, "dt=0.0 must be positive"),
+        ({"dt": float("nan")}, "dt=nan must be positive"),
         ({"substeps": 0}, "substeps=0 must be an integer >= 1"),
         ({"slack_l2": 0.0}, "slack_l2=0.0 must be positive"),
         ({"slack_l1": -1.0}, "slack_l1=-1.0 must be non-negative"),
@@ -631,7 +647,8 @@ def test_rti_disturbance_update_moves_the_prediction_to_first_order(ocp, lemnisc
     ctrl.prepare(0.05, lemniscate)
     backend = ctrl._backend
     z = backend.z_bar.copy()
-    A, B, a_before = backend.linearization(z)
+    A, B, _ = _linearization(ctrl, z)
+    a_before = backend.a.copy()  # the prepared QP's affine terms, linearized at the guess
     d_new = np.array([0.3, -0.2, 0.01])
     backend.set_disturbance(d_new)
     a = backend.a.reshape(ocp.horizon, 6)
@@ -669,5 +686,5 @@ def test_disturbance_observer_skips_failed_steps_and_resets(ocp, lemniscate):
 
 @pytest.mark.parametrize("gain", [0.0, -0.5, 1.5, math.nan, math.inf, True, "0.5"])
 def test_disturbance_observer_gain_is_validated(ocp, gain):
-    with pytest.raises(ValueError, match=r"disturbance_observer=.*\(0, 1\]"):
+    with pytest.raises(ValueError, match=r"disturbance_observer=.* must be (in \(0, 1\]|a real number)"):
         NMPC(ocp, "rti", disturbance_observer=gain)

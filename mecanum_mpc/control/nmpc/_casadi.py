@@ -1,0 +1,71 @@
+"""CasADi glue shared by the NMPC's parts: a zero-copy evaluator, the telling line of an error, constants, JIT
+options."""
+
+from __future__ import annotations
+
+import shutil
+from typing import TYPE_CHECKING, Any, cast
+
+import casadi as ca
+import numpy as np
+
+if TYPE_CHECKING:
+    from typing_extensions import Buffer
+
+
+def bind(function: ca.Function, args: list[np.ndarray], results: list[np.ndarray]) -> Any:
+    """A zero-copy evaluator of ``function`` reading ``args`` and writing ``results``.
+
+    Returns ``(buffer, evaluate)``; ``evaluate()`` runs the function on the arrays' current contents. The
+    arrays must stay alive (and keep their memory) as long as the evaluator is used.
+    """
+    buf, evaluate = function.buffer()
+    for i, a in enumerate(args):
+        if a.size != function.nnz_in(i) or a.dtype != np.float64 or not a.flags.c_contiguous:
+            raise RuntimeError(f"argument {i} of {function.name()} does not match its {function.nnz_in(i)} nonzeros")
+        # casadi's stub wants a size argument that SWIG takes from the buffer itself; numpy's stub declares
+        # ndarray.__buffer__ only for Python >= 3.12
+        buf.set_arg(i, memoryview(cast("Buffer", a)))  # type: ignore[call-arg]
+    for i, r in enumerate(results):
+        if r.size != function.nnz_out(i) or r.dtype != np.float64 or not r.flags.c_contiguous:
+            raise RuntimeError(f"result {i} of {function.name()} does not match its {function.nnz_out(i)} nonzeros")
+        buf.set_res(i, memoryview(cast("Buffer", r)))  # type: ignore[call-arg]
+    return buf, evaluate
+
+
+def last_line(exc: BaseException) -> str:
+    """The telling line of a CasADi exception (its messages carry a trail of C++ source locations)."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    lines = [line.split(": ", 1)[1] if ".cpp:" in line.split(": ", 1)[0] and ": " in line else line for line in lines]
+    for line in lines:
+        if "option" in line.lower() and not line.startswith("Use print_options"):
+            return line
+    return lines[-1] if lines else type(exc).__name__
+
+
+def constant(expr: Any) -> np.ndarray:
+    """The numeric value of a constant SX expression, dense."""
+    return np.array(ca.evalf(expr), dtype=float)
+
+
+def jit_options(directory: str) -> dict[str, Any]:
+    """CasADi options that compile the functions with the system C compiler into ``directory``.
+
+    ValueError when there is no C compiler (gcc, cc or clang) on the PATH.
+    """
+    compiler = shutil.which("gcc") or shutil.which("cc") or shutil.which("clang")
+    if compiler is None:
+        raise ValueError("jit=True needs a C compiler (gcc, cc or clang) on the PATH")
+    return {
+        "jit": True,
+        "compiler": "shell",
+        "jit_temp_suffix": True,
+        "jit_cleanup": False,  # the directory is removed right after the build (the libraries stay loaded)
+        "jit_options": {
+            "compiler": compiler,
+            "flags": ["-O2"],
+            "directory": directory + "/",
+            "verbose": False,
+            "cleanup": False,
+        },
+    }

@@ -1,0 +1,455 @@
+"""The NMPC controller: builds a backend for a :class:`TrackingOCP` once, then runs the control step (guess,
+warm start, heading turns, fallback) on it."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import shutil
+import tempfile
+import time
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..._util import Choice, integer, real
+from ...params import RobotParams
+from ..base import ControlOutput, StepInfo, check_state, clamp_torques
+from ._casadi import bind, jit_options, last_line
+from .nlp import NLPBackend
+from .observer import DisturbanceObserver
+from .ocp import NU, NX, THETA, TWO_PI, TrackingOCP, unwrap
+from .problem import Layout, Outcome, expressions
+from .rti import RTIBackend
+
+if TYPE_CHECKING:
+    from ...trajectory import Trajectory
+
+__all__ = ["NMPC", "SolverName", "QPSolverName", "Plan"]
+
+logger = logging.getLogger(__name__)
+
+
+class SolverName(Choice, option="solver"):
+    """The NMPC backends."""
+
+    IPOPT = "ipopt"
+    SQP = "sqp"
+    FATROP = "fatrop"
+    RTI = "rti"
+
+
+class QPSolverName(Choice, option="qp_solver"):
+    """QP solvers of the ``"rti"`` backend: OSQP (the osqp package), or HPIPM or DAQP through ``casadi.conic``."""
+
+    OSQP = "osqp"
+    HPIPM = "hpipm"
+    DAQP = "daqp"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Plan:
+    """The latest solution of the NMPC.
+
+    Attributes
+    ----------
+    x : ndarray, shape (N + 1, 6)
+        Predicted states (the first is the measured state).
+    u : ndarray, shape (N, 4)
+        Planned torques, N m (before the final clamp).
+    slack : ndarray, shape (N, 4), or None
+        Wheel-speed slacks of stages 1..N, rad/s (None for hard limits).
+    reference : ndarray, shape (N + 1, 6)
+        The anchored reference window the problem used.
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    slack: np.ndarray | None
+    reference: np.ndarray
+
+
+class NMPC:
+    """Nonlinear model predictive control of a mecanum-drive robot along a global-frame reference.
+
+    Solves the :class:`TrackingOCP` at every step from the measured state and applies the first input. All
+    CasADi functions and solvers are built here, once; a step only sets parameters and warm starts. Every
+    backend solves the same problem. A failed solve never raises in :meth:`step`: the previous plan's next
+    input (or zero torque) is applied, with ``success=False, fallback=True``. docs/nmpc.md explains the
+    backends, the real-time iteration, the failure handling and the disturbance observer.
+
+    Parameters
+    ----------
+    ocp : TrackingOCP
+    solver : {"rti", "ipopt", "sqp", "fatrop"}
+        The backend: the real-time iteration (one QP per sample), or an NLP solved to convergence.
+    qp_solver : {"osqp", "hpipm", "daqp"}
+        QP solver of the ``"rti"`` backend.
+    ipopt_options, sqp_options, fatrop_options : mapping, optional
+        Raw options of IPOPT (``"tol"`` or ``"ipopt.tol"``), of ``sqpmethod`` (e.g. ``{"qpsol": "qpoases"}``) or
+        of fatrop (and its interface's ``convexify_strategy``, ``convexify_margin``, ``debug``; checked by one
+        trial solve), for that solver only.
+    osqp_settings, qp_options : mapping, optional
+        OSQP settings, or ``casadi.conic`` options for HPIPM and DAQP, for ``solver="rti"``.
+    rti_iterations : int, default 1
+        Gauss-Newton iterations per sample of ``"rti"`` (more: full-step SQP, converging to the NLP's solution).
+    jit : bool, default False
+        Compile the CasADi functions with the system C compiler in a temporary directory removed after the
+        build. The NLP backends build with that directory as the working directory: construct them outside of
+        threads that depend on it.
+    disturbance_observer : float in (0, 1], optional
+        Offset-free MPC: the gain of an estimated constant global-frame wrench (3, [Fx N, Fy N, T N m]) in the
+        predictions. None (default): none. Not supported by the generated C solver.
+
+    Raises
+    ------
+    ValueError
+        An unknown solver name, options for another backend, an option a solver rejects, a torque-rate weight
+        with a stage-wise solver (fatrop, HPIPM), ``jit=True`` without a C compiler, or a
+        ``disturbance_observer`` gain outside (0, 1].
+
+    Attributes
+    ----------
+    dt : float
+        Control period, s (``ocp.dt``).
+    model : MecanumModel
+    ocp : TrackingOCP
+    name : str
+        ``"mpc-<solver>"`` (``"mpc-rti-hpipm"`` and ``"mpc-rti-daqp"`` for the other QP solvers).
+    params : RobotParams
+        The robot parameters the problem currently uses (see :meth:`set_params`).
+    solution : Plan or None
+        The latest successful solution.
+    disturbance_estimate : ndarray, shape (3,)
+        The current wrench estimate [Fx N, Fy N, T N m], global frame (zeros without an observer).
+    """
+
+    def __init__(
+        self,
+        ocp: TrackingOCP,
+        solver: SolverName | str = "rti",
+        *,
+        qp_solver: QPSolverName | str = "osqp",
+        ipopt_options: Mapping[str, Any] | None = None,
+        sqp_options: Mapping[str, Any] | None = None,
+        fatrop_options: Mapping[str, Any] | None = None,
+        osqp_settings: Mapping[str, Any] | None = None,
+        qp_options: Mapping[str, Any] | None = None,
+        rti_iterations: int = 1,
+        jit: bool = False,
+        disturbance_observer: float | None = None,
+    ) -> None:
+        if not isinstance(ocp, TrackingOCP):
+            raise ValueError(f"ocp={ocp!r} must be a TrackingOCP")
+        self.disturbance_observer = None if disturbance_observer is None else real(
+            disturbance_observer, "disturbance_observer", low=0.0, high=1.0, low_open=True
+        )
+        self.solver = SolverName.parse(solver)
+        self.qp_solver = QPSolverName.parse(qp_solver)
+        self._check_options(
+            ocp,
+            {
+                "ipopt_options": (ipopt_options, SolverName.IPOPT),
+                "sqp_options": (sqp_options, SolverName.SQP),
+                "fatrop_options": (fatrop_options, SolverName.FATROP),
+                "osqp_settings": (osqp_settings, SolverName.RTI),
+                "qp_options": (qp_options, SolverName.RTI),
+            },
+        )
+        self.rti_iterations = integer(rti_iterations, "rti_iterations", 1)
+        if self.solver is not SolverName.RTI and (self.qp_solver is not QPSolverName.OSQP or self.rti_iterations != 1):
+            raise ValueError(f"qp_solver and rti_iterations apply to solver='rti', not solver={self.solver.value!r}")
+        if not isinstance(jit, (bool, np.bool_)):
+            raise ValueError(f"jit={jit!r} must be a bool")
+        self.jit = bool(jit)
+        jit_dir = tempfile.mkdtemp(prefix="mecanum_mpc_jit_") if jit else None
+        try:
+            options = {
+                SolverName.IPOPT: ipopt_options,
+                SolverName.SQP: sqp_options,
+                SolverName.FATROP: fatrop_options,
+                SolverName.RTI: osqp_settings if self.qp_solver is QPSolverName.OSQP else qp_options,
+            }
+            self._build(ocp, options[self.solver] or {}, None if jit_dir is None else jit_options(jit_dir))
+        except RuntimeError as exc:  # CasADi refusing an option, mostly
+            raise ValueError(f"solver={self.solver.value!r} could not be built: {last_line(exc)}") from None
+        finally:
+            if jit_dir is not None:
+                shutil.rmtree(jit_dir, ignore_errors=True)
+
+    def _check_options(self, ocp: TrackingOCP, given: dict[str, tuple[Any, SolverName]]) -> None:
+        """ValueError for option mappings of another backend, and for a torque-rate weight a solver cannot take."""
+        for key, (value, owner) in given.items():
+            if value is None:
+                continue
+            if not isinstance(value, Mapping):
+                raise ValueError(f"{key}={value!r} must be a mapping of option names to values")
+            if owner is not self.solver:
+                raise ValueError(f"{key} apply to solver={owner.value!r}, not solver={self.solver.value!r}")
+        if given["osqp_settings"][0] is not None and self.qp_solver is not QPSolverName.OSQP:
+            raise ValueError(f"osqp_settings apply to qp_solver='osqp', not qp_solver={self.qp_solver.value!r}")
+        if given["qp_options"][0] is not None and self.qp_solver is QPSolverName.OSQP:
+            raise ValueError("qp_options apply to qp_solver='hpipm' or 'daqp'; use osqp_settings for OSQP")
+        if ocp.has_torque_rate and (
+            self.solver is SolverName.FATROP or (self.solver is SolverName.RTI and self.qp_solver is QPSolverName.HPIPM)
+        ):
+            which = "solver='fatrop'" if self.solver is SolverName.FATROP else "qp_solver='hpipm'"
+            raise ValueError(
+                f"{which} cannot take a torque_rate_weight: it couples u_k and u_(k-1) across stages, which the "
+                "stage-wise structure does not allow; use solver='ipopt', 'sqp' or 'rti' with 'osqp' or 'daqp'"
+            )
+
+    def _build(self, ocp: TrackingOCP, options: Mapping[str, Any], jit: dict[str, Any] | None) -> None:
+        self.ocp = ocp
+        self.model = ocp.model
+        self.dt = ocp.dt
+        self.horizon = ocp.horizon
+        name = f"mpc-{self.solver.value}"
+        if self.solver is SolverName.RTI and self.qp_solver is not QPSolverName.OSQP:
+            name += f"-{self.qp_solver.value}"
+        self.name = name
+        self.params = ocp.model.params
+        self._p = ocp.model.p_nominal.copy()
+        self._layout = Layout(ocp.horizon, ocp.soft_wheel_speed)
+        ex = expressions(ocp, self._layout, disturbance=self.disturbance_observer is not None)
+        self._backend: NLPBackend | RTIBackend
+        if self.solver is SolverName.RTI:
+            self._backend = RTIBackend(ocp, self._layout, ex, self.qp_solver.value, options, self.rti_iterations, jit)
+        else:
+            self._backend = NLPBackend(ocp, self._layout, ex, self.solver.value, options, jit)
+        self._F = ex.F
+        self._observer = (
+            None if self.disturbance_observer is None else DisturbanceObserver(ex.F, self.disturbance_observer, self._p)
+        )
+        # the shift's last state F(x*_N, u*_{N-1}) (with the current wrench estimate when there is an observer)
+        self._shift_x = np.zeros(NX)
+        self._shift_u = np.zeros(NU)
+        self._shift_out = np.zeros(NX)
+        shift_args = [self._shift_x, self._shift_u, self._p]
+        if self._observer is not None:
+            shift_args.append(self._observer.estimate)
+        self._shift_buf = bind(self._F, shift_args, [self._shift_out])
+        self._x_start: np.ndarray | None = None
+        self._z: np.ndarray | None = None
+        self._plan: Plan | None = None
+        self._plan_u: np.ndarray | None = None
+        self._plan_index = 0
+        self._u_prev = np.zeros(NU)
+        self._pending: dict[str, Any] | None = None
+        self._offsets = self.dt * np.arange(self.horizon + 1, dtype=float)
+
+    # -- configuration --------------------------------------------------------------------------------------
+    def set_params(self, params: RobotParams) -> None:
+        """Use other robot parameters in the problem from the next step on (nothing is rebuilt).
+
+        The torque mapping is part of the problem's structure and must stay the model's.
+        """
+        if not isinstance(params, RobotParams):
+            raise ValueError(f"params={params!r} must be a RobotParams")
+        if params.torque_mapping is not self.model.params.torque_mapping:
+            raise ValueError(
+                f"params.torque_mapping={params.torque_mapping.value!r} differs from the model's "
+                f"{self.model.params.torque_mapping.value!r}; build a new NMPC for another mapping"
+            )
+        self.params = params
+        self._p[:] = params.to_vector()
+        self._backend.set_params(self._p)
+
+    def reset(self, x0: np.ndarray) -> None:
+        """Start a new run from x0 (6,): clears the warm starts; the first guess is x0 with zero torques."""
+        self._x_start = check_state(x0, "x0")
+        self._z = None
+        self._plan = None
+        self._plan_u = None
+        self._plan_index = 0
+        self._u_prev = np.zeros(NU)
+        self._pending = None
+        if self._observer is not None:
+            self._observer.reset()
+            self._backend.set_disturbance(self._observer.estimate)
+        self._backend.reset()
+
+    @property
+    def disturbance_estimate(self) -> np.ndarray:
+        """The wrench estimate d_hat, shape (3,), [Fx N, Fy N, T N m] in the global frame (a copy; zeros without
+        an observer)."""
+        return np.zeros(3) if self._observer is None else self._observer.estimate.copy()
+
+    @property
+    def solution(self) -> Plan | None:
+        """The latest successful solution (None before the first one, or after :meth:`reset`)."""
+        return self._plan
+
+    # -- the step -------------------------------------------------------------------------------------------
+    def _cold_guess(self, x: np.ndarray) -> np.ndarray:
+        z = np.zeros(self._layout.nz)
+        z[self._layout.x] = x
+        return z
+
+    def _shifted_guess(self, z: np.ndarray) -> np.ndarray:
+        lay = self._layout
+        out = z[lay.var_shift]
+        self._shift_x[:] = z[lay.x[self.horizon]]
+        self._shift_u[:] = z[lay.u[self.horizon - 1]]
+        self._shift_buf[1]()
+        out[lay.x[self.horizon]] = self._shift_out
+        return out
+
+    def prepare(self, t: float, reference: Trajectory) -> None:
+        """The preparation phase for time t (s): reference window ``reference.window(t, dt, N + 1)``, shifted
+        guess and, for ``"rti"``, the linearization and the QP matrices. Call :meth:`feedback` next.
+
+        A non-finite reference makes the next feedback a failed step; a non-finite t is a ValueError.
+        """
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"t={t!r} must be finite")
+        window = np.array(reference.sample(t + self._offsets).state, dtype=float)  # = reference.window(t, dt, N+1)
+        pending: dict[str, Any] = {"window": window, "error": None, "z": None}
+        self._pending = pending
+        if window.shape != (self.horizon + 1, NX) or not np.all(np.isfinite(window)):
+            pending["error"] = "the reference window is not finite"
+        else:
+            window[:, THETA] = unwrap(window[:, THETA])
+            if self._z is not None or self._x_start is not None:
+                self._prepare_backend(pending)
+
+    def _prepare_backend(self, pending: dict[str, Any]) -> None:
+        if self._z is not None:
+            z, warm = self._shifted_guess(self._z), True
+        else:
+            assert self._x_start is not None
+            z, warm = self._cold_guess(self._x_start), False
+        pending["z"] = z
+        try:
+            self._backend.prepare(z, warm, pending["window"], self._u_prev)
+        except Exception as exc:  # a solver interface failing must not stop the loop
+            logger.debug("preparation failed", exc_info=True)
+            pending["error"] = f"preparation failed: {type(exc).__name__}: {exc}"
+
+    def feedback(self, x: np.ndarray) -> ControlOutput:
+        """The feedback phase: solve for the measured state x (6,) and return the torques to apply.
+
+        Returns a :class:`ControlOutput` whose ``info.solve_time_s`` is the feedback's own time
+        (:meth:`step` reports preparation and feedback). RuntimeError without a preparation; ValueError if x
+        does not have 6 entries.
+        """
+        return self._feedback(x, time.perf_counter())
+
+    def _feedback(self, x: np.ndarray, start: float) -> ControlOutput:
+        pending = self._pending
+        if pending is None:
+            raise RuntimeError("feedback(x) needs a preparation first: call prepare(t, reference)")
+        self._pending = None
+        x_hat = np.asarray(x, dtype=float).ravel()
+        if x_hat.shape != (NX,):
+            raise ValueError(f"x has {x_hat.size} entries, expected 6 [X, Y, theta, vx, vy, omega]")
+        finite = bool(np.all(np.isfinite(x_hat)))
+        if finite and self._observer is not None and self._observer.update(x_hat):
+            self._backend.set_disturbance(self._observer.estimate)
+        if pending["error"] is not None:
+            outcome = Outcome(False, pending["error"], 0, None)
+        elif not finite:
+            outcome = Outcome(False, f"the measured state is not finite: {x_hat.tolist()}", 0, None)
+        else:
+            if pending["z"] is None:  # no reset(): start from the measurement
+                self._x_start = x_hat.copy()
+                self._prepare_backend(pending)
+            if pending["error"] is not None:
+                outcome = Outcome(False, pending["error"], 0, None)
+            else:
+                outcome = self._solve(x_hat, pending)
+
+        tmax = float(self._p[6])
+        if outcome.success:
+            self._accept(outcome, pending)
+            assert self._plan_u is not None
+            u = self._plan_u[0].copy()
+            # an interior-point solution may sit up to its tolerance beyond a bound: not a clamp
+            u = np.where(np.abs(u) <= tmax * (1.0 + 1e-6), np.clip(u, -tmax, tmax), u)
+            fallback = False
+        else:
+            u = self._reject(pending, x_hat)
+            fallback = True
+        u, clamped = clamp_torques(u, tmax)
+        self._u_prev = u
+        if self._observer is not None:
+            self._observer.record(outcome.success, x_hat, u)
+        info = StepInfo(
+            success=outcome.success,
+            status=outcome.status,
+            iterations=outcome.iterations,
+            solve_time_s=time.perf_counter() - start,
+            x_pred=self._plan.x.copy() if outcome.success and self._plan is not None else None,
+            fallback=fallback,
+            clamped=clamped,
+        )
+        return ControlOutput(u, info)
+
+    def _solve(self, x_hat: np.ndarray, pending: dict[str, Any]) -> Outcome:
+        lay = self._layout
+        window = pending["window"]
+        turns = float(TWO_PI * np.round((x_hat[THETA] - window[0, THETA]) / TWO_PI))
+        anchored = window.copy()
+        anchored[:, THETA] += turns
+        pending["reference"] = anchored
+        z_guess = pending["z"]
+        guess_turns = float(TWO_PI * np.round((x_hat[THETA] - z_guess[lay.x[0, THETA]]) / TWO_PI))
+        try:
+            if guess_turns:  # a measurement that jumped by whole turns (a wrapped heading): follow it
+                z_guess[lay.x[:, THETA]] += guess_turns
+                self._backend.turn_guess(guess_turns)
+            if isinstance(self._backend, RTIBackend):
+                return self._backend.solve(x_hat, turns)
+            return self._backend.solve(x_hat, anchored)
+        except Exception as exc:  # a solver interface failing must not stop the loop
+            logger.debug("solve failed", exc_info=True)
+            return Outcome(False, f"solver raised {type(exc).__name__}: {exc}", 0, None)
+
+    def _accept(self, outcome: Outcome, pending: dict[str, Any]) -> None:
+        assert outcome.z is not None
+        self._z = outcome.z
+        xs, us, ss = self._layout.split(outcome.z)
+        self._plan = Plan(x=xs, u=us, slack=ss, reference=pending["reference"])
+        self._plan_u = us
+        self._plan_index = 0
+
+    def _reject(self, pending: dict[str, Any], x_hat: np.ndarray) -> np.ndarray:
+        """Bookkeeping of a failed step; returns the fallback input (the previous plan's next one, or zero)."""
+        if self._z is not None and pending.get("z") is not None:
+            self._z = pending["z"]  # the next step shifts the guess once more
+        elif self._z is None and np.all(np.isfinite(x_hat)):
+            self._x_start = x_hat.copy()  # cold start again, from the latest measurement
+        self._backend.reset_duals()
+        self._plan_index += 1
+        if self._plan_u is not None and self._plan_index < self._plan_u.shape[0]:
+            return self._plan_u[self._plan_index].copy()
+        return np.zeros(NU)
+
+    def step(self, t: float, x: np.ndarray, reference: Trajectory) -> ControlOutput:
+        """One control step: :meth:`prepare` then :meth:`feedback`.
+
+        Parameters
+        ----------
+        t : float
+            Time, s.
+        x : ndarray, shape (6,)
+            The measured state [X, Y, theta, vx, vy, omega] (a non-finite entry makes a failed step).
+        reference : Trajectory
+            Anything with ``sample(times) -> ReferenceSample``.
+
+        Returns
+        -------
+        ControlOutput
+            ``u`` (4,) torques, N m, within the limits; ``info`` the :class:`StepInfo` (``solve_time_s``:
+            preparation and feedback).
+        """
+        start = time.perf_counter()
+        self.prepare(t, reference)
+        return self._feedback(x, start)
+
+    def __repr__(self) -> str:
+        observer = "" if self.disturbance_observer is None else f", disturbance_observer={self.disturbance_observer!r}"
+        return f"NMPC({self.ocp!r}, solver={self.solver.value!r}, qp_solver={self.qp_solver.value!r}{observer})"

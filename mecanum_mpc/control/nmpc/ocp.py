@@ -1,0 +1,202 @@
+"""The tracking optimal control problem: its description (:class:`TrackingOCP`) and the re-anchored reference.
+
+For a measured state ``x_hat`` at time t and the reference states ``r_k`` at ``t + k dt``
+(``Trajectory.window(t, dt, N + 1).state``: pose and robot-frame velocity)::
+
+    min   sum_{k=0}^{N-1} [ (x_k - r_k)' Q (x_k - r_k) + u_k' R u_k + (u_k - u_{k-1})' S (u_k - u_{k-1}) ]
+          + (x_N - r_N)' Qf (x_N - r_N) + sum_{k=1}^{N} [ rho1 1' s_k + rho2 s_k' s_k ]
+    s.t.  x_0 = x_hat,   x_{k+1} = F(x_k, u_k, p)                      (RK4, ``MecanumModel.discretize``)
+          -Tmax <= u_k <= Tmax                                        (hard)
+          -wmax - s_k <= J(p) v_k <= wmax + s_k,  s_k >= 0,  k = 1..N   (soft; J the inverse kinematics)
+
+``u_{-1}`` is the previously applied input, ``p`` the robot's parameter vector (``RobotParams.to_vector()``,
+``Tmax = p[6]``, ``wmax = p[7]``). The reference headings are re-anchored to the measured heading
+(:func:`anchor_reference`), so that the cost can use plain differences. docs/nmpc.md explains the rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..._util import integer, nonnegative, positive
+from ...model import MecanumModel
+
+__all__ = ["TrackingOCP", "anchor_reference", "DEFAULT_Q", "DEFAULT_R"]
+
+NX = MecanumModel.nx
+NU = MecanumModel.nu
+NP = MecanumModel.n_params
+TWO_PI = 2.0 * math.pi
+THETA = 2  # index of the heading in the state
+
+#: Default state weight on the error of [X, Y, theta, vx, vy, omega].
+DEFAULT_Q: tuple[float, ...] = (100.0, 100.0, 50.0, 1.0, 1.0, 1.0)
+#: Default torque weight (times the identity).
+DEFAULT_R: float = 0.1
+
+
+def _weight(value: Any, n: int, name: str, *, definite: bool) -> np.ndarray:
+    """A weight as a symmetric (n, n) matrix; a vector (n,) means a diagonal. ValueError naming the value."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r} must be a ({n}, {n}) matrix or a vector of {n} diagonal entries") from None
+    if arr.ndim == 1 and arr.shape == (n,):
+        arr = np.diag(arr)
+    if arr.shape != (n, n):
+        raise ValueError(f"{name} has shape {arr.shape}, expected ({n}, {n}) (or ({n},) for a diagonal)")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}={arr.tolist()} must be finite")
+    scale = max(1.0, float(np.max(np.abs(arr))))
+    if np.max(np.abs(arr - arr.T)) > 1e-12 * scale:
+        raise ValueError(f"{name}={arr.tolist()} must be symmetric")
+    arr = 0.5 * (arr + arr.T)
+    smallest = float(np.min(np.linalg.eigvalsh(arr)))
+    if definite and smallest <= 1e-12 * scale:
+        raise ValueError(f"{name}={arr.tolist()} must be positive definite (smallest eigenvalue {smallest:.3g})")
+    if not definite and smallest < -1e-12 * scale:
+        raise ValueError(f"{name}={arr.tolist()} must be positive semidefinite (smallest eigenvalue {smallest:.3g})")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TrackingOCP:
+    """The tracking optimal control problem (see the module docstring for the formulas).
+
+    A description: it holds data only; :class:`~mecanum_mpc.control.nmpc.NMPC` builds a solver from it.
+
+    Parameters
+    ----------
+    model : MecanumModel
+        The prediction model; its parameters are the default robot parameters p of the problem.
+    horizon : int, default 20
+        N, the number of intervals.
+    dt : float, default 0.05
+        Interval (and control period), s.
+    Q : array_like, shape (6, 6) or (6,), optional
+        State weight on the error of [X, Y, theta, vx, vy, omega] (default diag(100, 100, 50, 1, 1, 1));
+        symmetric positive semidefinite; a vector is a diagonal.
+    R : array_like, shape (4, 4) or (4,), optional
+        Torque weight (default 0.1 I); symmetric positive definite.
+    Qf : array_like, shape (6, 6) or (6,), optional
+        Terminal weight (default 10 Q); symmetric positive semidefinite.
+    torque_rate_weight : array_like, shape (4, 4) or (4,), optional
+        S, weight on ``u_k - u_{k-1}``, ``u_{-1}`` being the previously applied input (default: none, S = 0).
+    soft_wheel_speed : bool, default True
+        Wheel-speed limits on stages 1..N with slacks (the problem is always feasible); False: hard limits.
+    slack_l1 : float, default 1e3
+        rho1, the exact-penalty (L1) weight of the slacks, (rad/s)^-1. Above the largest multiplier of a
+        wheel-speed constraint the slacks are zero whenever the hard limits can be met.
+    slack_l2 : float, default 1e2
+        rho2, the quadratic weight of the slacks, (rad/s)^-2, > 0.
+    substeps : int, default 1
+        RK4 steps per interval.
+
+    Attributes
+    ----------
+    Q, R, Qf, S : ndarray
+        The validated weights as read-only matrices (S is zeros when no torque-rate weight is given).
+    """
+
+    model: MecanumModel
+    horizon: int = 20
+    dt: float = 0.05
+    Q: Any = None
+    R: Any = None
+    Qf: Any = None
+    torque_rate_weight: Any = None
+    soft_wheel_speed: bool = True
+    slack_l1: float = 1e3
+    slack_l2: float = 1e2
+    substeps: int = 1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, MecanumModel):
+            raise ValueError(f"model={self.model!r} must be a MecanumModel")
+        object.__setattr__(self, "horizon", integer(self.horizon, "horizon", 1))
+        object.__setattr__(self, "substeps", integer(self.substeps, "substeps", 1))
+        object.__setattr__(self, "dt", positive(self.dt, "dt", unit="s"))
+        Q = _weight(DEFAULT_Q if self.Q is None else self.Q, NX, "Q", definite=False)
+        R = _weight(np.full(NU, DEFAULT_R) if self.R is None else self.R, NU, "R", definite=True)
+        Qf = _weight(10.0 * Q if self.Qf is None else self.Qf, NX, "Qf", definite=False)
+        S = None if self.torque_rate_weight is None else _weight(
+            self.torque_rate_weight, NU, "torque_rate_weight", definite=False
+        )
+        object.__setattr__(self, "Q", Q)
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "Qf", Qf)
+        object.__setattr__(self, "torque_rate_weight", S)
+        if not isinstance(self.soft_wheel_speed, (bool, np.bool_)):
+            raise ValueError(f"soft_wheel_speed={self.soft_wheel_speed!r} must be a bool")
+        object.__setattr__(self, "soft_wheel_speed", bool(self.soft_wheel_speed))
+        object.__setattr__(self, "slack_l1", nonnegative(self.slack_l1, "slack_l1"))
+        object.__setattr__(self, "slack_l2", positive(self.slack_l2, "slack_l2"))
+
+    @property
+    def S(self) -> np.ndarray:
+        """The torque-rate weight, shape (4, 4) (zeros when none was given)."""
+        if self.torque_rate_weight is None:
+            return np.zeros((NU, NU))
+        return np.asarray(self.torque_rate_weight)
+
+    @property
+    def has_torque_rate(self) -> bool:
+        """True when a torque-rate weight was given."""
+        return self.torque_rate_weight is not None
+
+    def discretization(self) -> ca.Function:
+        """F: (x (6), u (4), p (8)) -> x_next (6), ``substeps`` RK4 steps over dt."""
+        return self.model.discretize(self.dt, steps=self.substeps, parametric=True)
+
+    def __repr__(self) -> str:
+        def weight(name: str, m: np.ndarray) -> str:
+            d = np.diag(m)
+            return f"{name}=diag({d.tolist()})" if np.array_equal(m, np.diag(d)) else f"{name}={m.tolist()}"
+
+        parts = [f"model={self.model!r}", f"horizon={self.horizon}", f"dt={self.dt}", weight("Q", self.Q),
+                 weight("R", self.R), weight("Qf", self.Qf)]
+        if self.has_torque_rate:
+            parts.append(weight("torque_rate_weight", self.S))
+        parts += [f"soft_wheel_speed={self.soft_wheel_speed}", f"slack_l1={self.slack_l1}",
+                  f"slack_l2={self.slack_l2}", f"substeps={self.substeps}"]
+        return f"TrackingOCP({', '.join(parts)})"
+
+
+def anchor_reference(window: np.ndarray, theta: float) -> np.ndarray:
+    """The reference window with its heading column unwrapped along k and anchored to ``theta``.
+
+    ``theta_ref_0 += 2 pi round((theta - theta_ref_0) / 2 pi)``, the rest following by ``np.unwrap``, so that
+    plain differences ``theta_k - theta_ref_k`` are the wrapped heading errors near the measured heading.
+
+    Parameters
+    ----------
+    window : ndarray, shape (n, 6)
+        Reference states [X, Y, theta, vx, vy, omega].
+    theta : float
+        The measured heading, rad.
+
+    Returns
+    -------
+    ndarray, shape (n, 6)
+        A new array.
+    """
+    out = np.array(window, dtype=float)
+    th = unwrap(out[:, THETA])
+    th += TWO_PI * np.round((float(theta) - th[0]) / TWO_PI)
+    out[:, THETA] = th
+    return out
+
+
+def unwrap(theta: np.ndarray) -> np.ndarray:
+    """``np.unwrap`` (period 2 pi) of a short vector, without its overhead (equal except at jumps of exactly pi)."""
+    out = np.array(theta, dtype=float)
+    if out.size > 1:
+        jumps = TWO_PI * np.round(np.diff(out) / TWO_PI)
+        out[1:] -= np.cumsum(jumps)
+    return out

@@ -1,0 +1,189 @@
+"""The problem as every backend sees it: the stage-wise variable and row layout, its CasADi expressions (one
+source for all backends), its bounds, and the outcome of a solve."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ... import kinematics
+from .ocp import NP, NU, NX, TrackingOCP
+
+
+class Layout:
+    """Stage-wise order of the decision variables and of the constraint rows.
+
+    Variables: ``x_0, u_0, x_1, u_1, s_1, ..., x_{N-1}, u_{N-1}, s_{N-1}, x_N, s_N`` (no slacks when the limits
+    are hard), the order fatrop's and HPIPM's structure detection expect. Rows (without the initial-state
+    constraint): ``gap_0, gap_1, wheel_1, ..., gap_{N-1}, wheel_{N-1}, wheel_N``, where ``gap_k`` is
+    ``x_{k+1} - F(x_k, u_k)`` and ``wheel_k`` are the wheel-speed rows of stage k: with slacks
+    ``J v_k - s_k <= wmax`` (4 rows) then ``J v_k + s_k >= -wmax`` (4 rows); hard: ``-wmax <= J v_k <= wmax``.
+
+    Attributes
+    ----------
+    x, u, s : ndarray of int, shapes (N + 1, 6), (N, 4), (N, 4) or None
+        Positions of the states, torques and slacks (stages 1..N) in the variable vector.
+    gap, wheel : ndarray of int, shapes (N, 6), (N, 4 or 8)
+        Positions of the gap rows and of the wheel-speed rows (stages 1..N) among the rows.
+    var_shift, row_shift : ndarray of int
+        Index maps of a one-stage shift of the variables and of the rows (the last stage keeps its own).
+    """
+
+    def __init__(self, N: int, soft: bool) -> None:
+        self.N, self.soft = N, soft
+        keys: list[tuple[str, int, int]] = []
+        for k in range(N + 1):
+            keys += [("x", k, i) for i in range(NX)]
+            if k < N:
+                keys += [("u", k, i) for i in range(NU)]
+            if soft and k >= 1:
+                keys += [("s", k, i) for i in range(NU)]
+        self.nz = len(keys)
+        pos = {key: j for j, key in enumerate(keys)}
+        self.x = np.array([[pos[("x", k, i)] for i in range(NX)] for k in range(N + 1)])
+        self.u = np.array([[pos[("u", k, i)] for i in range(NU)] for k in range(N)])
+        self.s = np.array([[pos[("s", k, i)] for i in range(NU)] for k in range(1, N + 1)]) if soft else None
+        self.var_shift = self._shift(keys, pos)
+
+        self.n_wheel = 2 * NU if soft else NU
+        rows: list[tuple[str, int, int]] = []
+        for k in range(N):
+            rows += [("gap", k, i) for i in range(NX)]
+            if k >= 1:
+                rows += [("wheel", k, i) for i in range(self.n_wheel)]
+        rows += [("wheel", N, i) for i in range(self.n_wheel)]
+        self.ng = len(rows)
+        rpos = {key: j for j, key in enumerate(rows)}
+        self.gap = np.array([[rpos[("gap", k, i)] for i in range(NX)] for k in range(N)])
+        self.wheel = np.array([[rpos[("wheel", k, i)] for i in range(self.n_wheel)] for k in range(1, N + 1)])
+        self.row_shift = self._shift(rows, rpos)
+
+    @staticmethod
+    def _shift(keys: list[tuple[str, int, int]], pos: dict[tuple[str, int, int], int]) -> np.ndarray:
+        """Index map of a one-stage shift: entry (kind, k, i) takes (kind, k + 1, i), the last stage keeps its own."""
+        return np.array([pos.get((kind, k + 1, i), pos[(kind, k, i)]) for kind, k, i in keys])
+
+    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(x (N+1, 6), u (N, 4), s (N, 4) or None) from a variable vector."""
+        return z[self.x], z[self.u], (z[self.s] if self.s is not None else None)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Expressions:
+    """The problem in CasADi SX symbols, stage-wise (see :func:`expressions`).
+
+    Attributes
+    ----------
+    z, ref, p, u_prev, x_hat : SX
+        The symbols: variables (nz, :class:`Layout` order), reference (6 (N+1), stage-major), robot parameters
+        (8), previously applied input (4), measured state (6).
+    f : SX
+        The cost.
+    rows : SX
+        The constraint rows (ng, :class:`Layout` order; without the initial-state constraint).
+    F : Function
+        The discretization, (x, u, p) -> x_next, or (x, u, p, d) -> x_next with a disturbance.
+    d : SX or None
+        The symbol (3) of a constant global-frame wrench [Fx N, Fy N, T N m] in every stage's prediction.
+    """
+
+    z: ca.SX
+    ref: ca.SX
+    p: ca.SX
+    u_prev: ca.SX
+    x_hat: ca.SX
+    f: ca.SX
+    rows: ca.SX
+    F: ca.Function
+    d: ca.SX | None
+
+
+def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> Expressions:
+    """The problem's cost and rows in CasADi SX symbols; with ``disturbance``, a wrench d in every prediction."""
+    N = ocp.horizon
+    if disturbance:
+        F = ocp.model.discretize(ocp.dt, steps=ocp.substeps, parametric=True, disturbance=True)
+        d = ca.SX.sym("d", 3)
+    else:
+        F = ocp.discretization()
+        d = None
+    z = ca.SX.sym("z", layout.nz)
+    ref = ca.SX.sym("ref", NX * (N + 1))
+    p = ca.SX.sym("p", NP)
+    u_prev = ca.SX.sym("u_prev", NU)
+    x_hat = ca.SX.sym("x_hat", NX)
+    Q, R, Qf = ca.DM(ocp.Q), ca.DM(ocp.R), ca.DM(ocp.Qf)
+    S = ca.DM(ocp.S)
+
+    def X(k: int) -> Any:
+        return z[layout.x[k].tolist()]
+
+    def U(k: int) -> Any:
+        return z[layout.u[k].tolist()]
+
+    def Sl(k: int) -> Any:  # slack of stage k = 1..N
+        assert layout.s is not None  # only called when layout.soft
+        return z[layout.s[k - 1].tolist()]
+
+    def r(k: int) -> Any:
+        return ref[NX * k : NX * (k + 1)]
+
+    f: Any = 0
+    for k in range(N):
+        e = X(k) - r(k)
+        f += ca.bilin(Q, e, e) + ca.bilin(R, U(k), U(k))
+        if ocp.has_torque_rate:
+            du = U(k) - (u_prev if k == 0 else U(k - 1))
+            f += ca.bilin(S, du, du)
+    e = X(N) - r(N)
+    f += ca.bilin(Qf, e, e)
+    if layout.soft:
+        for k in range(1, N + 1):
+            f += ocp.slack_l1 * ca.sum1(Sl(k)) + ocp.slack_l2 * ca.sumsqr(Sl(k))
+
+    J = kinematics.inverse_kinematics_matrix(ocp.model.symbolic_params(p))
+    g: list[Any] = [None] * layout.ng
+    for k in range(N):
+        pred = F(X(k), U(k), p) if d is None else F(X(k), U(k), p, d)
+        gap = X(k + 1) - pred  # written x_{k+1} - F(x_k, u_k) so that fatrop detects the gaps
+        for i in range(NX):
+            g[layout.gap[k, i]] = gap[i]
+    for k in range(1, N + 1):
+        w = ca.mtimes(J, X(k)[3:6])
+        wheel = ca.vertcat(w - Sl(k), w + Sl(k)) if layout.soft else w
+        for i in range(layout.n_wheel):
+            g[layout.wheel[k - 1, i]] = wheel[i]
+    return Expressions(z=z, ref=ref, p=p, u_prev=u_prev, x_hat=x_hat, f=f, rows=ca.vertcat(*g), F=F, d=d)
+
+
+def bounds(layout: Layout, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(lbz, ubz, lbg, ubg) for the robot parameters p; the initial state is left free (set per solve)."""
+    tmax, wmax = float(p[6]), float(p[7])
+    lbz = np.full(layout.nz, -np.inf)
+    ubz = np.full(layout.nz, np.inf)
+    lbz[layout.u] = -tmax
+    ubz[layout.u] = tmax
+    if layout.s is not None:
+        lbz[layout.s] = 0.0
+    lbg = np.zeros(layout.ng)
+    ubg = np.zeros(layout.ng)
+    if layout.soft:
+        upper, lower = layout.wheel[:, :NU], layout.wheel[:, NU:]
+        lbg[upper], ubg[upper] = -np.inf, wmax
+        lbg[lower], ubg[lower] = -wmax, np.inf
+    else:
+        lbg[layout.wheel], ubg[layout.wheel] = -wmax, wmax
+    return lbz, ubz, lbg, ubg
+
+
+@dataclasses.dataclass
+class Outcome:
+    """A backend's solve: whether it succeeded, the solver's status and iterations, the variables (or None)."""
+
+    success: bool
+    status: str
+    iterations: int
+    z: np.ndarray | None
