@@ -137,7 +137,7 @@ class MecanumModel:
     # -- discretization ---------------------------------------------------------------------------
     def discretize(
         self,
-        dt: float,
+        dt: float | None,
         method: str = "rk4",
         steps: int = 1,
         parametric: bool = False,
@@ -147,8 +147,9 @@ class MecanumModel:
 
         Parameters
         ----------
-        dt : float
-            Interval, s (> 0).
+        dt : float or None
+            Interval, s (> 0). None: the interval is an input ``h`` (s) after all others, for a grid whose
+            intervals differ (a robot's log).
         method : {"rk4", "euler"}
             Explicit integrator.
         steps : int
@@ -157,14 +158,15 @@ class MecanumModel:
             If True the function takes the parameter vector p (8) after u; otherwise the model's
             parameters are baked in.
         disturbance : bool
-            If True the function takes a global-frame wrench d (3) as its last argument.
+            If True the function takes a global-frame wrench d (3) after u (and p).
 
         Returns
         -------
         casadi.Function
-            ``(x, u[, p][, d]) -> x_next``.
+            ``(x, u[, p][, d][, h]) -> x_next``.
         """
-        dt = positive(dt, "dt", "s")
+        h_sym = ca.SX.sym("h") if dt is None else None
+        interval = h_sym if h_sym is not None else positive(dt, "dt", "s")
         steps = integer(steps, "steps", 1)
         m = _Method.parse(method)
         x, u, p, d = self._x, self._u, self._p, self._d
@@ -172,7 +174,7 @@ class MecanumModel:
         def f(xx: Any) -> Any:
             return self.symbolic_dynamics(xx, u, p, d if disturbance else None)
 
-        h = dt / steps
+        h = interval / steps
         xk = x
         for _ in range(steps):
             if m is _Method.RK4:
@@ -192,6 +194,9 @@ class MecanumModel:
         if disturbance:
             inputs.append(d)
             names.append("d")
+        if h_sym is not None:
+            inputs.append(h_sym)
+            names.append("h")
         return ca.Function(f"F_{m.value}_{int(steps)}", inputs, [xk], names, ["x_next"])
 
     # -- conveniences ------------------------------------------------------------------------------
