@@ -18,6 +18,7 @@ from ..._util import Choice, integer, real
 from ...params import RobotParams
 from ..base import ControlOutput, StepInfo, check_state, clamp_torques
 from ._casadi import bind, jit_options, last_line
+from .estimator import ParameterEstimator, resolve_estimator
 from .nlp import NLPBackend
 from .observer import DisturbanceObserver
 from .ocp import NU, NX, THETA, TWO_PI, TrackingOCP, unwrap
@@ -102,6 +103,10 @@ class NMPC:
     disturbance_observer : float in (0, 1], optional
         Offset-free MPC: the gain of an estimated constant global-frame wrench (3, [Fx N, Fy N, T N m]) in the
         predictions. None (default): none. Not supported by the generated C solver.
+    estimator : None, "rls" or ParameterEstimator
+        Adaptive MPC: every step feeds the measurement and the previous torques to a
+        :class:`~mecanum_mpc.control.nmpc.estimator.ParameterEstimator` and uses its estimate from the next step
+        on (:meth:`set_params`; nothing is rebuilt). ``reset`` starts it again from the model's parameters.
 
     Raises
     ------
@@ -140,9 +145,11 @@ class NMPC:
         rti_iterations: int = 1,
         jit: bool = False,
         disturbance_observer: float | None = None,
+        estimator: ParameterEstimator | str | None = None,
     ) -> None:
         if not isinstance(ocp, TrackingOCP):
             raise ValueError(f"ocp={ocp!r} must be a TrackingOCP")
+        self.estimator = resolve_estimator(estimator, ocp.model)
         self.disturbance_observer = None if disturbance_observer is None else real(
             disturbance_observer, "disturbance_observer", low=0.0, high=1.0, low_open=True
         )
@@ -266,6 +273,9 @@ class NMPC:
         self._plan_index = 0
         self._u_prev = np.zeros(NU)
         self._pending = None
+        if self.estimator is not None:
+            self.estimator.reset()
+            self.set_params(self.estimator.params)
         if self._observer is not None:
             self._observer.reset()
             self._backend.set_disturbance(self._observer.estimate)
@@ -347,6 +357,7 @@ class NMPC:
         if x_hat.shape != (NX,):
             raise ValueError(f"x has {x_hat.size} entries, expected 6 [X, Y, theta, vx, vy, omega]")
         finite = bool(np.all(np.isfinite(x_hat)))
+        adapted = self.estimator is not None and self.estimator.update(x_hat, self._u_prev, self.dt)
         if finite and self._observer is not None and self._observer.update(x_hat):
             self._backend.set_disturbance(self._observer.estimate)
         if pending["error"] is not None:
@@ -375,6 +386,9 @@ class NMPC:
             fallback = True
         u, clamped = clamp_torques(u, tmax)
         self._u_prev = u
+        if adapted:  # after the solve: the new parameters take effect at the next preparation
+            assert self.estimator is not None
+            self.set_params(self.estimator.params)
         if self._observer is not None:
             self._observer.record(outcome.success, x_hat, u)
         info = StepInfo(
@@ -452,4 +466,6 @@ class NMPC:
 
     def __repr__(self) -> str:
         observer = "" if self.disturbance_observer is None else f", disturbance_observer={self.disturbance_observer!r}"
+        if self.estimator is not None:
+            observer += f", estimator={self.estimator!r}"
         return f"NMPC({self.ocp!r}, solver={self.solver.value!r}, qp_solver={self.qp_solver.value!r}{observer})"
