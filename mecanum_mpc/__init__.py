@@ -39,6 +39,8 @@ __all__ = [
     "sweep",
     "logs",
     "tuning",
+    "identify",
+    "ParameterEstimator",
 ]
 
 # Heavier parts load on first use, so that `import mecanum_mpc` and `mecanum-mpc --help` stay fast.
@@ -53,6 +55,8 @@ _LAZY = {
     "plotting": ("mecanum_mpc.plotting", None),
     "logs": ("mecanum_mpc.logs", None),
     "tuning": ("mecanum_mpc.tuning", None),
+    "identify": ("mecanum_mpc.identify", None),
+    "ParameterEstimator": ("mecanum_mpc.control.nmpc", "ParameterEstimator"),
 }
 
 

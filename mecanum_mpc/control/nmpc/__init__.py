@@ -1,8 +1,10 @@
 """The tracking NMPC: the optimal control problem (:mod:`.ocp`), its layout and expressions (:mod:`.problem`), the
 NLP backends (:mod:`.nlp`), the real-time iteration and its QP routes (:mod:`.rti`, :mod:`.qp`), the disturbance
-observer (:mod:`.observer`) and the controller (:mod:`.controller`). docs/nmpc.md explains how they fit."""
+observer (:mod:`.observer`), the parameter estimator (:mod:`.estimator`) and the controller (:mod:`.controller`).
+docs/nmpc.md explains how they fit."""
 
 from .controller import NMPC, Plan, QPSolverName, SolverName
+from .estimator import Adaptive, ParameterEstimator
 from .ocp import DEFAULT_Q, DEFAULT_R, TrackingOCP, anchor_reference
 
 __all__ = [
@@ -14,4 +16,6 @@ __all__ = [
     "anchor_reference",
     "DEFAULT_Q",
     "DEFAULT_R",
+    "ParameterEstimator",
+    "Adaptive",
 ]

@@ -1,0 +1,128 @@
+"""What a log can identify: the noise of each measured state, the excitation the fitted parameters need, and the
+rank check of the scaled sensitivity matrix, each failure a ValueError that says what and why."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+#: The parameters the dynamics reveal (the wheel radius and half length only scale the torques' effect together
+#: with the mass and inertia, so a log cannot separate them).
+FITTABLE: tuple[str, ...] = ("mass", "inertia", "viscous_friction", "rotational_friction")
+TRANSLATION = ("mass", "viscous_friction")
+ROTATION = ("inertia", "rotational_friction")
+#: Fewest rows of a log worth fitting.
+MIN_ROWS = 20
+#: A velocity counts as moving above this many noise standard deviations (and 1e-3 m/s or rad/s).
+MOTION_SIGMAS = 5.0
+MOTION_FLOOR = 1e-3
+#: A direction of the log-parameters is unidentified when its standard error exceeds this (a factor e)...
+LOG_SE_LIMIT = 1.0
+#: ... or its singular value is this small relative to the largest (numerically rank deficient).
+RANK_TOL = 1e-8
+_FIX = "leave them out of the fit (their values then come from known=, --known on the command line)"
+
+
+def check_fit(fit: Sequence[str]) -> tuple[str, ...]:
+    """The fitted names, checked: a non-empty subset of :data:`FITTABLE` without repeats."""
+    if isinstance(fit, str):
+        fit = [name.strip() for name in fit.split(",") if name.strip()]
+    names = tuple(fit)
+    if not names:
+        raise ValueError(f"fit={fit!r} is empty: name one or more of {', '.join(FITTABLE)}")
+    for name in names:
+        if name not in FITTABLE:
+            raise ValueError(
+                f"fit entry {name!r} is not one of: {', '.join(FITTABLE)} (a log cannot separate the wheel radius "
+                "or half length from the mass and inertia, nor does it show the limits)"
+            )
+    if len(set(names)) != len(names):
+        raise ValueError(f"fit={fit!r} names a parameter twice")
+    return tuple(n for n in FITTABLE if n in names)
+
+
+def noise_std(y: np.ndarray) -> np.ndarray:
+    """A robust estimate of each column's white measurement noise, shape (6,): the median absolute deviation of
+    the second differences (``var(y_{k+1} - 2 y_k + y_{k-1}) = 6 sigma^2`` for white noise; the medians ignore
+    the few kinks where torques switch)."""
+    d2 = np.diff(y, 2, axis=0)
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    return 1.4826 * mad / np.sqrt(6.0)
+
+
+def check_rows(n: int, source: str) -> None:
+    if n < MIN_ROWS:
+        raise ValueError(f"{source}: {n} rows; identification needs at least {MIN_ROWS}")
+
+
+def check_motion(y: np.ndarray, sigma: np.ndarray, fit: Sequence[str], source: str) -> None:
+    """ValueError when a fitted group has no motion to show it: no rotation (inertia, rotational friction) or no
+    translation (mass, viscous friction)."""
+    problems = []
+    w_limit = max(MOTION_FLOOR, MOTION_SIGMAS * float(sigma[5]))
+    if any(n in fit for n in ROTATION) and float(np.max(np.abs(y[:, 5]))) <= w_limit:
+        names = [n for n in ROTATION if n in fit]
+        problems.append((names, f"the robot never rotates (|omega| <= {_limit(w_limit, 'rad/s')})", "excite the yaw"))
+    v_limit = max(MOTION_FLOOR, MOTION_SIGMAS * float(max(sigma[3], sigma[4])))
+    if any(n in fit for n in TRANSLATION) and float(np.max(np.abs(y[:, 3:5]))) <= v_limit:
+        names = [n for n in TRANSLATION if n in fit]
+        problems.append((names, f"the robot never translates (|vx|, |vy| <= {_limit(v_limit, 'm/s')})", "drive it"))
+    if problems:
+        raise ValueError(_message(problems, source))
+
+
+def _limit(limit: float, unit: str) -> str:
+    if limit > MOTION_FLOOR:
+        return f"{limit:.2g} {unit} throughout, within {MOTION_SIGMAS:g} times its noise"
+    return f"{limit:g} {unit} throughout"
+
+
+def _message(problems: list[tuple[list[str], str, str]], source: str) -> str:
+    names = [n for names, _, _ in problems for n in names]
+    reasons = "; ".join(reason for _, reason, _ in problems)
+    remedies = " and ".join(dict.fromkeys(remedy for _, _, remedy in problems))
+    return f"{', '.join(names)} cannot be identified from {source}: {reasons}; {_FIX}, or {remedies}"
+
+
+def weak_directions(sensitivity: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    """(singular value, unit direction) of every direction of the log-parameters the scaled sensitivity matrix
+    (residuals over noise, with respect to log-parameters, segment states eliminated) cannot resolve."""
+    _, s, vt = np.linalg.svd(sensitivity, full_matrices=False)
+    top = float(s[0]) if s.size and np.isfinite(s[0]) else 0.0
+    weak = []
+    for value, direction in zip(s, vt):
+        if not np.isfinite(value) or value <= RANK_TOL * top or 1.0 / value > LOG_SE_LIMIT:
+            weak.append((float(value), direction))
+    return weak
+
+
+def check_rank(sensitivity: np.ndarray, y: np.ndarray, sigma: np.ndarray, fit: Sequence[str], source: str) -> None:
+    """ValueError naming the parameters of every unresolved direction of the scaled sensitivity matrix and why
+    (a constant speed or yaw rate, or effects the log does not separate)."""
+    weak = weak_directions(sensitivity)
+    if not weak:
+        return
+    involved: list[str] = []
+    for _, direction in weak:
+        involved += [fit[i] for i in np.flatnonzero(np.abs(direction) > 0.3) if fit[i] not in involved]
+    involved = [n for n in fit if n in involved]
+    problems = []
+    smallest = min(value for value, _ in weak)
+    for group, column, what, unit, remedy in ((TRANSLATION, (3, 4), "speed", "m/s", "drive it with changing torques"),
+                                              (ROTATION, (5,), "yaw rate", "rad/s", "turn it with changing torques")):
+        names = [n for n in involved if n in group]
+        if not names:
+            continue
+        v = y[:, list(column)]
+        spread = float(np.max(np.std(v, axis=0)))
+        noise = float(np.max(sigma[list(column)]))
+        if spread <= max(MOTION_FLOOR, MOTION_SIGMAS * noise):
+            mean = ", ".join(f"{m:.3g}" for m in np.mean(v, axis=0))
+            reason = (f"the {what} never changes ({mean} {unit}, spread {spread:.2g}): the torques only balance "
+                      f"the friction, so the {'mass' if group is TRANSLATION else 'inertia'} has no effect")
+        else:
+            reason = (f"the log does not separate their effects (the scaled sensitivity's smallest singular value "
+                      f"is {smallest:.2g}: they would be uncertain by more than a factor e)")
+        problems.append((names, reason, remedy))
+    raise ValueError(_message(problems, source))

@@ -1,0 +1,204 @@
+"""Robot parameters from a run log: multiple shooting on the CasADi model, solved by scipy's Levenberg-Marquardt
+with CasADi's Jacobians, with Gauss-Newton standard errors (docs/identification.md)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.stats import norm
+
+from .._util import positive, real
+from ..control.nmpc.estimator import ParameterEstimator
+from ..logs import RunLog, read_log
+from ..model import MecanumModel, ModelVariant
+from ..params import RobotParams
+from .checks import FITTABLE, check_fit, check_motion, check_rank, check_rows, noise_std
+from .problem import Data, Problem, prepare, reduced_sensitivity
+from .result import IdentificationResult
+
+__all__ = ["identify"]
+
+logger = logging.getLogger(__name__)
+
+#: Fits with re-estimated noise weights: the first with the weights of the robust noise estimate, the second
+#: with those of the first fit's residuals.
+PASSES = 2
+
+
+def identify(
+    log: RunLog | str | Path,
+    *,
+    variant: ModelVariant | str = "seed",
+    fit: Sequence[str] = FITTABLE,
+    known: RobotParams | None = None,
+    segment: float = 2.0,
+    level: float = 0.95,
+) -> IdentificationResult:
+    """Fit mass, inertia and frictions (or some of them) to a run log.
+
+    Multiple shooting: the log is cut into segments of about ``segment`` seconds; each segment starts from a
+    free state and the model predicts the rest from the logged torques; the fitted parameters (as logarithms,
+    so they stay positive) and the segments' initial states minimize the squared prediction errors against
+    every measured state, each state weighted by its estimated noise. The measured states are treated as
+    noisy outputs, not as exact inputs, so noise on them does not bias the estimate.
+
+    Parameters
+    ----------
+    log : RunLog, or the path of a CSV or NPZ log (:func:`mecanum_mpc.logs.read_log`)
+    variant : {"seed", "rigid_body"}
+        The model to fit.
+    fit : sequence of str, default all of ``FITTABLE``
+        The fields to fit (of mass, inertia, viscous_friction, rotational_friction).
+    known : RobotParams, optional
+        The robot's known values: every field not fitted, and the starting point's scale (default
+        ``RobotParams()``).
+    segment : float, default 2.0
+        Segment length, s. Longer segments carry more information per free state; shorter ones tolerate
+        disturbances the model lacks.
+    level : float in (0, 1), default 0.95
+        Confidence level of the intervals.
+
+    Returns
+    -------
+    IdentificationResult
+
+    Raises
+    ------
+    ValueError
+        A bad log (see :func:`~mecanum_mpc.logs.read_log`), too few rows, a bad option, or a log that cannot
+        identify a fitted parameter (no rotation, no translation, a constant speed or yaw rate, effects the
+        log does not separate), naming the parameters and why.
+    """
+    if isinstance(log, (str, Path)):
+        log = read_log(log)
+    if not isinstance(log, RunLog):
+        raise ValueError(f"log={log!r} must be a RunLog or the path of a .csv or .npz log")
+    source = log.source or "the log"
+    model_variant = ModelVariant.parse(variant)
+    names = check_fit(fit)
+    if known is None:
+        known = RobotParams()
+    if not isinstance(known, RobotParams):
+        raise ValueError(f"known={known!r} must be a RobotParams")
+    segment = positive(segment, "segment", "s")
+    level = real(level, "level", low=0.0, high=1.0, low_open=True, high_open=True)
+    check_rows(len(log), source)
+
+    data = prepare(log, segment)
+    sigma = noise_std(data.y)
+    check_motion(data.y, sigma, names, source)
+    start = _starting_point(data, known, model_variant, names, sigma)
+    problem = Problem(MecanumModel(start, model_variant), data, names, start.to_vector())
+    cache = _Cache(problem)
+    z = problem.initial()
+    weights = 1.0 / _floor(sigma, data.y)
+    _, Js, Jq, _ = cache(z, weights)
+    check_rank(reduced_sensitivity(Js, Jq), data.y, sigma, names, source)
+
+    evaluations = 0
+    w = weights
+    for _ in range(PASSES):
+        w = weights
+        sol = least_squares(lambda zz: cache(zz, w)[0], z, jac=lambda zz: cache.jacobian(zz, w), method="lm",
+                            x_scale="jac")
+        z, evaluations = sol.x, evaluations + int(sol.nfev)
+        residuals = cache(z, w)[0].reshape(-1, 6)[: data.n] / w
+        dof = max(data.n - problem.n_variables / 6.0, 1.0)
+        weights = 1.0 / _floor(np.sqrt(np.sum(residuals**2, axis=0) / dof), data.y)
+        logger.info("identification pass: %d evaluations, %s", sol.nfev, sol.message)
+
+    r, Js, Jq, X = cache(z, w)
+    sensitivity = reduced_sensitivity(Js, Jq)
+    check_rank(sensitivity, data.y, sigma, names, source)
+    return _result(problem, data, z, r, sensitivity, X, known, names, model_variant, level, source, evaluations)
+
+
+class _Cache:
+    """The problem's residuals and Jacobian blocks at the last point asked for (the solver asks for the
+    residuals and then the Jacobian at the same point)."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.problem = problem
+        self._key: tuple[bytes, bytes] | None = None
+        self._value: Any = None
+
+    def __call__(self, z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        key = (np.asarray(z, dtype=float).tobytes(), np.asarray(w, dtype=float).tobytes())
+        if key != self._key:
+            self._key, self._value = key, self.problem.evaluate(z, w)
+        return self._value
+
+    def jacobian(self, z: np.ndarray, w: np.ndarray) -> np.ndarray:
+        _, Js, Jq, _ = self(z, w)
+        return self.problem.jacobian(Js, Jq)
+
+
+def _floor(sigma: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Noise levels kept away from zero (a noise-free log still has a finite weight per state)."""
+    scale = np.maximum(np.max(np.abs(y), axis=0), 1.0)
+    return np.maximum(sigma, 1e-9 * scale)
+
+
+def _starting_point(
+    data: Data, known: RobotParams, variant: ModelVariant, fit: tuple[str, ...], sigma: np.ndarray
+) -> RobotParams:
+    """``known`` with the fitted fields from a batch least-squares regression (the recursive estimator without
+    forgetting, in a wide box): a start near the solution, biased a little by the noise it treats as exact."""
+    noise = np.sqrt(2.0) * _floor(sigma[3:6], data.y[:, 3:6])
+    estimator = ParameterEstimator(MecanumModel(known, variant), forgetting=1.0, bounds=(0.1, 10.0), prior=1.0,
+                                   noise_std=(float(noise[0]), float(noise[1]), float(noise[2])))
+    estimator.update(data.y[0], data.u[0], 1.0)
+    for k in range(1, data.n):
+        estimator.update(data.y[k], data.u[k - 1], float(data.h[k - 1]))
+    estimate = estimator.estimate
+    return known.replace(**{name: estimate[name] for name in fit})
+
+
+def _result(
+    problem: Problem,
+    data: Data,
+    z: np.ndarray,
+    r: np.ndarray,
+    sensitivity: np.ndarray,
+    X: np.ndarray,
+    known: RobotParams,
+    fit: tuple[str, ...],
+    variant: ModelVariant,
+    level: float,
+    source: str,
+    evaluations: int,
+) -> IdentificationResult:
+    _, q = problem.split(z)
+    p = problem.params(q)
+    dof = max(6 * data.n - problem.n_variables, 1)
+    s2 = float(r @ r) / dof
+    covariance = s2 * np.linalg.inv(sensitivity.T @ sensitivity)
+    se_log = np.sqrt(np.diag(covariance))
+    zq = float(norm.ppf(0.5 + level / 2.0))
+    values = {name: float(p[j]) for name, j in zip(fit, problem.index)}
+    params = known.replace(**values)
+    predicted = X[: data.n]
+    one_step = problem.one_step(q) - data.y[1:]
+    return IdentificationResult(
+        params=params,
+        fitted=fit,
+        variant=variant.value,
+        standard_error={n: values[n] * float(e) for n, e in zip(fit, se_log)},
+        interval={n: (values[n] * float(np.exp(-zq * e)), values[n] * float(np.exp(zq * e))) for n, e in zip(fit, se_log)},
+        level=level,
+        covariance=covariance,
+        rms_one_step=np.sqrt(np.mean(one_step**2, axis=0)),
+        rms_fit=np.sqrt(np.mean((predicted - data.y) ** 2, axis=0)),
+        singular_values=np.linalg.svd(sensitivity, compute_uv=False),
+        t=data.t,
+        measured=data.y,
+        predicted=predicted,
+        segment_starts=data.starts,
+        source=source,
+        iterations=evaluations,
+    )
