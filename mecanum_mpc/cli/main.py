@@ -11,7 +11,7 @@ import sys
 from typing import Sequence
 
 from .._version import __version__
-from . import bench, codegen, track
+from . import bench, codegen, identify, track
 from ._common import Parser, UsageError
 
 __all__ = ["build_parser", "main"]
@@ -29,6 +29,7 @@ def build_parser() -> Parser:
     track.add_parsers(sub)
     codegen.add_parser(sub)
     bench.add_parser(sub)
+    identify.add_parser(sub)
     return parser
 
 
