@@ -111,6 +111,9 @@ class Case:
     disturbance_observer : float in (0, 1] or None
         The NMPC's disturbance-observer gain (offset-free MPC, see :class:`~mecanum_mpc.control.nmpc.NMPC`);
         None: none. Applies to the Python NMPC only.
+    estimator : {"rls"} or None
+        Adaptive MPC: the NMPC's online parameter estimator (``NMPC(..., estimator="rls")``; a generated solver
+        is wrapped in :class:`~mecanum_mpc.control.nmpc.Adaptive`). None: fixed parameters.
     """
 
     controller: str = "mpc"
@@ -133,6 +136,7 @@ class Case:
     seed: int = 0
     label: str = ""
     disturbance_observer: float | None = None
+    estimator: str | None = None
 
     def __post_init__(self) -> None:
         if self.controller not in ("mpc", "pi"):
@@ -147,6 +151,8 @@ class Case:
                 raise ValueError(f"x0={self.x0!r} must be 3 finite numbers X,Y,THETA")
         if self.disturbance_observer is not None and self.solver.startswith("codegen:"):
             raise ValueError("disturbance_observer is an option of the Python NMPC; the generated solver has none")
+        if self.estimator not in (None, "rls"):
+            raise ValueError(f"estimator={self.estimator!r} is not one of: None, 'rls'")
         for field, factor in self.plant_scale:
             if field not in dataclasses.asdict(self.params) or not (factor > 0 and math.isfinite(factor)):
                 raise ValueError(f"plant_scale entry ({field!r}, {factor!r}) needs a parameter name and a positive factor")
@@ -164,6 +170,7 @@ class Case:
             "label": self.label,
             "controller": self.controller,
             "disturbance_observer": self.disturbance_observer if self.controller == "mpc" else None,
+            "estimator": self.estimator if self.controller == "mpc" else None,
             "solver": self.solver if self.controller == "mpc" else "",
             "trajectory": self.trajectory,
             "plant_variant": self.plant_variant,
@@ -194,6 +201,7 @@ def _cached_controller(
     params: RobotParams,
     variant: str,
     disturbance_observer: float | None = None,
+    estimator: str | None = None,
 ) -> Controller:
     model = MecanumModel(params, variant)
     if kind == "pi":
@@ -203,10 +211,16 @@ def _cached_controller(
     if solver.startswith("codegen:"):
         from . import codegen
 
-        return codegen.load(solver.split(":", 1)[1])
+        compiled = codegen.load(solver.split(":", 1)[1])
+        if estimator is None:
+            return compiled
+        from .control.nmpc import Adaptive
+
+        return Adaptive(compiled, estimator)
     from .control.nmpc import NMPC, TrackingOCP
 
-    return NMPC(TrackingOCP(model, horizon=horizon, dt=dt), solver=solver, disturbance_observer=disturbance_observer)
+    return NMPC(TrackingOCP(model, horizon=horizon, dt=dt), solver=solver, disturbance_observer=disturbance_observer,
+                estimator=estimator)
 
 
 def build_controller(case: Case) -> Controller:
@@ -220,6 +234,7 @@ def build_controller(case: Case) -> Controller:
         case.params,
         case.model_variant,
         case.disturbance_observer,
+        case.estimator if case.controller == "mpc" else None,
     )
 
 
