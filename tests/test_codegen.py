@@ -492,27 +492,29 @@ def test_memory_is_allocated_at_init_only(tmp_path: Path, built: Path) -> None:
     src = tmp_path / "count.c"
     src.write_text(MALLOC_HARNESS)
     paths = codegen.casadi_paths()
+    sources = [str(built / name) for name in json.loads((built / "manifest.json").read_text())["build"]["sources"]]
     exe = tmp_path / "count"
-    subprocess.run(["cc", "-std=c99", "-O2", f"-I{built}", f"-I{paths['include']}", str(src),
-                    str(built / "mmpc_solver.c"), str(built / "mmpc_model.c"),
+    subprocess.run(["cc", "-std=c99", "-O2", f"-I{built}", f"-I{paths['include']}", str(src), *sources,
                     str(paths["root"] / "libdaqpstat.a"), "-lm", "-o", str(exe)], check=True, capture_output=True)
     created, step_calls = map(int, subprocess.run([str(exe)], capture_output=True, text=True,
                                                   check=True).stdout.split())
     assert created > 0  # the counter sees the allocations of mmpc_create
     assert step_calls == 0
     # and statically: in the solver's object code only the lifecycle functions reference the allocator
-    obj = tmp_path / "solver.o"
-    subprocess.run(["cc", "-std=c99", "-O3", "-c", f"-I{built}", f"-I{paths['include']}",
-                    str(built / "mmpc_solver.c"), "-o", str(obj)], check=True)
-    dump = subprocess.run(["objdump", "-dr", str(obj)], capture_output=True, text=True, check=True).stdout
     callers: set[str] = set()
-    current = ""
-    for line in dump.splitlines():
-        if line.endswith(">:"):
-            current = line.split("<")[1][:-2]
-        elif any(f"R_X86_64_PLT32\t{fn}" in line or f"<{fn}" in line for fn in ("malloc", "calloc", "realloc")):
-            callers.add(current)
-    assert callers <= {"mmpc_create", "hp_create", "daqp_setup"}, callers
+    for source in sources:
+        obj = tmp_path / (Path(source).stem + ".o")
+        subprocess.run(["cc", "-std=c99", "-O3", "-c", f"-I{built}", f"-I{paths['include']}", source,
+                        "-o", str(obj)], check=True)
+        dump = subprocess.run(["objdump", "-dr", str(obj)], capture_output=True, text=True, check=True).stdout
+        current = ""
+        for line in dump.splitlines():
+            if line.endswith(">:"):
+                current = line.split("<")[1][:-2]
+            elif any(f"R_X86_64_PLT32\t{fn}" in line or f"<{fn}" in line for fn in ("malloc", "calloc", "realloc")):
+                callers.add(current)
+    assert "mmpc_create" in callers  # the scan sees the allocator
+    assert callers <= {"mmpc_create", "mmpc_route_create", "daqp_setup"}, callers
 
 
 # -- other builds ------------------------------------------------------------------------------------------------

@@ -1,0 +1,403 @@
+"""Writing a generated solver folder: the problem's numbers (validated), the CasADi model functions, the
+configuration header and build files rendered from the templates, and the manifest.
+
+The C solver itself is fixed (templates/); what changes from one problem to the next is ``mmpc_config.h`` and
+the CasADi-generated ``mmpc_model.c``, and which QP route's source the folder gets.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Mapping
+
+import casadi as ca
+import numpy as np
+
+from .. import kinematics
+from .._util import integer, nonnegative, positive
+from .._version import __version__
+from ..model import MecanumModel
+from ..params import NUMERIC_FIELDS
+from .layout import (
+    CFLAGS,
+    EXAMPLE_NAME,
+    EXAMPLE_SOURCE,
+    HEADERS,
+    LIBRARY_NAME,
+    MANIFEST_NAME,
+    RENDERED,
+    ROUTES,
+    STATUS_TEXT,
+    QPRoute,
+    Route,
+    casadi_paths,
+    copied_templates,
+    folder_files,
+    link_flags,
+    owned_files,
+    render,
+    sources,
+)
+
+if TYPE_CHECKING:
+    from ..control.nmpc import TrackingOCP
+
+__all__ = ["HPIPM_MODES", "DEFAULT_QP_OPTIONS", "PLANT_SUBSTEPS", "generate"]
+
+logger = logging.getLogger(__name__)
+
+NX, NU, NP = MecanumModel.nx, MecanumModel.nu, MecanumModel.n_params
+
+#: HPIPM's modes, by name, with their enum value in ``hpipm_common.h``.
+HPIPM_MODES: dict[str, int] = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
+#: Default QP settings (``qp_options`` of :func:`generate`): HPIPM's (the "hpipm" route) and DAQP's (the
+#: "daqp" route: ``daqp_primal_tol``, the constraint violation it accepts, ``daqp_iter_limit``).
+DEFAULT_QP_OPTIONS: dict[str, Any] = {
+    "mode": "speed",
+    "iter_max": 50,
+    "mu0": 10.0,
+    "tol_stat": 1e-8,
+    "tol_eq": 1e-8,
+    "tol_ineq": 1e-8,
+    "tol_comp": 1e-8,
+    "daqp_primal_tol": 1e-9,
+    "daqp_iter_limit": 1000,
+}
+_INTEGER_OPTIONS = ("iter_max", "daqp_iter_limit")
+_POSITIVE_OPTIONS = ("mu0", "tol_stat", "tol_eq", "tol_ineq", "tol_comp", "daqp_primal_tol")
+#: Control steps of the plant's RK4 integrator per control interval in ``example_main.c``.
+PLANT_SUBSTEPS = 10
+#: The C API (``mmpc_solver.h``), as the manifest lists it.
+_API = (
+    "mmpc_create", "mmpc_free", "mmpc_reset", "mmpc_set_params", "mmpc_get_params", "mmpc_step",
+    "mmpc_get_prediction", "mmpc_get_inputs", "mmpc_get_reference", "mmpc_get_info",
+    "mmpc_last_status", "mmpc_last_iterations", "mmpc_last_solve_time", "mmpc_status_string",
+    "mmpc_horizon", "mmpc_dt", "mmpc_info_size", "mmpc_memory_bytes",
+)
+
+
+def generate(
+    ocp: "TrackingOCP",
+    out_dir: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    qp_solver: str = "daqp",
+    qp_options: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write the C solver of the real-time iteration of ``ocp`` into ``out_dir``.
+
+    Parameters
+    ----------
+    ocp : TrackingOCP
+        The problem: model (its parameters are the solver's default parameters, changeable at run time with
+        ``mmpc_set_params``), horizon, dt, weights, soft or hard wheel-speed limits, substeps.
+    out_dir : str or path-like
+        The output directory. It is created (its parent must exist and be writable); an existing one is
+        refused unless ``overwrite``, and then only the files this package writes are replaced.
+    overwrite : bool, default False
+    qp_solver : {"daqp", "hpipm"}
+        The QP route (docs/codegen.md): "daqp" (default) the Riccati-based LDP solved exactly by DAQP, linked
+        statically; "hpipm" HPIPM's sparse interior-point solver, linked as a shared library.
+    qp_options : mapping, optional
+        Keys of :data:`DEFAULT_QP_OPTIONS`: for "hpipm" ``mode`` ("speed_abs", "speed", "balance",
+        "robust"), ``iter_max``, ``mu0``, ``tol_stat``, ``tol_eq``, ``tol_ineq``, ``tol_comp``; for "daqp"
+        ``daqp_primal_tol``, ``daqp_iter_limit``.
+
+    Returns
+    -------
+    pathlib.Path
+        ``out_dir``.
+
+    Raises
+    ------
+    ValueError
+        An existing ``out_dir`` without ``overwrite`` (naming it), a parent that does not exist or is not
+        writable, an unknown ``qp_solver`` or option, or an invalid problem.
+    """
+    name = QPRoute.parse(qp_solver)
+    route = ROUTES[name]
+    data = _ocp_data(ocp)
+    opts = _qp_options(qp_options)
+    paths = casadi_paths(name)
+    functions = _casadi_functions(ocp.model, data)  # before touching the disk: a failure leaves nothing behind
+    out = _prepare_out_dir(out_dir, overwrite)
+
+    cg = ca.CodeGenerator(
+        "mmpc_model.c",
+        {"with_header": True, "casadi_real": "double", "casadi_int": "int", "main": False, "mex": False,
+         "with_mem": False, "verbose": False},
+    )
+    for f in functions:
+        cg.add(f)
+    cg.generate(str(out) + os.sep)
+
+    manifest = _manifest(ocp.model, data, opts, paths, name)
+    root = str(paths["root"])
+    values = {
+        "mmpc_config.h": _config_values(data, ocp.model.p_nominal, opts, name),
+        "Makefile": _makefile_values(route, root),
+        "CMakeLists.txt": _cmake_values(route, root),
+        "README.md": {"VERSION": __version__, "N": data["horizon"], "DT": data["dt"], "QP_SOLVER": name.value,
+                      "LIBRARY": LIBRARY_NAME, "EXAMPLE": EXAMPLE_NAME,
+                      "REBUILD": manifest["rebuild_for_another_target"]},
+    }
+    for file in copied_templates(route):
+        _write(out / file, render(file))
+    for file in RENDERED:
+        _write(out / file, render(file + ".in", values[file]))
+    _write(out / MANIFEST_NAME, json.dumps(manifest, indent=2) + "\n")
+    logger.info("generated the C solver (N=%d, dt=%g s) in %s", data["horizon"], data["dt"], out)
+    return out
+
+
+def _write(path: Path, text: str) -> None:
+    path.write_text(text, encoding="utf-8")
+
+
+# -- the problem's numbers ----------------------------------------------------------------------------------
+def _ocp_data(ocp: "TrackingOCP") -> dict[str, Any]:
+    """The numbers of the problem, validated, as plain Python values."""
+    for name in ("model", "horizon", "dt", "Q", "R", "Qf", "soft_wheel_speed", "slack_l1", "slack_l2"):
+        if not hasattr(ocp, name):
+            raise ValueError(f"ocp={ocp!r} is not a TrackingOCP (it has no {name!r})")
+    if not isinstance(ocp.model, MecanumModel):
+        raise ValueError(f"ocp.model={ocp.model!r} must be a MecanumModel")
+    S = getattr(ocp, "torque_rate_weight", None)
+    data: dict[str, Any] = {
+        "horizon": integer(ocp.horizon, "ocp.horizon", minimum=1),
+        "dt": positive(ocp.dt, "ocp.dt", unit="s"),
+        "substeps": integer(getattr(ocp, "substeps", 1), "ocp.substeps", minimum=1),
+        "Q": np.asarray(ocp.Q, dtype=float),
+        "R": np.asarray(ocp.R, dtype=float),
+        "Qf": np.asarray(ocp.Qf, dtype=float),
+        "S": np.zeros((NU, NU)) if S is None else np.asarray(S, dtype=float),
+        "torque_rate": S is not None,
+        "soft_wheel_speed": bool(ocp.soft_wheel_speed),
+        "slack_l1": nonnegative(ocp.slack_l1, "ocp.slack_l1"),
+        "slack_l2": positive(ocp.slack_l2, "ocp.slack_l2"),
+    }
+    for name, shape in (("Q", (NX, NX)), ("R", (NU, NU)), ("Qf", (NX, NX)), ("S", (NU, NU))):
+        if data[name].shape != shape or not np.all(np.isfinite(data[name])):
+            raise ValueError(f"ocp.{name} must be a finite {shape} matrix, got {data[name]!r}")
+    return data
+
+
+def _qp_options(qp_options: Mapping[str, Any] | None) -> dict[str, Any]:
+    opts = dict(DEFAULT_QP_OPTIONS)
+    for key, value in (qp_options or {}).items():
+        if key not in DEFAULT_QP_OPTIONS:
+            raise ValueError(f"qp_options key {key!r} is not one of: {', '.join(DEFAULT_QP_OPTIONS)}")
+        opts[key] = value
+    if opts["mode"] not in HPIPM_MODES:
+        raise ValueError(f"qp_options mode={opts['mode']!r} is not one of: {', '.join(HPIPM_MODES)}")
+    for key in _INTEGER_OPTIONS:
+        opts[key] = integer(opts[key], f"qp_options {key}", minimum=1)
+    for key in _POSITIVE_OPTIONS:
+        opts[key] = positive(opts[key], f"qp_options {key}")
+    return opts
+
+
+def _casadi_functions(model: MecanumModel, data: dict[str, Any]) -> list[ca.Function]:
+    """mmpc_lin (x_next, A = dF/dx, B = dF/du of the RK4 step), mmpc_wheel_jac (J(p)), mmpc_plant (the example's)."""
+    F = model.discretize(data["dt"], steps=data["substeps"], parametric=True)
+    x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", NP)
+    xn = F(x, u, p)
+    lin = ca.Function(
+        "mmpc_lin",
+        [x, u, p],
+        [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, u))],
+        ["x", "u", "p"],
+        ["x_next", "A", "B"],
+    )
+    J = ca.densify(kinematics.inverse_kinematics_matrix(model.symbolic_params(p)))
+    wheel = ca.Function("mmpc_wheel_jac", [p], [J], ["p"], ["J"])
+    plant_F = model.discretize(data["dt"], steps=PLANT_SUBSTEPS, parametric=True)
+    plant = ca.Function("mmpc_plant", [x, u, p], [plant_F(x, u, p)], ["x", "u", "p"], ["x_next"])
+    return [lin, wheel, plant]
+
+
+# -- the output folder --------------------------------------------------------------------------------------
+def _prepare_out_dir(out_dir: str | os.PathLike[str], overwrite: bool) -> Path:
+    out = Path(out_dir)
+    if out.exists():
+        if not out.is_dir():
+            raise ValueError(f"out_dir {str(out)!r} exists and is not a directory")
+        if not overwrite:
+            raise ValueError(f"out_dir {str(out)!r} already exists: pass overwrite=True (--overwrite) to replace "
+                             "its files")
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise ValueError(f"out_dir {str(out)!r} is not writable")
+        for name in owned_files():  # only what generate/build write: nothing else is touched
+            (out / name).unlink(missing_ok=True)
+        return out
+    parent = out.parent if str(out.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise ValueError(f"out_dir {str(out)!r} cannot be created: its parent {str(parent)!r} is not a directory")
+    if not parent.is_dir():
+        raise ValueError(f"out_dir {str(out)!r}: its parent directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"out_dir {str(out)!r}: its parent directory {str(parent)!r} is not writable")
+    try:
+        out.mkdir()
+    except OSError as exc:
+        raise ValueError(f"out_dir {str(out)!r} cannot be created: {exc}") from None
+    return out
+
+
+# -- template values ----------------------------------------------------------------------------------------
+def _c_double(value: float) -> str:
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"cannot write the non-finite value {v!r} into C code")
+    text = repr(v)
+    return text if any(c in text for c in ".eE") else text + ".0"
+
+
+def _c_array(values: Any) -> str:
+    flat = np.asarray(values, dtype=float).ravel(order="F")  # column-major, like CasADi and HPIPM
+    return "{" + ", ".join(_c_double(v) for v in flat) + "}"
+
+
+def _config_values(data: dict[str, Any], p: np.ndarray, opts: dict[str, Any], qp_solver: QPRoute) -> dict[str, Any]:
+    """The placeholders of ``mmpc_config.h.in``, as C literals."""
+    return {
+        "N": data["horizon"],
+        "DT": _c_double(data["dt"]),
+        "SUBSTEPS": data["substeps"],
+        "NX": NX,
+        "NU": NU,
+        "NP": NP,
+        "NZ": NX + NU if data["torque_rate"] else NX,
+        "SOFT": int(data["soft_wheel_speed"]),
+        "TORQUE_RATE": int(data["torque_rate"]),
+        "SLACK_L1": _c_double(data["slack_l1"]),
+        "SLACK_L2": _c_double(data["slack_l2"]),
+        "Q": _c_array(data["Q"]),
+        "R": _c_array(data["R"]),
+        "QF": _c_array(data["Qf"]),
+        "S": _c_array(data["S"]),
+        "P": _c_array(p),
+        "PLANT_SUBSTEPS": PLANT_SUBSTEPS,
+        "QP_SOLVER": qp_solver.value,
+        "DAQP_PRIMAL_TOL": _c_double(opts["daqp_primal_tol"]),
+        "DAQP_ITER_LIMIT": opts["daqp_iter_limit"],
+        "HPIPM_MODE": HPIPM_MODES[opts["mode"]],
+        "HPIPM_MODE_NAME": opts["mode"],
+        "HPIPM_ITER_MAX": opts["iter_max"],
+        "HPIPM_MU0": _c_double(opts["mu0"]),
+        "HPIPM_TOL_STAT": _c_double(opts["tol_stat"]),
+        "HPIPM_TOL_EQ": _c_double(opts["tol_eq"]),
+        "HPIPM_TOL_INEQ": _c_double(opts["tol_ineq"]),
+        "HPIPM_TOL_COMP": _c_double(opts["tol_comp"]),
+    }
+
+
+def _makefile_values(route: Route, casadi_dir: str) -> dict[str, Any]:
+    libs, flags = link_flags(route, "$(QP_LIB)")
+    return {
+        "LIBRARY": LIBRARY_NAME,
+        "EXAMPLE": EXAMPLE_NAME,
+        "QP_LIBRARY": route.library,
+        "QP_FILES": " and ".join(route.library_files),
+        "CASADI_DIR": casadi_dir,
+        "CFLAGS": " ".join(CFLAGS),
+        "LDLIBS": " ".join(libs),
+        "LDFLAGS": " ".join(flags),
+        "SOURCES": " ".join(sources(route)),
+        "HEADERS": " ".join(HEADERS),
+    }
+
+
+def _cmake_values(route: Route, casadi_dir: str) -> dict[str, Any]:
+    variables = [f"{name.upper()}_LIBRARY" for name in route.libraries]
+    find = [
+        f'find_library({var} NAMES {f"{file} {name}" if route.static else name} '
+        'PATHS "${QP_DIR}" NO_DEFAULT_PATH REQUIRED)'
+        for var, name, file in zip(variables, route.libraries, route.library_files)
+    ]
+    rpath = "" if route.static else (
+        'set_target_properties(mmpc PROPERTIES BUILD_RPATH "${QP_DIR}" INSTALL_RPATH "${QP_DIR}")')
+    return {
+        "QP_LIBRARY": route.library,
+        "CASADI_DIR": casadi_dir,
+        "SOURCES": " ".join(sources(route)),
+        "QP_FIND": "\n".join(find),
+        "QP_LINK": " ".join(f'"${{{var}}}"' for var in variables) + " m",
+        "QP_RPATH": rpath,
+    }
+
+
+# -- the manifest -------------------------------------------------------------------------------------------
+def _versions() -> dict[str, str]:
+    versions = {
+        "mecanum_mpc": __version__,
+        "casadi": ca.__version__,  # type: ignore[attr-defined]  # casadi's __init__.pyi omits __version__
+        "numpy": np.__version__,
+    }
+    try:
+        import osqp
+
+        versions["osqp"] = str(getattr(osqp, "__version__", "unknown"))
+    except ImportError:  # pragma: no cover - osqp is a dependency
+        versions["osqp"] = "not installed"
+    return versions
+
+
+def _manifest(
+    model: MecanumModel, data: dict[str, Any], opts: dict[str, Any], paths: dict[str, Path], qp_solver: QPRoute
+) -> dict[str, Any]:
+    """Everything a reader (or :func:`~mecanum_mpc.codegen.load`) needs to know about the folder."""
+    route = ROUTES[qp_solver]
+    formulation = route.formulation
+    if data["torque_rate"]:
+        formulation += "; state augmented with u_{k-1} for the torque-rate weight"
+    libs, flags = link_flags(route, str(paths["root"]))
+    return {
+        "generator": f"mecanum_mpc.codegen {__version__}",
+        "horizon": data["horizon"],
+        "dt": data["dt"],
+        "substeps": data["substeps"],
+        "weights": {
+            "Q": data["Q"].tolist(),
+            "R": data["R"].tolist(),
+            "Qf": data["Qf"].tolist(),
+            "torque_rate_weight": data["S"].tolist() if data["torque_rate"] else None,
+            "slack_l1": data["slack_l1"],
+            "slack_l2": data["slack_l2"],
+        },
+        "soft_wheel_speed": data["soft_wheel_speed"],
+        "limits": {"torque_max": model.params.torque_max, "wheel_speed_max": model.params.wheel_speed_max},
+        "params": {name: getattr(model.params, name) for name in NUMERIC_FIELDS},
+        "param_order": list(NUMERIC_FIELDS),
+        "torque_mapping": model.params.torque_mapping.value,
+        "model_variant": model.variant.value,
+        "model_fingerprint": model.fingerprint(),
+        "initial_guess": "after reset(x0): x0 repeated, zero torques (as the Python rti backend)",
+        "qp_solver": qp_solver.value,
+        "qp_formulation": formulation,
+        "qp_library": f"{route.library}, the casadi wheel's",
+        "qp_options": opts,
+        "versions": _versions(),
+        "example_plant": {"integrator": "rk4", "substeps": PLANT_SUBSTEPS, "params": "the default parameters"},
+        "build": {
+            "cc": "cc (or $CC)",
+            "cflags": list(CFLAGS),
+            "include_dirs": [".", str(paths["include"])],
+            "sources": list(sources(route)),
+            "link": [*libs, *flags],
+            "linking": f"{route.library}, and libm; the generated C is plain C99",
+            "outputs": [LIBRARY_NAME, EXAMPLE_NAME],
+        },
+        "rebuild_for_another_target": (
+            f"{route.rebuild}, then compile {', '.join(sources(route))} (and {EXAMPLE_SOURCE}) with any C99 "
+            "compiler: make CASADI_DIR=<folder with include/ and the library>, or cmake -DQP_DIR=<...>; "
+            "the generated code needs only libc, libm and the QP library"
+        ),
+        "api": list(_API),
+        "status_codes": {str(k): v for k, v in STATUS_TEXT.items()},
+        "files": list(folder_files(route)),
+    }

@@ -1,0 +1,294 @@
+"""The generated solver as a controller: the ctypes binding of its library, :class:`CompiledNMPC` and :func:`load`.
+
+The library's API is ``mmpc_solver.h`` (templates/); this module mirrors its ``mmpc_info`` record and calls it
+through ctypes with persistent buffers, so a control step allocates no array but the returned ones.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import weakref
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
+
+import numpy as np
+
+from ..control.base import ControlOutput, StepInfo, check_state
+from ..model import MecanumModel
+from ..params import RobotParams
+from .layout import LIBRARY_NAME, STATUS_TEXT, read_manifest
+
+if TYPE_CHECKING:
+    from ..control.nmpc import TrackingOCP
+    from ..trajectory import Trajectory
+
+__all__ = ["CompiledNMPC", "load"]
+
+NX, NU, NP = MecanumModel.nx, MecanumModel.nu, MecanumModel.n_params
+
+
+class _Info(ctypes.Structure):
+    """ctypes mirror of ``mmpc_info`` (checked against ``mmpc_info_size()`` at load)."""
+
+    _fields_ = [
+        ("status", ctypes.c_int),
+        ("qp_status", ctypes.c_int),
+        ("iterations", ctypes.c_int),
+        ("fallback", ctypes.c_int),
+        ("clamped", ctypes.c_int),
+        ("first_step", ctypes.c_int),
+        ("qp_soft", ctypes.c_int),
+        ("solve_time_s", ctypes.c_double),
+        ("lin_time_s", ctypes.c_double),
+        ("qp_time_s", ctypes.c_double),
+        ("max_slack", ctypes.c_double),
+        ("qp_res", ctypes.c_double * 4),
+    ]
+
+
+def _bind(lib: ctypes.CDLL) -> None:
+    vp, i, d, sz = ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_size_t
+    signatures: dict[str, tuple[Any, list[Any]]] = {
+        "mmpc_create": (vp, []),
+        "mmpc_free": (None, [vp]),
+        "mmpc_reset": (i, [vp, vp]),
+        "mmpc_set_params": (i, [vp, vp]),
+        "mmpc_get_params": (None, [vp, vp]),
+        "mmpc_step": (i, [vp, vp, vp, vp, vp]),
+        "mmpc_get_prediction": (None, [vp, vp]),
+        "mmpc_get_inputs": (None, [vp, vp]),
+        "mmpc_get_reference": (None, [vp, vp]),
+        "mmpc_get_info": (None, [vp, vp]),
+        "mmpc_status_string": (ctypes.c_char_p, [i]),
+        "mmpc_horizon": (i, []),
+        "mmpc_dt": (d, []),
+        "mmpc_nx": (i, []),
+        "mmpc_nu": (i, []),
+        "mmpc_np": (i, []),
+        "mmpc_info_size": (sz, []),
+        "mmpc_memory_bytes": (sz, [vp]),
+    }
+    for name, (restype, argtypes) in signatures.items():
+        fn = getattr(lib, name)
+        fn.restype = restype
+        fn.argtypes = argtypes
+
+
+class CompiledNMPC:
+    """The generated real-time-iteration NMPC, through its compiled library: a Controller.
+
+    Made by :func:`load`. ``step`` samples the reference window in Python
+    (``Trajectory.window(t, dt, N + 1).state``), passes it with the measurement to ``mmpc_step`` and returns
+    the same :class:`~mecanum_mpc.control.base.StepInfo` as the Python ``NMPC``: ``solve_time_s`` is the C
+    step's own ``CLOCK_MONOTONIC`` time, ``x_pred`` the C solver's plan, ``status`` the text of
+    :data:`STATUS_TEXT`. A failed QP or a non-finite measurement gives the shifted previous plan's next input
+    (zero when there is none) with ``success=False, fallback=True`` and ``x_pred=None``, as the Python backend;
+    ``step`` never raises on them. :meth:`info_record` has every field of the C step's record.
+
+    Attributes
+    ----------
+    name : str
+        ``"mpc-codegen"``.
+    dt : float
+        Control period, s.
+    horizon : int
+    model : MecanumModel
+        Rebuilt from the manifest (parameters, torque mapping, variant).
+    params : RobotParams
+        The parameters in use (:meth:`set_params` changes them).
+    ocp : TrackingOCP
+        The problem, rebuilt from the manifest.
+    manifest : dict
+    library_path : Path
+    """
+
+    name = "mpc-codegen"
+
+    def __init__(self, out_dir: Path, manifest: dict[str, Any], library: Path) -> None:
+        self.out_dir = out_dir
+        self.manifest = manifest
+        self.library_path = library
+        try:
+            lib = ctypes.CDLL(str(library))
+        except OSError as exc:
+            raise ValueError(f"cannot load {str(library)!r}: {exc}") from None
+        try:
+            _bind(lib)
+        except AttributeError as exc:
+            raise ValueError(f"{str(library)!r} is not a mecanum_mpc solver library: {exc}") from None
+        self._lib = lib
+        N = int(lib.mmpc_horizon())
+        if N != int(manifest["horizon"]) or abs(float(lib.mmpc_dt()) - float(manifest["dt"])) > 1e-12:
+            raise ValueError(f"{str(library)!r} (N={N}, dt={lib.mmpc_dt()}) does not match its manifest "
+                             f"(N={manifest['horizon']}, dt={manifest['dt']}): run build() again")
+        if lib.mmpc_info_size() != ctypes.sizeof(_Info):
+            raise ValueError(f"{str(library)!r} has another mmpc_info layout: regenerate and rebuild it")
+        params = RobotParams(**manifest["params"], torque_mapping=manifest["torque_mapping"])
+        self.model = MecanumModel(params, manifest["model_variant"])
+        if self.model.fingerprint() != manifest["model_fingerprint"]:
+            raise ValueError(f"the model rebuilt from {str(out_dir)!r}'s manifest has another fingerprint")
+        self.horizon = N
+        self.dt = float(manifest["dt"])
+        handle = lib.mmpc_create()
+        if not handle:
+            raise MemoryError("mmpc_create failed: out of memory")
+        self._handle = ctypes.c_void_p(handle)
+        self._finalizer = weakref.finalize(self, lib.mmpc_free, self._handle)
+        # persistent buffers: their addresses are passed on every step
+        self._x = np.zeros(NX)
+        self._ref = np.zeros((N + 1, NX))
+        self._u = np.zeros(NU)
+        self._info = _Info()
+        self._px = self._x.ctypes.data
+        self._pref = self._ref.ctypes.data
+        self._pu = self._u.ctypes.data
+        self._pinfo = ctypes.addressof(self._info)
+        self._step = lib.mmpc_step
+        self._get_prediction = lib.mmpc_get_prediction
+
+    # -- Controller protocol ----------------------------------------------------------------------
+    def reset(self, x0: np.ndarray) -> None:
+        """Start a new run from x0 (6,) (or a pose (3,), at rest); ValueError if it is not finite."""
+        x0 = check_state(x0, "x0")
+        self._x[:] = x0
+        self._lib.mmpc_reset(self._check(), self._px)
+
+    def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:
+        """One real-time iteration at time t (s) from the measured state x (6,) along ``reference``."""
+        x = np.asarray(x, dtype=float)
+        if x.size != NX:
+            raise ValueError(f"x has {x.size} entries, expected 6 [X, Y, theta, vx, vy, omega]")
+        self._x[:] = x.ravel()
+        self._ref[:] = reference.window(float(t), self.dt, self.horizon + 1).state
+        status = self._step(self._check(), self._px, self._pref, self._pu, self._pinfo)
+        info = self._info
+        x_pred = None
+        if status == 0:
+            x_pred = np.empty((self.horizon + 1, NX))
+            self._get_prediction(self._handle, x_pred.ctypes.data)
+        step_info = StepInfo(
+            success=status == 0,
+            status=STATUS_TEXT.get(status, f"status_{status}"),
+            iterations=info.iterations,
+            solve_time_s=info.solve_time_s,
+            x_pred=x_pred,
+            fallback=bool(info.fallback),
+            clamped=bool(info.clamped),
+        )
+        return ControlOutput(self._u.copy(), step_info)
+
+    # -- extras -------------------------------------------------------------------------------------
+    def set_params(self, params: RobotParams | Sequence[float] | np.ndarray) -> None:
+        """Use other robot parameters from the next step on (a RobotParams or the 8-vector p).
+
+        The torque mapping and the model variant are fixed at generation time. ValueError if an entry is
+        not positive and finite.
+        """
+        if isinstance(params, RobotParams):
+            if params.torque_mapping.value != self.manifest["torque_mapping"]:
+                raise ValueError(f"torque_mapping={params.torque_mapping.value!r}: this solver was generated for "
+                                 f"{self.manifest['torque_mapping']!r}")
+            p = params.to_vector()
+        else:
+            p = np.asarray(params, dtype=float).ravel()
+            if p.shape != (NP,):
+                raise ValueError(f"parameter vector has shape {p.shape}, expected ({NP},)")
+            RobotParams.from_vector(p, self.manifest["torque_mapping"])  # validates, naming the bad entry
+        buf = np.ascontiguousarray(p, dtype=float)
+        if self._lib.mmpc_set_params(self._check(), buf.ctypes.data) != 0:
+            raise ValueError(f"parameters {p.tolist()} were refused by the solver")
+
+    @property
+    def params(self) -> RobotParams:
+        """The robot parameters the solver currently uses (see :meth:`set_params`)."""
+        p = np.empty(NP)
+        self._lib.mmpc_get_params(self._check(), p.ctypes.data)
+        return RobotParams.from_vector(p, self.manifest["torque_mapping"])
+
+    @property
+    def ocp(self) -> "TrackingOCP":
+        """The problem this solver was generated for, rebuilt from the manifest."""
+        from ..control.nmpc import TrackingOCP
+
+        w = self.manifest["weights"]
+        return TrackingOCP(
+            self.model,
+            horizon=self.horizon,
+            dt=self.dt,
+            Q=w["Q"],
+            R=w["R"],
+            Qf=w["Qf"],
+            torque_rate_weight=w["torque_rate_weight"],
+            soft_wheel_speed=self.manifest["soft_wheel_speed"],
+            slack_l1=w["slack_l1"],
+            slack_l2=w["slack_l2"],
+            substeps=self.manifest["substeps"],
+        )
+
+    def _check(self) -> ctypes.c_void_p:
+        if not self._finalizer.alive:
+            raise RuntimeError(f"{self!r} was closed")
+        return self._handle
+
+    def prediction(self) -> tuple[np.ndarray, np.ndarray]:
+        """The current plan: states (N + 1, 6) and inputs (N, 4)."""
+        x = np.empty((self.horizon + 1, NX))
+        u = np.empty((self.horizon, NU))
+        self._lib.mmpc_get_prediction(self._check(), x.ctypes.data)
+        self._lib.mmpc_get_inputs(self._handle, u.ctypes.data)
+        return x, u
+
+    def anchored_reference(self) -> np.ndarray:
+        """The last step's reference window after unwrapping and re-anchoring, shape (N + 1, 6)."""
+        r = np.empty((self.horizon + 1, NX))
+        self._lib.mmpc_get_reference(self._check(), r.ctypes.data)
+        return r
+
+    def info_record(self) -> dict[str, Any]:
+        """Every field of the last step's ``mmpc_info``."""
+        i = self._info
+        return {
+            "status": STATUS_TEXT.get(i.status, str(i.status)),
+            "qp_status": int(i.qp_status),
+            "iterations": int(i.iterations),
+            "fallback": bool(i.fallback),
+            "clamped": bool(i.clamped),
+            "first_step": bool(i.first_step),
+            "qp_soft": bool(i.qp_soft),
+            "solve_time_s": float(i.solve_time_s),
+            "lin_time_s": float(i.lin_time_s),
+            "qp_time_s": float(i.qp_time_s),
+            "max_slack": float(i.max_slack),
+            "qp_res": [float(v) for v in i.qp_res],
+        }
+
+    @property
+    def memory_bytes(self) -> int:
+        """Bytes allocated by ``mmpc_create``."""
+        return int(self._lib.mmpc_memory_bytes(self._check()))
+
+    def close(self) -> None:
+        """Free the C solver now (also done when the object is garbage-collected); later calls raise."""
+        self._finalizer()
+
+    def __repr__(self) -> str:
+        return f"CompiledNMPC({str(self.out_dir)!r}, horizon={self.horizon}, dt={self.dt})"
+
+
+def load(out_dir: str | os.PathLike[str]) -> CompiledNMPC:
+    """The controller backed by a built solver in ``out_dir`` (see :class:`CompiledNMPC`).
+
+    Raises
+    ------
+    ValueError
+        No generated solver, or it is not built (``build(out_dir)`` first), or library and manifest disagree.
+    """
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise ValueError(f"{str(out)!r} is not a directory with a generated solver")
+    manifest = read_manifest(out)
+    library = out / LIBRARY_NAME
+    if not library.is_file():
+        raise ValueError(f"{str(out)!r} has no {LIBRARY_NAME}: run build({str(out)!r}) first")
+    return CompiledNMPC(out.resolve(), manifest, library.resolve())

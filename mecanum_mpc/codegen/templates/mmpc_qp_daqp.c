@@ -1,0 +1,614 @@
+/* mmpc_qp_daqp.c - the "daqp" QP route: a Riccati recursion turns the step's QP into a least-distance problem
+ * (LDP) that DAQP's dual active-set method solves exactly, with only the rows that matter.
+ *
+ * With the unconstrained optimum (u*, z*) and the Cholesky factors Huu_k = L_k L_k' of the recursion,
+ * u_k = u*_k + K_k dz_k + L_k^-T y_k, dz_{k+1} = A_k dz_k + B_k du_k parametrizes every dynamically feasible
+ * trajectory, and the cost is J* + 0.5 |y|^2 (completion of squares). A constraint row in y is one adjoint sweep
+ * (O(k) for a row at stage k). DAQP solves the LDP with the rows active at the previous step (shifted) and those
+ * the iterate violates; rows are added until the solution satisfies all of them (exact for a convex QP). The
+ * wheel-speed rows enter hard first: when every wheel-row multiplier is at most rho1 that is the soft problem's
+ * solution (exact penalty: the slacks are 0). Otherwise (or when the hard rows are infeasible) the LDP is solved
+ * again with a slack per wheel row: rho1 s + rho2 s^2 = 0.5 sigma^2 - c0 with sigma = sqrt(2 rho2) (s + rho1 /
+ * (2 rho2)), and s >= 0 is sigma >= rho1 / sqrt(2 rho2), so the problem stays an LDP in v = [sigma; y].
+ * mmpc_route_create sets DAQP's workspace up for the largest LDP; solving allocates nothing.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "daqp/api.h"
+#include "daqp/auxiliary.h"
+#include "daqp/daqp.h"
+#include "daqp/utils.h"
+/* DAQP's constants.h defines macros of its own with these names */
+#undef NX
+#undef NU
+
+#include "mmpc_internal.h"
+
+#define NY (NU * NH)              /* LDP variables (hard wheel rows) */
+#define MROWS (NU * NH + NW * NH) /* every (two-sided) inequality row: torques, wheel speeds */
+#define NV_MAX (NY + NW * NH)     /* LDP variables with a slack per wheel row */
+#define MDQ_MAX (NW * NH + NU * NH + 2 * NW * NH) /* DAQP rows: slack bounds, torques, wheel rows (2 each) */
+#define ROW_U 0
+#define ROW_W 1
+#define DAQP_MAX_ROUNDS (MROWS + 1) /* each round adds a row: this bound is never the limit */
+#define MMPC_INF 1e30
+
+struct mmpc_route {
+    /* Riccati recursion of the unconstrained QP */
+    double Li[NH * NU * NU];     /* inverses of the Cholesky factors of Huu_k (lower, column-major) */
+    double K[NH * NU * NZ];      /* feedback gains */
+    double kff[NH * NU];         /* feed-forward terms */
+    double Acl[NH * NZ * NZ];    /* closed loop A_k + B_k K_k */
+    double zu[(NH + 1) * NZ];    /* unconstrained optimum: states */
+    double uu[NH * NU];          /*                        inputs */
+    double zsol[(NH + 1) * NZ];  /* the constrained solution */
+    double usol[NH * NU];
+    /* the candidate rows, in the variables y: row-major, with their bounds and warm-start sides */
+    double rowy[MROWS * NY];
+    double cup[MROWS], clo[MROWS];
+    int act[MROWS]; /* +1 upper, -1 lower side active, 0 inactive */
+    int ncand, nwheel;
+    int cand_type[MROWS], cand_stage[MROWS], cand_idx[MROWS], cand_sigma[MROWS];
+    int cand_of_u[NH * NU], cand_of_w[(NH + 1) * NW];
+    /* the LDP handed to DAQP (hard: the candidate rows; soft: slack bounds, then rows with slack columns) */
+    double Adq[MDQ_MAX * NV_MAX];
+    double bup[MDQ_MAX], blo[MDQ_MAX];
+    int sense[MDQ_MAX];
+    int row_of_cand[MROWS];
+    double v[NV_MAX + 1], lam[MDQ_MAX + 1], y[NY];
+    int ny_eff; /* LDP variables y that DAQP sees (the stages up to the last candidate row's) */
+    int soft_hint; /* the previous step needed slacks: start with them */
+    /* the previous step's active rows, for the warm start */
+    int warm_n;
+    int warm_type[MROWS], warm_stage[MROWS], warm_idx[MROWS], warm_lower[MROWS];
+    DAQPProblem dq;
+    DAQPWorkspace dw;
+    DAQPResult dr;
+    size_t daqp_bytes; /* DAQP's own allocations (estimated) */
+};
+
+/* The inverse Li of the Cholesky factor L (H = L L', lower) of an NU x NU symmetric matrix: H^-1 = Li' Li.
+ * 0 if H is not positive definite. */
+static int chol_inv_nu(const double *H, double *Li)
+{
+    double L[NU * NU], dinv[NU];
+    int i, j, k;
+    memset(L, 0, sizeof(L));
+    for (j = 0; j < NU; j++) {
+        double d = H[j + NU * j];
+        for (k = 0; k < j; k++)
+            d -= L[j + NU * k] * L[j + NU * k];
+        if (!(d > 0.0))
+            return 0;
+        d = sqrt(d);
+        L[j + NU * j] = d;
+        dinv[j] = 1.0 / d;
+        for (i = j + 1; i < NU; i++) {
+            double v = H[i + NU * j];
+            for (k = 0; k < j; k++)
+                v -= L[i + NU * k] * L[j + NU * k];
+            L[i + NU * j] = v * dinv[j];
+        }
+    }
+    /* Li = L^-1, column by column (forward substitution on the identity) */
+    memset(Li, 0, NU * NU * sizeof(double));
+    for (j = 0; j < NU; j++)
+        for (i = j; i < NU; i++) {
+            double v = (i == j) ? 1.0 : 0.0;
+            for (k = j; k < i; k++)
+                v -= L[i + NU * k] * Li[k + NU * j];
+            Li[i + NU * j] = v * dinv[i];
+        }
+    return 1;
+}
+
+/* C (m x n) += A (m x p) B (p x n), column-major, written as column updates (axpy) that the compiler can
+ * vectorize; the sizes are compile-time constants at every call. */
+static void gemm_acc(int m, int n, int p, const double *A, const double *B, double *C)
+{
+    int i, j, l;
+    for (j = 0; j < n; j++)
+        for (l = 0; l < p; l++) {
+            const double b = B[l + p * j];
+            for (i = 0; i < m; i++)
+                C[i + m * j] += A[i + m * l] * b;
+        }
+}
+
+/* T (n x m) = A' for A (m x n) */
+static void transpose(int m, int n, const double *A, double *T)
+{
+    int i, j;
+    for (j = 0; j < n; j++)
+        for (i = 0; i < m; i++)
+            T[j + n * i] = A[i + m * j];
+}
+
+/* Riccati recursion of the QP without inequalities, and its solution from z0. 0 if Huu is not positive. */
+static int riccati(mmpc_route *q, const mmpc_solver *s)
+{
+    double P[NZ * NZ], p[NZ];
+    double At[NZ * NZ], Bt[NU * NZ], Huxt[NZ * NU], Lit[NU * NU], Hinv[NU * NU];
+    double PA[NZ * NZ], PB[NZ * NU], Pb[NZ], Huu[NU * NU], Hux[NU * NZ], gu[NU];
+    int k, i, j;
+    memcpy(P, s->QzN, sizeof(P));
+    memcpy(p, s->qz + NH * NZ, sizeof(p));
+    for (k = NH - 1; k >= 0; k--) {
+        const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *b = s->bz + k * NZ;
+        double *Li = q->Li + k * NU * NU, *K = q->K + k * NU * NZ, *kf = q->kff + k * NU;
+        double *Acl = q->Acl + k * NZ * NZ;
+        transpose(NZ, NZ, A, At);
+        transpose(NZ, NU, B, Bt);
+        /* PA = P A, PB = P B, Pb = P b + p */
+        memset(PA, 0, sizeof(PA));
+        gemm_acc(NZ, NZ, NZ, P, A, PA);
+        memset(PB, 0, sizeof(PB));
+        gemm_acc(NZ, NU, NZ, P, B, PB);
+        memcpy(Pb, p, sizeof(Pb));
+        gemm_acc(NZ, 1, NZ, P, b, Pb);
+        /* Huu = Rz + B' P B, Hux = Sz + B' P A, gu = B' Pb */
+        memcpy(Huu, s->Rz, sizeof(Huu));
+        gemm_acc(NU, NU, NZ, Bt, PB, Huu);
+        memcpy(Hux, s->Sz, sizeof(Hux));
+        gemm_acc(NU, NZ, NZ, Bt, PA, Hux);
+        memset(gu, 0, sizeof(gu));
+        gemm_acc(NU, 1, NZ, Bt, Pb, gu);
+        for (j = 0; j < NU; j++) /* symmetrize */
+            for (i = j + 1; i < NU; i++)
+                Huu[i + NU * j] = Huu[j + NU * i] = 0.5 * (Huu[i + NU * j] + Huu[j + NU * i]);
+        if (!chol_inv_nu(Huu, Li))
+            return 0;
+        /* Huu^-1 = Li' Li; K = -Huu^-1 Hux, kff = -Huu^-1 gu */
+        transpose(NU, NU, Li, Lit);
+        memset(Hinv, 0, sizeof(Hinv));
+        gemm_acc(NU, NU, NU, Lit, Li, Hinv);
+        for (i = 0; i < NU * NU; i++)
+            Hinv[i] = -Hinv[i];
+        memset(K, 0, NU * NZ * sizeof(double));
+        gemm_acc(NU, NZ, NU, Hinv, Hux, K);
+        memset(kf, 0, NU * sizeof(double));
+        gemm_acc(NU, 1, NU, Hinv, gu, kf);
+        /* closed loop Acl = A + B K */
+        memcpy(Acl, A, NZ * NZ * sizeof(double));
+        gemm_acc(NZ, NZ, NU, B, K, Acl);
+        if (k > 0) {
+            /* P <- Qz + A' P A + Hux' K, p <- qz + A' Pb + Hux' kff */
+            transpose(NU, NZ, Hux, Huxt);
+            memcpy(P, s->Qz, sizeof(P));
+            gemm_acc(NZ, NZ, NZ, At, PA, P);
+            gemm_acc(NZ, NZ, NU, Huxt, K, P);
+            for (j = 0; j < NZ; j++) /* symmetrize */
+                for (i = j + 1; i < NZ; i++)
+                    P[i + NZ * j] = P[j + NZ * i] = 0.5 * (P[i + NZ * j] + P[j + NZ * i]);
+            memcpy(p, s->qz + k * NZ, sizeof(p));
+            gemm_acc(NZ, 1, NZ, At, Pb, p);
+            gemm_acc(NZ, 1, NU, Huxt, kf, p);
+        }
+    }
+    /* forward: the unconstrained optimum */
+    memcpy(q->zu, s->z0, sizeof(s->z0));
+    for (k = 0; k < NH; k++) {
+        const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *b = s->bz + k * NZ;
+        const double *K = q->K + k * NU * NZ, *z = q->zu + k * NZ;
+        double *u = q->uu + k * NU, *zn = q->zu + (k + 1) * NZ;
+        memcpy(u, q->kff + k * NU, NU * sizeof(double));
+        gemm_acc(NU, 1, NZ, K, z, u);
+        memcpy(zn, b, NZ * sizeof(double));
+        gemm_acc(NZ, 1, NZ, A, z, zn);
+        gemm_acc(NZ, 1, NU, B, u, zn);
+    }
+    return 1;
+}
+
+/* Row of a constraint in the LDP variables y (adjoint sweep from its stage down to 0). */
+static void ldp_row(const mmpc_route *q, const mmpc_solver *s, int type, int stage, int idx, double *row)
+{
+    double g[NZ], gn[NZ], t[NU];
+    int k, j, i, l;
+    memset(row, 0, NY * sizeof(double));
+    memset(g, 0, sizeof(g));
+    k = stage;
+    if (type == ROW_U) {
+        const double *K = q->K + k * NU * NZ;
+        memcpy(row + k * NU, q->Li + k * NU * NU + NU * idx, sizeof(t)); /* Li e_idx */
+        for (j = 0; j < NZ; j++)
+            g[j] = K[idx + NU * j];
+    } else {
+        for (j = 0; j < 3; j++)
+            g[3 + j] = s->J[idx + NW * j];
+    }
+    for (j = k - 1; j >= 0; j--) {
+        const double *B = s->Bz + j * NZ * NU, *Acl = q->Acl + j * NZ * NZ;
+        double *r = row + j * NU;
+        for (i = 0; i < NU; i++) {
+            double v = 0.0;
+            for (l = 0; l < NZ; l++)
+                v += B[l + NZ * i] * g[l];
+            t[i] = v;
+        }
+        gemm_acc(NU, 1, NU, q->Li + j * NU * NU, t, r); /* Li B' g */
+        if (j > 0) {
+            for (i = 0; i < NZ; i++) {
+                double v = 0.0;
+                for (l = 0; l < NZ; l++)
+                    v += Acl[l + NZ * i] * g[l];
+                gn[i] = v;
+            }
+            memcpy(g, gn, sizeof(g));
+        }
+    }
+}
+
+/* The trajectory of an LDP point y: usol = uu + du, zsol = zu + dz. */
+static void ldp_primal(mmpc_route *q, const mmpc_solver *s, const double *y)
+{
+    double dz[NZ], dzn[NZ], du[NU];
+    int k, i, l;
+    memset(dz, 0, sizeof(dz));
+    memcpy(q->zsol, q->zu, NZ * sizeof(double));
+    for (k = 0; k < NH; k++) {
+        const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *K = q->K + k * NU * NZ;
+        const double *Li = q->Li + k * NU * NU;
+        for (i = 0; i < NU; i++) { /* du = Li' y_k */
+            double v = 0.0;
+            for (l = 0; l < NU; l++)
+                v += Li[l + NU * i] * y[k * NU + l];
+            du[i] = v;
+        }
+        for (i = 0; i < NU; i++) {
+            double v = du[i];
+            for (l = 0; l < NZ; l++)
+                v += K[i + NU * l] * dz[l];
+            du[i] = v;
+            q->usol[k * NU + i] = q->uu[k * NU + i] + v;
+        }
+        for (i = 0; i < NZ; i++) {
+            double v = 0.0;
+            for (l = 0; l < NZ; l++)
+                v += A[i + NZ * l] * dz[l];
+            for (l = 0; l < NU; l++)
+                v += B[i + NZ * l] * du[l];
+            dzn[i] = v;
+        }
+        memcpy(dz, dzn, sizeof(dz));
+        for (i = 0; i < NZ; i++)
+            q->zsol[(k + 1) * NZ + i] = q->zu[(k + 1) * NZ + i] + dz[i];
+    }
+}
+
+static double wheel_speed(const mmpc_solver *s, const double *z, int i)
+{
+    return s->J[i] * z[3] + s->J[i + NW] * z[4] + s->J[i + 2 * NW] * z[5];
+}
+
+/* Add a candidate row (no-op if present). Returns its index. */
+static int add_candidate(mmpc_route *q, const mmpc_solver *s, int type, int stage, int idx)
+{
+    int *slot = (type == ROW_U) ? &q->cand_of_u[stage * NU + idx] : &q->cand_of_w[stage * NW + idx];
+    int c;
+    double lim, val;
+    if (*slot >= 0)
+        return *slot;
+    c = q->ncand++;
+    *slot = c;
+    q->cand_type[c] = type;
+    q->cand_stage[c] = stage;
+    q->cand_idx[c] = idx;
+    q->cand_sigma[c] = -1;
+    if (type == ROW_W)
+        q->cand_sigma[c] = q->nwheel++;
+    ldp_row(q, s, type, stage, idx, q->rowy + (size_t)c * NY);
+    if (type == ROW_U) {
+        val = q->uu[stage * NU + idx];
+        lim = s->p[6];
+    } else {
+        val = wheel_speed(s, q->zu + stage * NZ, idx);
+        lim = s->p[7];
+    }
+    q->clo[c] = -lim - val;
+    q->cup[c] = lim - val;
+    q->act[c] = 0;
+    return c;
+}
+
+/* Add every row the trajectory (u, z) violates by more than a rounding tolerance. Returns how many. */
+static int add_violated(mmpc_route *q, const mmpc_solver *s, const double *u, const double *z)
+{
+    const double tmax = s->p[6], wmax = s->p[7];
+    const double tol_u = 1e-9 * (1.0 + tmax), tol_w = 1e-9 * (1.0 + wmax);
+    int k, i, added = 0;
+    for (k = 0; k < NH; k++)
+        for (i = 0; i < NU; i++)
+            if (q->cand_of_u[k * NU + i] < 0 && fabs(u[k * NU + i]) > tmax + tol_u) {
+                add_candidate(q, s, ROW_U, k, i);
+                added++;
+            }
+    for (k = 1; k <= NH; k++)
+        for (i = 0; i < NW; i++)
+            if (q->cand_of_w[k * NW + i] < 0 && fabs(wheel_speed(s, z + k * NZ, i)) > wmax + tol_w) {
+                add_candidate(q, s, ROW_W, k, i);
+                added++;
+            }
+    return added;
+}
+
+static int daqp_setup(mmpc_route *q)
+{
+    int i, flag;
+    for (i = 0; i < MDQ_MAX; i++) { /* placeholder rows: unit vectors, never active */
+        q->Adq[(size_t)i * NV_MAX + (i % NV_MAX)] = 1.0;
+        q->bup[i] = MMPC_INF;
+        q->blo[i] = -MMPC_INF;
+        q->sense[i] = 0;
+    }
+    q->dq.n = NV_MAX;
+    q->dq.m = MDQ_MAX;
+    q->dq.ms = 0; /* no simple bounds: every row is general (DAQP's row scaling then applies to all) */
+    q->dq.H = NULL; /* an LDP: min 0.5 |v|^2 */
+    q->dq.f = NULL;
+    q->dq.A = q->Adq;
+    q->dq.bupper = q->bup;
+    q->dq.blower = q->blo;
+    q->dq.sense = q->sense;
+    memset(&q->dw, 0, sizeof(q->dw));
+    q->dw.settings = NULL;
+    flag = setup_daqp(&q->dq, &q->dw, NULL);
+    if (flag < 0)
+        return 0;
+    q->dw.settings->primal_tol = MMPC_DAQP_PRIMAL_TOL;
+    q->dw.settings->iter_limit = MMPC_DAQP_ITER_LIMIT;
+    q->dr.x = q->v;
+    q->dr.lam = q->lam;
+    /* DAQP's own allocations (its copy of the rows, bounds, scaling, states, LDL factors), for the record */
+    q->daqp_bytes = sizeof(double) * ((size_t)NV_MAX * MDQ_MAX + 4 * (size_t)MDQ_MAX +
+                                        (size_t)(NV_MAX + 2) * (NV_MAX + 3) / 2 + 8 * (size_t)(NV_MAX + 2)) +
+                      sizeof(int) * ((size_t)MDQ_MAX + NV_MAX + 2) + sizeof(DAQPSettings);
+    return 1;
+}
+
+/* The LDP of the candidate rows for DAQP. hard: one row per candidate, v = y. soft: v = [sigma; y], the slack
+ * bounds sigma_j >= rho1 / sqrt(2 rho2) first, then the torque rows and two rows per wheel row,
+ * J v - s <= wmax and J v + s >= -wmax with s = sigma / sqrt(2 rho2) - rho1 / (2 rho2). Returns (n, m). */
+static void ldp_assemble(mmpc_route *q, int soft, int *n_out, int *m_out)
+{
+    const int nsig = soft ? q->nwheel : 0;
+    const double c2 = sqrt(2.0 * MMPC_SLACK_L2), shift = MMPC_SLACK_L1 / (2.0 * MMPC_SLACK_L2);
+    int c, j, n, ny = 0, r = 0;
+    /* a row of stage k involves y_0..y_k (a torque row) or y_0..y_{k-1} (a wheel row): the variables past the
+     * last candidate's stage are in no row, so they are 0 at the optimum and DAQP does not see them */
+    for (c = 0; c < q->ncand; c++) {
+        int blocks = q->cand_type[c] == ROW_U ? q->cand_stage[c] + 1 : q->cand_stage[c];
+        if (NU * blocks > ny)
+            ny = NU * blocks;
+    }
+    q->ny_eff = ny;
+    n = nsig + ny;
+    for (j = 0; j < nsig; j++, r++) {
+        double *row = q->Adq + (size_t)r * n;
+        memset(row, 0, (size_t)n * sizeof(double));
+        row[j] = 1.0;
+        q->blo[r] = MMPC_SLACK_L1 / c2;
+        q->bup[r] = MMPC_INF;
+    }
+    for (c = 0; c < q->ncand; c++) {
+        const double *ry = q->rowy + (size_t)c * NY;
+        int sides = (soft && q->cand_type[c] == ROW_W) ? 2 : 1, side;
+        q->row_of_cand[c] = r;
+        for (side = 0; side < sides; side++, r++) {
+            double *row = q->Adq + (size_t)r * n;
+            if (nsig > 0)
+                memset(row, 0, (size_t)nsig * sizeof(double));
+            memcpy(row + nsig, ry, (size_t)ny * sizeof(double));
+            if (sides == 1) {
+                q->blo[r] = q->clo[c];
+                q->bup[r] = q->cup[c];
+            } else if (side == 0) { /* upper: J v - s <= wmax */
+                row[q->cand_sigma[c]] = -1.0 / c2;
+                q->blo[r] = -MMPC_INF;
+                q->bup[r] = q->cup[c] - shift;
+            } else { /* lower: J v + s >= -wmax */
+                row[q->cand_sigma[c]] = 1.0 / c2;
+                q->blo[r] = q->clo[c] + shift;
+                q->bup[r] = MMPC_INF;
+            }
+        }
+    }
+    *n_out = n;
+    *m_out = r;
+}
+
+/* One DAQP solve of the candidate rows, warm-started from q->act (and, soft, the slack bounds at their
+ * minimum). Reads the active sides back into q->act. Returns DAQP's exit flag. */
+static int daqp_round(mmpc_route *q, int soft, int *iters)
+{
+    int c, j, flag, n, m, nact = 0;
+    ldp_assemble(q, soft, &n, &m);
+    q->dq.n = q->dw.n = n;
+    q->dq.m = q->dw.m = m;
+    q->dq.ms = q->dw.ms = 0;
+    update_ldp(UPDATE_M + UPDATE_d, &q->dw);
+    for (j = 0; j < m; j++)
+        q->dw.sense[j] &= ~(ACTIVE | LOWER);
+    reset_daqp_workspace(&q->dw);
+    if (soft)
+        for (j = 0; j < q->nwheel; j++, nact++)
+            q->dw.sense[j] |= ACTIVE | LOWER;
+    for (c = 0; c < q->ncand; c++) {
+        int r = q->row_of_cand[c];
+        if (!q->act[c])
+            continue;
+        if (soft && q->cand_type[c] == ROW_W)
+            q->dw.sense[q->act[c] > 0 ? r : r + 1] |= ACTIVE | (q->act[c] > 0 ? 0 : LOWER);
+        else
+            q->dw.sense[r] |= ACTIVE | (q->act[c] > 0 ? 0 : LOWER);
+        nact++;
+    }
+    if (nact > 0 && activate_constraints(&q->dw) < 0) {
+        for (j = 0; j < m; j++)
+            q->dw.sense[j] &= ~(ACTIVE | LOWER);
+        reset_daqp_workspace(&q->dw);
+    }
+    daqp_solve(&q->dr, &q->dw);
+    flag = q->dr.exitflag;
+    *iters += q->dr.iter;
+    for (c = 0; c < q->ncand; c++) {
+        int r = q->row_of_cand[c];
+        if (soft && q->cand_type[c] == ROW_W)
+            q->act[c] = (q->dw.sense[r] & ACTIVE) ? 1 : ((q->dw.sense[r + 1] & ACTIVE) ? -1 : 0);
+        else
+            q->act[c] = (q->dw.sense[r] & ACTIVE) ? ((q->dw.sense[r] & LOWER) ? -1 : 1) : 0;
+    }
+    return flag;
+}
+
+/* Solve the LDP of the current candidates, adding violated rows until none is left. Returns DAQP's last
+ * exit flag (> 0: optimal), or 0 when the rounds ran out. */
+static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
+{
+    int round, flag = 1;
+    memcpy(q->usol, q->uu, sizeof(q->usol));
+    memcpy(q->zsol, q->zu, sizeof(q->zsol));
+    for (round = 0; round < DAQP_MAX_ROUNDS; round++) {
+        if (q->ncand == 0)
+            return 1; /* the unconstrained optimum is feasible */
+        flag = daqp_round(q, soft, iters);
+        if (flag <= 0)
+            return flag;
+        memset(q->y, 0, sizeof(q->y));
+        memcpy(q->y, q->v + (soft ? q->nwheel : 0), (size_t)q->ny_eff * sizeof(double));
+        ldp_primal(q, s, q->y);
+        if (add_violated(q, s, q->usol, q->zsol) == 0)
+            return flag;
+    }
+    return 0;
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* the route interface (mmpc_internal.h) */
+
+/* The step's QP: Riccati, the candidate rows, the hard LDP, the soft one when the exact-penalty check asks for
+ * it. On success the plan is in s->xbar/ubar and the slacks in s->slack; the active rows warm-start the next. */
+int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info *info)
+{
+    int i, k, flag, iters = 0, soft = 0, need_soft = 0;
+    if (!riccati(q, s))
+        return MMPC_QP_NAN;
+    /* candidates: the previous active rows (shifted one stage), then what the unconstrained optimum violates */
+    q->ncand = 0;
+    q->nwheel = 0;
+    for (i = 0; i < NH * NU; i++)
+        q->cand_of_u[i] = -1;
+    for (i = 0; i < (NH + 1) * NW; i++)
+        q->cand_of_w[i] = -1;
+    for (i = 0; i < q->warm_n; i++) {
+        int st = q->warm_stage[i] - 1, c;
+        if (q->warm_type[i] == ROW_U ? st < 0 : st < 1)
+            continue;
+        c = add_candidate(q, s, q->warm_type[i], st, q->warm_idx[i]);
+        q->act[c] = q->warm_lower[i] ? -1 : 1;
+    }
+    add_violated(q, s, q->uu, q->zu);
+
+    soft = MMPC_SOFT && q->soft_hint;
+    flag = ldp_solve(q, s, soft, &iters);
+    if (MMPC_SOFT && !soft) {
+        /* exact penalty: with hard rows feasible and every wheel-row multiplier <= rho1 the slacks are 0 */
+        if (flag == -1)
+            need_soft = 1;
+        else if (flag > 0)
+            for (i = 0; i < q->ncand && !need_soft; i++)
+                if (q->act[i] && q->cand_type[i] == ROW_W &&
+                    fabs(q->lam[q->row_of_cand[i]]) > MMPC_SLACK_L1 * (1.0 - 1e-9))
+                    need_soft = 1;
+        if (need_soft) {
+            soft = 1;
+            flag = ldp_solve(q, s, 1, &iters);
+        }
+    }
+    info->iterations += iters;
+    info->qp_status = flag;
+    info->qp_soft = soft;
+    if (flag <= 0) {
+        q->warm_n = 0;
+        q->soft_hint = 0;
+        if (flag == -1)
+            return MMPC_QP_INFEASIBLE;
+        return flag == -4 ? MMPC_QP_MAX_ITER : MMPC_QP_OTHER;
+    }
+    if (!mmpc_all_finite(q->usol, NH * NU) || !mmpc_all_finite(q->zsol, (NH + 1) * NZ))
+        return MMPC_QP_NAN;
+    /* slacks (soft): s = sigma / sqrt(2 rho2) - rho1 / (2 rho2) >= 0 */
+    memset(s->slack, 0, sizeof(s->slack));
+    info->max_slack = 0.0;
+    q->soft_hint = 0;
+    if (soft)
+        for (i = 0; i < q->ncand; i++)
+            if (q->cand_type[i] == ROW_W) {
+                double sl = q->v[q->cand_sigma[i]] / sqrt(2.0 * MMPC_SLACK_L2) - MMPC_SLACK_L1 / (2.0 * MMPC_SLACK_L2);
+                if (sl < 0.0)
+                    sl = 0.0;
+                s->slack[(q->cand_stage[i] - 1) * NW + q->cand_idx[i]] = sl;
+                if (sl > info->max_slack)
+                    info->max_slack = sl;
+                if (sl > 0.0)
+                    q->soft_hint = 1;
+            }
+    /* the active rows, for the next step's warm start */
+    q->warm_n = 0;
+    for (i = 0; i < q->ncand; i++) {
+        if (!q->act[i])
+            continue;
+        q->warm_type[q->warm_n] = q->cand_type[i];
+        q->warm_stage[q->warm_n] = q->cand_stage[i];
+        q->warm_idx[q->warm_n] = q->cand_idx[i];
+        q->warm_lower[q->warm_n] = q->act[i] < 0;
+        q->warm_n++;
+    }
+    memcpy(s->xbar, x_hat, NX * sizeof(double));
+    for (k = 1; k <= NH; k++)
+        memcpy(s->xbar + k * NX, q->zsol + k * NZ, NX * sizeof(double));
+    memcpy(s->ubar, q->usol, sizeof(s->ubar));
+    return MMPC_SUCCESS;
+}
+
+mmpc_route *mmpc_route_create(mmpc_solver *s)
+{
+    mmpc_route *q = (mmpc_route *)calloc(1, sizeof(mmpc_route));
+    (void)s; /* every step builds the LDP from s */
+    if (q == NULL)
+        return NULL;
+    if (!daqp_setup(q)) {
+        free(q);
+        return NULL;
+    }
+    return q;
+}
+
+void mmpc_route_free(mmpc_route *q)
+{
+    if (q == NULL)
+        return;
+    q->dq.n = q->dw.n = NV_MAX;
+    q->dq.m = q->dw.m = MDQ_MAX;
+    free_daqp_ldp(&q->dw);
+    free_daqp_workspace(&q->dw);
+    free(q);
+}
+
+size_t mmpc_route_memory_bytes(const mmpc_route *q) { return sizeof(mmpc_route) + q->daqp_bytes; }
+
+void mmpc_route_set_params(mmpc_route *q, mmpc_solver *s)
+{
+    (void)q; /* every step reads the limits and J from s */
+    (void)s;
+}
+
+void mmpc_route_new_guess(mmpc_route *q) { q->warm_n = 0; }
+
+void mmpc_route_step_failed(mmpc_route *q)
+{
+    q->warm_n = 0;
+    q->soft_hint = 0;
+}

@@ -1,0 +1,420 @@
+/* mmpc_solver.c - one real-time iteration (RTI) of the mecanum_mpc NMPC per call, in plain C99: the common part.
+ *
+ * A fixed solver, the same for every problem: the per-problem configuration header (mmpc_config.h: horizon,
+ * dt, weights, limits, QP settings) and the CasADi-generated model functions (mmpc_model.c: the linearized RK4
+ * step and the wheel Jacobian) plug into it, and one QP route solves the step's QP (mmpc_qp_daqp.c or
+ * mmpc_qp_hpipm.c, through the interface of mmpc_internal.h). This file holds the lifecycle, the guess and its
+ * shift, the heading anchoring, the step (linearization, QP data, fallback, clamp, timing) and the accessors.
+ *
+ * The QP of every step is the one of the Python "rti" backend:
+ *
+ *   min  sum_{k<N} (x_k - r_k)' Q (x_k - r_k) + u_k' R u_k + (u_k - u_{k-1})' S (u_k - u_{k-1})
+ *        + (x_N - r_N)' Qf (x_N - r_N) + sum_{k=1..N} rho1 1's_k + rho2 s_k's_k
+ *   s.t. x_0 = x_hat,  x_{k+1} = a_k + A_k x_k + B_k u_k  (F linearized at the shifted guess),
+ *        -Tmax <= u_k <= Tmax,  -wmax - s_k <= J(p) v_k <= wmax + s_k,  s_k >= 0  (k = 1..N)
+ *
+ * with u_{-1} the previously applied input. A torque-rate weight S != 0 augments the state with the
+ * previous input, z_k = [x_k; u_{k-1}], so that the route sees a stage-wise QP.
+ *
+ * Memory: mmpc_create() allocates everything (the solver struct and the route's workspace); mmpc_step(),
+ * mmpc_reset() and mmpc_set_params() allocate nothing.
+ */
+#define _POSIX_C_SOURCE 199309L
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "mmpc_internal.h"
+#include "mmpc_model.h"
+
+#define MMPC_TWO_PI 6.28318530717958647692
+
+/* ---------------------------------------------------------------------------------------------- */
+/* x_next, A = dF/dx, B = dF/du of the discretized model at (x, u, p) (CasADi-generated). */
+static void linearize(const double *x, const double *u, const double *p, double *xn, double *A, double *B)
+{
+    const double *arg[mmpc_lin_SZ_ARG + 1];
+    double *res[mmpc_lin_SZ_RES + 1];
+    casadi_int iw[mmpc_lin_SZ_IW + 1];
+    double w[mmpc_lin_SZ_W + 1];
+    arg[0] = x;
+    arg[1] = u;
+    arg[2] = p;
+    res[0] = xn;
+    res[1] = A;
+    res[2] = B;
+    mmpc_lin(arg, res, iw, w, 0);
+}
+
+static void wheel_jacobian(const double *p, double *J)
+{
+    const double *arg[mmpc_wheel_jac_SZ_ARG + 1];
+    double *res[mmpc_wheel_jac_SZ_RES + 1];
+    casadi_int iw[mmpc_wheel_jac_SZ_IW + 1];
+    double w[mmpc_wheel_jac_SZ_W + 1];
+    arg[0] = p;
+    res[0] = J;
+    mmpc_wheel_jac(arg, res, iw, w, 0);
+}
+
+/* The weights in HPIPM's convention (twice ours); the torque-rate weight acts on z = [x; u_{k-1}]. */
+static void set_weights(mmpc_solver *s)
+{
+    int i, j;
+    memset(s->Qz, 0, sizeof(s->Qz));
+    memset(s->QzN, 0, sizeof(s->QzN));
+    memset(s->Sz, 0, sizeof(s->Sz));
+    for (j = 0; j < NX; j++)
+        for (i = 0; i < NX; i++) {
+            s->Qz[i + NZ * j] = 2.0 * s->Q[i + NX * j];
+            s->QzN[i + NZ * j] = 2.0 * s->Qf[i + NX * j];
+        }
+    for (j = 0; j < NU; j++)
+        for (i = 0; i < NU; i++)
+            s->Rz[i + NU * j] = 2.0 * s->R[i + NU * j] + (MMPC_TORQUE_RATE ? 2.0 * s->S[i + NU * j] : 0.0);
+#if MMPC_TORQUE_RATE
+    for (j = 0; j < NU; j++)
+        for (i = 0; i < NU; i++) {
+            s->Qz[(NX + i) + NZ * (NX + j)] = 2.0 * s->S[i + NU * j];
+            s->Sz[i + NU * (NX + j)] = -2.0 * s->S[i + NU * j];
+        }
+#endif
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* lifecycle */
+
+mmpc_solver *mmpc_create(void)
+{
+    static const double Q0[NX * NX] = MMPC_Q_INIT, R0[NU * NU] = MMPC_R_INIT;
+    static const double Qf0[NX * NX] = MMPC_QF_INIT, S0[NU * NU] = MMPC_S_INIT, p0[NP] = MMPC_P_INIT;
+    static const double x_zero[NX] = {0.0};
+    mmpc_solver *s = (mmpc_solver *)calloc(1, sizeof(mmpc_solver));
+    if (s == NULL)
+        return NULL;
+    memcpy(s->Q, Q0, sizeof(Q0));
+    memcpy(s->R, R0, sizeof(R0));
+    memcpy(s->Qf, Qf0, sizeof(Qf0));
+    memcpy(s->S, S0, sizeof(S0));
+    memcpy(s->p, p0, sizeof(p0));
+    set_weights(s);
+    wheel_jacobian(s->p, s->J);
+    s->route = mmpc_route_create(s);
+    if (s->route == NULL) {
+        mmpc_free(s);
+        return NULL;
+    }
+    mmpc_reset(s, x_zero);
+    return s;
+}
+
+void mmpc_free(mmpc_solver *s)
+{
+    if (s == NULL)
+        return;
+    mmpc_route_free(s->route);
+    free(s);
+}
+
+/* The cold guess: x0 repeated, zero torques, no plan. */
+static void mmpc_reset_guess(mmpc_solver *s, const double x0[NX])
+{
+    int k;
+    for (k = 0; k <= NH; k++)
+        memcpy(s->xs + k * NX, x0, NX * sizeof(double));
+    memset(s->us, 0, sizeof(s->us));
+    memset(s->slack, 0, sizeof(s->slack));
+    s->shift_pending = 0;
+    s->fail_count = 0;
+    mmpc_route_new_guess(s->route);
+}
+
+int mmpc_reset(mmpc_solver *s, const double x0[NX])
+{
+    if (s == NULL || x0 == NULL || !mmpc_all_finite(x0, NX))
+        return MMPC_BAD_ARGUMENT;
+    mmpc_reset_guess(s, x0);
+    memset(s->u_prev, 0, sizeof(s->u_prev));
+    memset(&s->last, 0, sizeof(s->last));
+    return MMPC_SUCCESS;
+}
+
+int mmpc_set_params(mmpc_solver *s, const double p[NP])
+{
+    int i;
+    if (s == NULL || p == NULL)
+        return MMPC_BAD_ARGUMENT;
+    for (i = 0; i < NP; i++)
+        if (!isfinite(p[i]) || p[i] <= 0.0)
+            return MMPC_BAD_ARGUMENT;
+    memcpy(s->p, p, sizeof(s->p));
+    wheel_jacobian(s->p, s->J);
+    mmpc_route_set_params(s->route, s);
+    return MMPC_SUCCESS;
+}
+
+void mmpc_get_params(const mmpc_solver *s, double p[NP])
+{
+    memcpy(p, s->p, sizeof(s->p));
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* the step */
+
+/* The guess: the plan shifted by one stage (xbar_N = F(x*_N, u*_{N-1}), ubar_{N-1} = u*_{N-1}), or the
+ * plan itself right after a reset (x0 repeated, zero torques). */
+static void make_guess(mmpc_solver *s)
+{
+    if (s->shift_pending) {
+        double A[NX * NX], B[NX * NU];
+        memcpy(s->xbar, s->xs + NX, NH * NX * sizeof(double));
+        memcpy(s->ubar, s->us + NU, (NH - 1) * NU * sizeof(double));
+        memcpy(s->ubar + (NH - 1) * NU, s->us + (NH - 1) * NU, NU * sizeof(double));
+        linearize(s->xs + NH * NX, s->us + (NH - 1) * NU, s->p, s->xbar + NH * NX, A, B);
+    } else {
+        memcpy(s->xbar, s->xs, sizeof(s->xbar));
+        memcpy(s->ubar, s->us, sizeof(s->ubar));
+    }
+}
+
+/* The reference window with its heading unwrapped along k and anchored to the measured heading, as the
+ * Python backend does (mecanum_mpc.control.nmpc.anchor_reference): theta_k -= 2 pi sum_{j<=k} round((theta_j -
+ * theta_{j-1}) / 2 pi), then every heading moves by 2 pi round((theta_hat - theta_0) / 2 pi). */
+static void anchor_reference(mmpc_solver *s, const double *ref, double theta_hat)
+{
+    double cum = 0.0, offset;
+    int k;
+    memcpy(s->ref, ref, sizeof(s->ref));
+    for (k = 1; k <= NH; k++) {
+        double d = ref[k * NX + 2] - ref[(k - 1) * NX + 2];
+        cum += MMPC_TWO_PI * nearbyint(d / MMPC_TWO_PI);
+        s->ref[k * NX + 2] = ref[k * NX + 2] - cum;
+    }
+    offset = MMPC_TWO_PI * nearbyint((theta_hat - s->ref[2]) / MMPC_TWO_PI);
+    for (k = 0; k <= NH; k++)
+        s->ref[k * NX + 2] += offset;
+}
+
+/* A measured heading that jumped by whole turns from the guess's (a wrapped heading): move the guess along. */
+static void turn_guess(mmpc_solver *s, double theta_hat)
+{
+    double turns = MMPC_TWO_PI * nearbyint((theta_hat - s->xbar[2]) / MMPC_TWO_PI);
+    int k;
+    if (turns != 0.0)
+        for (k = 0; k <= NH; k++)
+            s->xbar[k * NX + 2] += turns;
+}
+
+/* Linearize at the guess and build the stage-wise QP data: Az, Bz, bz, qz, z0. */
+static void prepare_qp(mmpc_solver *s, const double *x_hat)
+{
+    int k, i, j;
+    for (k = 0; k < NH; k++)
+        linearize(s->xbar + k * NX, s->ubar + k * NU, s->p, s->f + k * NX, s->A + k * NX * NX, s->B + k * NX * NU);
+    for (k = 0; k < NH; k++) {
+        const double *A = s->A + k * NX * NX, *B = s->B + k * NX * NU, *xb = s->xbar + k * NX, *ub = s->ubar + k * NU;
+        double *Az = s->Az + k * NZ * NZ, *Bz = s->Bz + k * NZ * NU, *bz = s->bz + k * NZ;
+        memset(Az, 0, NZ * NZ * sizeof(double));
+        memset(Bz, 0, NZ * NU * sizeof(double));
+        memset(bz, 0, NZ * sizeof(double));
+        for (j = 0; j < NX; j++)
+            for (i = 0; i < NX; i++)
+                Az[i + NZ * j] = A[i + NX * j];
+        for (j = 0; j < NU; j++)
+            for (i = 0; i < NX; i++)
+                Bz[i + NZ * j] = B[i + NX * j];
+#if MMPC_TORQUE_RATE
+        for (i = 0; i < NU; i++)
+            Bz[(NX + i) + NZ * i] = 1.0;
+#endif
+        /* a_k = F(xbar, ubar) - A xbar - B ubar */
+        for (i = 0; i < NX; i++) {
+            double v = s->f[k * NX + i];
+            for (j = 0; j < NX; j++)
+                v -= A[i + NX * j] * xb[j];
+            for (j = 0; j < NU; j++)
+                v -= B[i + NX * j] * ub[j];
+            bz[i] = v;
+        }
+    }
+    /* gradients -2 W r_k on the state part (stage 0's is irrelevant: x_0 is fixed) */
+    for (k = 0; k <= NH; k++) {
+        const double *W = (k == NH) ? s->Qf : s->Q;
+        double *q = s->qz + k * NZ;
+        memset(q, 0, NZ * sizeof(double));
+        for (i = 0; i < NX; i++) {
+            double v = 0.0;
+            for (j = 0; j < NX; j++)
+                v += W[i + NX * j] * s->ref[k * NX + j];
+            q[i] = -2.0 * v;
+        }
+    }
+    memset(s->z0, 0, sizeof(s->z0));
+    memcpy(s->z0, x_hat, NX * sizeof(double));
+#if MMPC_TORQUE_RATE
+    memcpy(s->z0 + NX, s->u_prev, NU * sizeof(double));
+#endif
+}
+
+/* The step's clock (CLOCK_MONOTONIC), s. */
+static double now_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) * NX], double u_out[NU],
+              mmpc_info *info_out)
+{
+    mmpc_info info;
+    double t0 = now_s(), t1 = t0, t2 = t0;
+    double tmax;
+    int status, i, shifted;
+    if (s == NULL || x_hat == NULL || ref == NULL || u_out == NULL) {
+        if (u_out != NULL)
+            memset(u_out, 0, NU * sizeof(double));
+        return MMPC_BAD_ARGUMENT;
+    }
+    tmax = s->p[6];
+    memset(&info, 0, sizeof(info));
+    shifted = s->shift_pending;
+    info.first_step = !shifted;
+
+    make_guess(s);
+    if (!mmpc_all_finite(x_hat, NX)) {
+        status = MMPC_BAD_MEASUREMENT;
+    } else if (!mmpc_all_finite(ref, (NH + 1) * NX)) {
+        status = MMPC_BAD_REFERENCE;
+    } else {
+        anchor_reference(s, ref, x_hat[2]);
+        turn_guess(s, x_hat[2]);
+        prepare_qp(s, x_hat);
+        t1 = now_s();
+        status = mmpc_route_solve(s->route, s, x_hat, &info);
+        t2 = now_s();
+        if (status == MMPC_SUCCESS &&
+            (!mmpc_all_finite(s->xbar, (NH + 1) * NX) || !mmpc_all_finite(s->ubar, NH * NU)))
+            status = MMPC_QP_NAN;
+        if (status == MMPC_SUCCESS) {
+            memcpy(s->xs, s->xbar, sizeof(s->xs));
+            memcpy(s->us, s->ubar, sizeof(s->us));
+        }
+    }
+    if (status == MMPC_SUCCESS) {
+        s->shift_pending = 1;
+        s->fail_count = 0;
+        memcpy(u_out, s->us, NU * sizeof(double));
+    } else {
+        /* fallback (as the Python backend): with a plan, the next step shifts the guess once more and the
+         * input is the last successful plan's next one (0 N m past its end); without a plan (no success since
+         * the reset) the next step starts cold again, from this measurement when it is finite, and the input
+         * is 0 N m. The guess buffers may hold a rejected solution: rebuild them. */
+        info.fallback = 1;
+        memset(s->slack, 0, sizeof(s->slack));
+        mmpc_route_step_failed(s->route);
+        if (shifted) {
+            make_guess(s);
+            if (mmpc_all_finite(x_hat, NX))
+                turn_guess(s, x_hat[2]);
+            memcpy(s->xs, s->xbar, sizeof(s->xs));
+            memcpy(s->us, s->ubar, sizeof(s->us));
+            s->fail_count++;
+            if (s->fail_count < NH)
+                memcpy(u_out, s->us, NU * sizeof(double));
+            else
+                memset(u_out, 0, NU * sizeof(double));
+        } else {
+            if (mmpc_all_finite(x_hat, NX))
+                mmpc_reset_guess(s, x_hat);
+            memset(u_out, 0, NU * sizeof(double));
+        }
+    }
+    for (i = 0; i < NU; i++) {
+        /* an active-set or interior-point solution may sit a rounding error beyond a bound: not a clamp */
+        double u = u_out[i];
+        double c = isfinite(u) ? u : 0.0;
+        if (c > tmax)
+            c = tmax;
+        if (c < -tmax)
+            c = -tmax;
+        if (!isfinite(u) || fabs(u) > tmax * (1.0 + 1e-6))
+            info.clamped = 1;
+        u_out[i] = c;
+        s->u_prev[i] = c;
+    }
+    info.status = status;
+    info.lin_time_s = t1 - t0;
+    info.qp_time_s = t2 - t1;
+    info.solve_time_s = now_s() - t0;
+    s->last = info;
+    if (info_out != NULL)
+        *info_out = info;
+    return status;
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* accessors */
+
+void mmpc_get_prediction(const mmpc_solver *s, double x_pred[(NH + 1) * NX])
+{
+    memcpy(x_pred, s->xs, sizeof(s->xs));
+}
+
+void mmpc_get_inputs(const mmpc_solver *s, double u_pred[NH * NU])
+{
+    memcpy(u_pred, s->us, sizeof(s->us));
+}
+
+void mmpc_get_reference(const mmpc_solver *s, double ref[(NH + 1) * NX])
+{
+    memcpy(ref, s->ref, sizeof(s->ref));
+}
+
+void mmpc_get_info(const mmpc_solver *s, mmpc_info *info)
+{
+    *info = s->last;
+}
+
+int mmpc_last_status(const mmpc_solver *s)
+{
+    return s->last.status;
+}
+
+int mmpc_last_iterations(const mmpc_solver *s)
+{
+    return s->last.iterations;
+}
+
+double mmpc_last_solve_time(const mmpc_solver *s)
+{
+    return s->last.solve_time_s;
+}
+
+const char *mmpc_status_string(int status)
+{
+    switch (status) {
+    case MMPC_SUCCESS: return "success";
+    case MMPC_QP_MAX_ITER: return "qp_max_iter";
+    case MMPC_QP_MIN_STEP: return "qp_min_step";
+    case MMPC_QP_NAN: return "qp_nan";
+    case MMPC_QP_INCONSISTENT: return "qp_inconsistent";
+    case MMPC_BAD_MEASUREMENT: return "bad_measurement";
+    case MMPC_BAD_REFERENCE: return "bad_reference";
+    case MMPC_BAD_ARGUMENT: return "bad_argument";
+    case MMPC_QP_OTHER: return "qp_failed";
+    case MMPC_QP_INFEASIBLE: return "qp_infeasible";
+    default: return "unknown";
+    }
+}
+
+int mmpc_horizon(void) { return NH; }
+double mmpc_dt(void) { return MMPC_DT; }
+int mmpc_nx(void) { return NX; }
+int mmpc_nu(void) { return NU; }
+int mmpc_np(void) { return NP; }
+size_t mmpc_info_size(void) { return sizeof(mmpc_info); }
+size_t mmpc_memory_bytes(const mmpc_solver *s) { return sizeof(mmpc_solver) + mmpc_route_memory_bytes(s->route); }
+const char *mmpc_qp_solver_name(void) { return MMPC_QP_SOLVER_NAME; }
