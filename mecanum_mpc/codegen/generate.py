@@ -123,18 +123,8 @@ def generate(
     data = _ocp_data(ocp)
     opts = _qp_options(qp_options)
     paths = casadi_paths(name)
-    functions = _casadi_functions(ocp.model, data)  # before touching the disk: a failure leaves nothing behind
-    out = _prepare_out_dir(out_dir, overwrite)
-
-    cg = ca.CodeGenerator(
-        "mmpc_model.c",
-        {"with_header": True, "casadi_real": "double", "casadi_int": "int", "main": False, "mex": False,
-         "with_mem": False, "verbose": False},
-    )
-    for f in functions:
-        cg.add(f)
-    cg.generate(str(out) + os.sep)
-
+    # everything is built before touching the disk: a failure leaves nothing behind
+    functions = _casadi_functions(ocp.model, data)
     manifest = _manifest(ocp.model, data, opts, paths, name)
     root = str(paths["root"])
     values = {
@@ -145,17 +135,23 @@ def generate(
                       "LIBRARY": LIBRARY_NAME, "EXAMPLE": EXAMPLE_NAME,
                       "REBUILD": manifest["rebuild_for_another_target"]},
     }
-    for file in copied_templates(route):
-        _write(out / file, render(file))
-    for file in RENDERED:
-        _write(out / file, render(file + ".in", values[file]))
-    _write(out / MANIFEST_NAME, json.dumps(manifest, indent=2) + "\n")
+    texts = {file: render(file) for file in copied_templates(route)}
+    texts.update({file: render(file + ".in", values[file]) for file in RENDERED})
+    texts[MANIFEST_NAME] = json.dumps(manifest, indent=2) + "\n"
+
+    out = _prepare_out_dir(out_dir, overwrite)
+    cg = ca.CodeGenerator(
+        "mmpc_model.c",
+        {"with_header": True, "casadi_real": "double", "casadi_int": "int", "main": False, "mex": False,
+         "with_mem": False, "verbose": False},
+    )
+    for f in functions:
+        cg.add(f)
+    cg.generate(str(out) + os.sep)
+    for file, text in texts.items():
+        (out / file).write_text(text, encoding="utf-8")
     logger.info("generated the C solver (N=%d, dt=%g s) in %s", data["horizon"], data["dt"], out)
     return out
-
-
-def _write(path: Path, text: str) -> None:
-    path.write_text(text, encoding="utf-8")
 
 
 # -- the problem's numbers ----------------------------------------------------------------------------------
