@@ -32,7 +32,7 @@ from mecanum_mpc._util import cpu_model
 from mecanum_mpc.control.nmpc import NMPC, TrackingOCP
 
 X0 = [0.3, -0.3, 0.2, 0.0, 0.0, 0.0]
-REFERENCE_RMSE = 0.05785  # REFERENCE_PROBLEM.md, every converged solver
+REFERENCE_RMSE = 0.05785  # docs/reference_problem.md, every converged solver
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -171,7 +171,7 @@ def render(rows: list[dict[str, Any]], cpu: str, args: argparse.Namespace) -> st
         "",
         f"Written by `benchmarks/codegen_bench.py` in one run on: **{cpu}** (2 vCPU VM shared with other jobs: "
         "compare ratios within the table, not absolute times across runs).",
-        f"Reference problem (REFERENCE_PROBLEM.md): lemniscate, x0 = {X0}, dt = 0.05 s, {args.steps} steps, "
+        f"Reference problem (docs/reference_problem.md): lemniscate, x0 = {X0}, dt = 0.05 s, {args.steps} steps, "
         "plant = nominal model, RK4 with 10 substeps.",
         "",
         "- **C-level**: `example_main` (no Python), the step's own CLOCK_MONOTONIC time (shift, linearization, QP, "

@@ -234,7 +234,7 @@ def test_closed_loop_parity_with_python_rti(reference_runs: dict[str, Any]) -> N
     np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=PARITY_U)
     np.testing.assert_allclose(rc.x, rp.x, rtol=0, atol=1e-6)
     rmse = metrics.summarize(rc)["rmse_position"]
-    assert abs(rmse / 0.05785 - 1) < 0.01  # REFERENCE_PROBLEM.md: every converged solver gives 0.05785 m
+    assert abs(rmse / 0.05785 - 1) < 0.01  # docs/reference_problem.md: every converged solver gives 0.05785 m
     pred = np.array([i.x_pred for i in rc.info])
     pred_py = np.array([i.x_pred for i in rp.info])
     np.testing.assert_allclose(pred, pred_py, rtol=0, atol=1e-6)

@@ -15,7 +15,7 @@ from mecanum_mpc.control.nmpc import NMPC, TrackingOCP, anchor_reference
 from mecanum_mpc.control.nmpc.rti import stage_linearization
 from mecanum_mpc.trajectory import ReferenceSample
 
-# The reference problem (REFERENCE_PROBLEM.md): lemniscate, start at rest off the path, 400 steps.
+# The reference problem (docs/reference_problem.md): lemniscate, start at rest off the path, 400 steps.
 X0 = np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
 DURATION = 20.0
 # An independent implementation of the same problem measured 0.05785 m (every converged solver).
