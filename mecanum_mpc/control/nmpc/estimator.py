@@ -4,6 +4,7 @@ and a wrapper that adapts any controller with ``set_params`` (docs/identificatio
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, Protocol
@@ -26,6 +27,7 @@ __all__ = ["ParameterEstimator", "Adaptive", "ESTIMATED", "resolve_estimator"]
 #: ``theta = [1/M, b/M, 1/I, beta/I]``.
 ESTIMATED: tuple[str, ...] = ("mass", "viscous_friction", "inertia", "rotational_friction")
 _GROUPS = ((0, 1), (2, 3))  # (1/M, b/M) and (1/I, beta/I): a mass-like and a friction-like entry each
+_NAMES = (("mass", "viscous_friction"), ("inertia", "rotational_friction"))
 
 
 def _theta(values: Mapping[str, float]) -> np.ndarray:
@@ -127,7 +129,7 @@ class ParameterEstimator:
         self._xa, self._xb, self._u, self._h = np.zeros(6), np.zeros(6), np.zeros(4), np.zeros(1)
         self._y, self._phi = np.zeros(3), np.zeros(12)
         self._regress = bind(_regression(model), [self._xa, self._xb, self._u, self._h], [self._y, self._phi])
-        self._P0 = np.eye(4) * self.prior**2
+        self._p0 = np.full(4, self.prior**2)
         self.reset()
 
     @staticmethod
@@ -166,7 +168,7 @@ class ParameterEstimator:
     def reset(self) -> None:
         """Back to the model's parameters with the prior covariance; no previous sample."""
         self.rho = np.ones(4)  # theta / theta_nominal
-        self.P = self._P0.copy()
+        self.P = np.diag(self._p0)
         self._x_prev: np.ndarray | None = None
         self.updates = self.skipped = self.rejected = self.clipped = 0
 
@@ -228,30 +230,31 @@ class ParameterEstimator:
             return False
         lam = self.forgetting
         Pphi = self.P @ phi
-        s = lam + float(phi @ Pphi)
+        spread = float(phi @ Pphi)
         e = y - float(phi @ self.rho)
-        limit = self.gate * np.sqrt(1.0 + float(phi @ Pphi))
+        limit = self.gate * math.sqrt(1.0 + spread)
         if abs(e) > limit:
-            e = float(np.copysign(limit, e))
+            e = math.copysign(limit, e)
             self.clipped += 1
-        gain = Pphi / s
+        gain = Pphi / (lam + spread)
         self.rho = self.rho + gain * e
-        P = (self.P - np.outer(gain, Pphi)) / lam
+        P = (self.P - gain[:, None] * Pphi[None, :]) / lam
         P = 0.5 * (P + P.T)
-        d = np.sqrt(np.minimum(1.0, np.diag(self._P0) / np.maximum(np.diag(P), 1e-300)))
-        self.P = P * np.outer(d, d)  # the prior caps the covariance (no wind-up in unexcited directions)
+        # the prior caps the covariance (no wind-up in directions without excitation), by a congruence
+        d = np.sqrt(np.minimum(1.0, self._p0 / np.maximum(P.diagonal(), 1e-300)))
+        self.P = P * d[:, None] * d[None, :]
         self.updates += 1
         return True
 
     def _project(self) -> None:
         """Into the box: the mass-like entry first, then the friction-like one at that mass (or inertia)."""
         th = self.theta
-        names = (("mass", "viscous_friction"), ("inertia", "rotational_friction"))
-        for (i, j), (mass, friction) in zip(_GROUPS, names):
-            inv = th[i] if np.isfinite(th[i]) else 1.0 / self.high[mass]
-            inv = float(np.clip(inv, 1.0 / self.high[mass], 1.0 / self.low[mass]))
-            ratio = th[j] / inv if np.isfinite(th[j]) else self.low[friction]
-            th[i], th[j] = inv, float(np.clip(ratio, self.low[friction], self.high[friction])) * inv
+        for (i, j), (mass, friction) in zip(_GROUPS, _NAMES):
+            lo, hi = 1.0 / self.high[mass], 1.0 / self.low[mass]
+            inv = float(th[i]) if math.isfinite(th[i]) else lo
+            inv = min(max(inv, lo), hi)
+            ratio = float(th[j]) / inv if math.isfinite(th[j]) else self.low[friction]
+            th[i], th[j] = inv, min(max(ratio, self.low[friction]), self.high[friction]) * inv
         self.rho = th / self._theta_nominal
 
     def __repr__(self) -> str:

@@ -112,8 +112,10 @@ class RTIBackend:
             self.qp = OSQPRoute(layout, self.H, A_rows, qp_options)
         else:
             self.qp = ConicRoute(layout, self.H, A_rows, qp_solver, qp_options)
-        self._template, self._positions, self._coefficients = self._scatter_map(self.qp.matrix)
+        template, self._positions, self._coefficients = self._scatter_map(self.qp.matrix)
         self.Ax_template = np.zeros(self.qp.Ax.size)
+        self._template = bind(ca.Function("rti_template", [ex.p], [ca.densify(template(ex.p))]), [self.p],
+                              [self.Ax_template])  # set_params runs every step of an adaptive MPC
         self.set_params(self.p)
 
     def _map_stages(self, stage: ca.Function, jit: Mapping[str, Any] | None) -> ca.Function:
@@ -169,7 +171,7 @@ class RTIBackend:
     def set_params(self, p: np.ndarray) -> None:
         """The robot parameters (8) of the next linearizations, the constant matrix entries and the bounds."""
         self.p[:] = p
-        self.Ax_template[:] = np.asarray(self._template(self.p), dtype=float).ravel()
+        self._template[1]()
         self.qp.set_bounds(*bounds(self.layout, self.p))
 
     def reset(self) -> None:
