@@ -22,6 +22,8 @@ from mecanum_mpc import __version__, plotting, sweep
 from mecanum_mpc._util import cpu_model
 
 RESULTS = Path(__file__).resolve().parent / "results"
+#: Conditions where the plant differs from the model: the adaptive MPC (`mpc+rls`) runs there.
+ADAPTIVE_CONDITIONS = ("rigid_body_plant", "mass+30%_inertia-20%")
 COLUMNS = (
     ("rmse_position", "RMSE [m]", "{:.4f}"),
     ("rmse_position_settled", "settled RMSE [m]", "{:.2e}"),
@@ -61,7 +63,10 @@ def main() -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     cases = sweep.matrix(duration=args.duration, solver=args.solver)
     # the offset-free MPC (disturbance observer, gain 0.5) as a third controller on every scenario
-    cases += [dataclasses.replace(c, disturbance_observer=0.5) for c in cases if c.controller == "mpc"]
+    base_mpc = [c for c in cases if c.controller == "mpc"]
+    cases += [dataclasses.replace(c, disturbance_observer=0.5) for c in base_mpc]
+    # the adaptive MPC (online parameter estimate) where the plant differs from the model
+    cases += [dataclasses.replace(c, estimator="rls") for c in base_mpc if c.label in ADAPTIVE_CONDITIONS]
     print(f"{len(cases)} runs on {args.workers} workers; CPU: {cpu_model()}")
     from concurrent.futures import ProcessPoolExecutor
 
@@ -76,7 +81,8 @@ def main() -> None:
         f"mecanum_mpc {__version__}, casadi {casadi.__version__}, {datetime.date.today()}, CPU: {cpu_model()}, "
         f"{args.workers} worker processes (solve times are per control step, measured inside the run).",
         f"MPC: NMPC backend `{args.solver}`, N = 20, dt = 0.05 s (20 Hz); `mpc+obs`: the same with its disturbance "
-        "observer (offset-free MPC, gain 0.5). PI: CascadedPI with default gains at "
+        "observer (offset-free MPC, gain 0.5); `mpc+rls`: the same with its online parameter estimate (recursive "
+        f"least squares, `estimator=\"rls\"`) under {', '.join(ADAPTIVE_CONDITIONS)}. PI: CascadedPI with default gains at "
         "200 Hz. Same plant, same limits (|T| <= 0.5 N m, |w| <= 40 rad/s), same start (reference start + "
         f"(0.3 m, -0.3 m, 0.2 rad)), {args.duration:g} s.",
         "",
@@ -86,6 +92,8 @@ def main() -> None:
         "",
     ]
     def name(r: dict) -> str:
+        if r["controller"] == "mpc" and r.get("estimator"):
+            return "mpc+rls"
         return "mpc+obs" if r["controller"] == "mpc" and r.get("disturbance_observer") else r["controller"]
 
     by_key = {(r["trajectory"], r["label"], name(r)): r for r in rows}
@@ -96,8 +104,10 @@ def main() -> None:
         lines += [f"## {traj}", "", "| condition | ctrl | " + " | ".join(c[1] for c in COLUMNS) + " |",
                   "|---|---|" + "---|" * len(COLUMNS)]
         for cond in sweep.CONDITIONS:
-            for ctrl in ("mpc", "mpc+obs", "pi"):
-                r = by_key[(traj, cond, ctrl)]
+            for ctrl in ("mpc", "mpc+obs", "mpc+rls", "pi"):
+                r = by_key.get((traj, cond, ctrl))
+                if r is None:
+                    continue
                 lines.append(f"| {cond} | {ctrl} | " + " | ".join(fmt(get(r, k), s) for k, _, s in COLUMNS) + " |")
             m, p = by_key[(traj, cond, "mpc")], by_key[(traj, cond, "pi")]
             wins["mpc" if m["rmse_position"] < p["rmse_position"] else "pi"] += 1
@@ -121,6 +131,10 @@ def main() -> None:
                   by_key[(t, c, "pi")]["rmse_position_settled"]) for t in sweep.TRAJECTORIES for c in sweep.CONDITIONS]
     obs_wins = sum(1 for o, _, p_ in obs_pairs if o is not None and p_ is not None and o < p_)
     obs_ratio = [o / max(m_, 1e-15) for o, m_, _ in obs_pairs if o is not None and m_ is not None]
+    rls = [(by_key[(t, c, "mpc+rls")]["rmse_position_settled"], by_key[(t, c, "mpc")]["rmse_position_settled"],
+            by_key[(t, c, "pi")]["rmse_position_settled"]) for t in sweep.TRAJECTORIES for c in ADAPTIVE_CONDITIONS]
+    rls_wins = sum(1 for a, _, p_ in rls if a is not None and p_ is not None and a < p_)
+    rls_ratio = [a / max(m_, 1e-15) for a, m_, _ in rls if a is not None and m_ is not None]
     per_condition = []
     for cond in sweep.CONDITIONS:
         settled = [(by_key[(t, cond, "mpc")]["rmse_position_settled"], by_key[(t, cond, "pi")]["rmse_position_settled"])
@@ -138,6 +152,9 @@ def main() -> None:
         f"- Effort (sum T^2 dt): median ratio PI/MPC {np.median(effort_ratio):.3g}.",
         f"- With its disturbance observer (`mpc+obs`, gain 0.5) the MPC settles lower than the PI in {obs_wins} of {n} "
         f"scenarios (median settled RMSE ratio mpc+obs/mpc {np.median(obs_ratio):.3g}).",
+        f"- With its online parameter estimate (`mpc+rls`, under {', '.join(ADAPTIVE_CONDITIONS)}) the MPC settles "
+        f"lower than the PI in {rls_wins} of {len(rls)} scenarios (median settled RMSE ratio mpc+rls/mpc "
+        f"{np.median(rls_ratio):.3g}).",
         "- By condition (settled RMSE, t >= 5 s):",
         *per_condition,
         "- In words: on a nominal plant both settle to micrometres on smooth paths (the 200 Hz PI with the model's "
