@@ -91,7 +91,7 @@ def _inside(est):
     assert np.all(np.isfinite(est.P)) and np.allclose(est.P, est.P.T)
     assert np.min(np.linalg.eigvalsh(est.P)) >= -1e-12
     assert np.all(np.diag(est.P) <= est.prior**2 + 1e-12)
-    est.params  # a valid RobotParams (positive, finite): validated by its constructor
+    assert isinstance(est.params, RobotParams)  # positive and finite: its constructor validates
 
 
 def test_adversarial_input_never_leaves_the_bounds():

@@ -172,7 +172,7 @@ def small_problem():
 
 def test_jacobian_matches_finite_differences(small_problem):
     problem, z, w = small_problem
-    r, Js, Jq, _ = problem.evaluate(z, w)
+    _, Js, Jq, _ = problem.evaluate(z, w)
     J = problem.jacobian(Js, Jq)
     fd = np.empty_like(J)
     for i in range(z.size):

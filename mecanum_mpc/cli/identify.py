@@ -53,7 +53,11 @@ def run(args: argparse.Namespace) -> int:
     if args.plot is not None:
         figure = result.figure()  # before any file is written: a failure here leaves nothing behind
     text = result.params.to_toml()
-    atomic_write(args.out, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+    def write_toml(tmp: str) -> None:
+        Path(tmp).write_text(text, encoding="utf-8")
+
+    atomic_write(args.out, write_toml)
     if figure is not None:
         from ..plotting import save_figure
 

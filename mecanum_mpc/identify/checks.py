@@ -105,7 +105,7 @@ def check_rank(sensitivity: np.ndarray, y: np.ndarray, sigma: np.ndarray, fit: S
         return
     involved: list[str] = []
     for _, direction in weak:
-        involved += [fit[i] for i in np.flatnonzero(np.abs(direction) > 0.3) if fit[i] not in involved]
+        involved += [fit[int(i)] for i in np.flatnonzero(np.abs(direction) > 0.3) if fit[int(i)] not in involved]
     involved = [n for n in fit if n in involved]
     problems = []
     smallest = min(value for value, _ in weak)

@@ -104,8 +104,8 @@ def identify(
     w = weights
     for _ in range(PASSES):
         w = weights
-        sol = least_squares(lambda zz: cache(zz, w)[0], z, jac=lambda zz: cache.jacobian(zz, w), method="lm",
-                            x_scale="jac")
+        sol = least_squares(lambda zz, w=w: cache(zz, w)[0], z, jac=lambda zz, w=w: cache.jacobian(zz, w),
+                            method="lm", x_scale="jac")
         z, evaluations = sol.x, evaluations + int(sol.nfev)
         residuals = cache(z, w)[0].reshape(-1, 6)[: data.n] / w
         dof = max(data.n - problem.n_variables / 6.0, 1.0)
