@@ -173,7 +173,7 @@ def small_problem():
 def test_jacobian_matches_finite_differences(small_problem):
     problem, z, w = small_problem
     _, Js, Jq, _ = problem.evaluate(z, w)
-    J = problem.jacobian(Js, Jq)
+    J = problem.jacobian(Js, Jq).toarray()
     fd = np.empty_like(J)
     for i in range(z.size):
         e = np.zeros(z.size)
@@ -198,7 +198,7 @@ def test_segments_predict_with_the_model_discretization(small_problem):
 def test_reduced_sensitivity_is_the_schur_complement(small_problem):
     problem, z, w = small_problem
     _, Js, Jq, _ = problem.evaluate(z, w)
-    J = problem.jacobian(Js, Jq)
+    J = problem.jacobian(Js, Jq).toarray()
     S = ms.reduced_sensitivity(Js, Jq)
     # oracle: the q-block of the inverse of the full Gauss-Newton matrix, by dense linear algebra
     full_inverse = np.linalg.inv(J.T @ J)[-4:, -4:]
@@ -308,6 +308,8 @@ def _bad_csv(kind, tmp_path):
         rows[10, 0] = rows[9, 0]
     elif kind == "too_few_rows":
         rows = rows[:8]
+    elif kind == "gap":
+        rows[20:, 0] += 5.0
     return _csv(tmp_path / "log.csv", header, rows)
 
 
@@ -317,6 +319,7 @@ BAD_FILES = [
     ("nan", "'vx': 'nan' is not finite"),
     ("non_increasing_t", "does not increase"),
     ("too_few_rows", "8 rows; identification needs at least 20"),
+    ("gap", "is 5.02 s, more than 10 times the median 0.02 s: a gap in the log"),
 ]
 
 

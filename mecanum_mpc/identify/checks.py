@@ -14,6 +14,8 @@ TRANSLATION = ("mass", "viscous_friction")
 ROTATION = ("inertia", "rotational_friction")
 #: Fewest rows of a log worth fitting.
 MIN_ROWS = 20
+#: An interval longer than this many times the median is a gap in the log.
+GAP_FACTOR = 10.0
 #: A velocity counts as moving above this many noise standard deviations (and 1e-3 m/s or rad/s).
 MOTION_SIGMAS = 5.0
 MOTION_FLOOR = 1e-3
@@ -54,6 +56,20 @@ def noise_std(y: np.ndarray) -> np.ndarray:
 def check_rows(n: int, source: str) -> None:
     if n < MIN_ROWS:
         raise ValueError(f"{source}: {n} rows; identification needs at least {MIN_ROWS}")
+
+
+def check_intervals(t: np.ndarray, source: str) -> None:
+    """ValueError for a gap: an interval more than ``GAP_FACTOR`` times the median (a dropout, across which the
+    torques would be taken as held)."""
+    h = np.diff(t)
+    median = float(np.median(h))
+    k = int(np.argmax(h))
+    if h[k] > GAP_FACTOR * median:
+        raise ValueError(
+            f"{source}: the interval from t = {t[k]:.6g} s to {t[k + 1]:.6g} s is {h[k]:.3g} s, more than "
+            f"{GAP_FACTOR:g} times the median {median:.3g} s: a gap in the log (the torques would be taken as held "
+            "across it); cut the log there"
+        )
 
 
 def check_motion(y: np.ndarray, sigma: np.ndarray, fit: Sequence[str], source: str) -> None:

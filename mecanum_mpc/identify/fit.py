@@ -1,5 +1,5 @@
-"""Robot parameters from a run log: multiple shooting on the CasADi model, solved by scipy's Levenberg-Marquardt
-with CasADi's Jacobians, with Gauss-Newton standard errors (docs/identification.md)."""
+"""Robot parameters from a run log: multiple shooting on the CasADi model, solved by scipy's trust-region least
+squares with CasADi's (sparse) Jacobians, with Gauss-Newton standard errors (docs/identification.md)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from ..control.nmpc.estimator import ParameterEstimator
 from ..logs import RunLog, read_log
 from ..model import MecanumModel, ModelVariant
 from ..params import RobotParams
-from .checks import FITTABLE, check_fit, check_motion, check_rank, check_rows, noise_std
+from .checks import FITTABLE, check_fit, check_intervals, check_motion, check_rank, check_rows, noise_std
 from .problem import Data, Problem, prepare, reduced_sensitivity
 from .result import IdentificationResult
 
@@ -88,6 +88,7 @@ def identify(
     segment = positive(segment, "segment", "s")
     level = real(level, "level", low=0.0, high=1.0, low_open=True, high_open=True)
     check_rows(len(log), source)
+    check_intervals(log.t, source)
 
     data = prepare(log, segment)
     sigma = noise_std(data.y)
@@ -105,7 +106,7 @@ def identify(
     for _ in range(PASSES):
         w = weights
         sol = least_squares(lambda zz, w=w: cache(zz, w)[0], z, jac=lambda zz, w=w: cache.jacobian(zz, w),
-                            method="lm", x_scale="jac")
+                            method="trf", tr_solver="lsmr", x_scale="jac")
         z, evaluations = sol.x, evaluations + int(sol.nfev)
         residuals = cache(z, w)[0].reshape(-1, 6)[: data.n] / w
         dof = max(data.n - problem.n_variables / 6.0, 1.0)
@@ -133,7 +134,7 @@ class _Cache:
             self._key, self._value = key, self.problem.evaluate(z, w)
         return self._value
 
-    def jacobian(self, z: np.ndarray, w: np.ndarray) -> np.ndarray:
+    def jacobian(self, z: np.ndarray, w: np.ndarray) -> Any:
         _, Js, Jq, _ = self(z, w)
         return self.problem.jacobian(Js, Jq)
 

@@ -9,14 +9,17 @@ from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from ..logs import RunLog
 from ..model import MecanumModel
 from ..params import NUMERIC_FIELDS
 
 NX = MecanumModel.nx
-#: Longest integrator step inside one logged interval, s (an interval of 20 ms takes 2 RK4 steps).
+#: Longest integrator step inside one logged interval, s (an interval of 20 ms takes 2 RK4 steps), up to
+#: ``MAX_STEPS`` steps (a log sampled more slowly than 5 Hz gets longer steps).
 MAX_STEP = 0.01
+MAX_STEPS = 20
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -105,7 +108,7 @@ class Problem:
         self.index = [NUMERIC_FIELDS.index(name) for name in self.fit]
         self.p_ref = np.asarray(p_ref, dtype=float).copy()
         L, nq = data.length, len(self.fit)
-        steps = max(1, math.ceil(float(np.max(data.h)) / MAX_STEP - 1e-9))
+        steps = min(MAX_STEPS, max(1, math.ceil(float(np.max(data.h)) / MAX_STEP - 1e-9)))
         F = model.discretize(None, steps=steps, parametric=True)
         s, q = ca.SX.sym("s", NX), ca.SX.sym("q", nq)
         Y, U, H, mask, w = (ca.SX.sym(n, *shape) for n, shape in
@@ -150,14 +153,11 @@ class Problem:
         Jq = np.asarray(Jq).reshape(NX * L, nq, S, order="F").transpose(2, 0, 1)
         return np.asarray(r).ravel(order="F"), Js, Jq, np.asarray(X).T
 
-    def jacobian(self, Js: np.ndarray, Jq: np.ndarray) -> np.ndarray:
-        """The full Jacobian (m, 6 S + nq): block diagonal in the segment states, dense in q."""
+    def jacobian(self, Js: np.ndarray, Jq: np.ndarray) -> sp.csr_matrix:
+        """The full Jacobian (m, 6 S + nq), sparse: block diagonal in the segment states, dense in q."""
         S, rows = Js.shape[0], Js.shape[1]
-        J = np.zeros((S * rows, self.n_variables))
-        for j in range(S):
-            J[j * rows : (j + 1) * rows, NX * j : NX * (j + 1)] = Js[j]
-        J[:, NX * S :] = Jq.reshape(S * rows, -1)
-        return J
+        return sp.hstack([sp.block_diag(list(Js), format="csr"), sp.csr_matrix(Jq.reshape(S * rows, -1))],
+                         format="csr")
 
     def params(self, q: np.ndarray) -> np.ndarray:
         """The full parameter vector (8,) at log-parameters q."""
