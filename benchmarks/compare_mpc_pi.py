@@ -66,7 +66,7 @@ def main() -> None:
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(args.workers) as pool:
-        rows = sweep.run(cases, executor=pool, progress=sweep.ProgressBar())
+        rows = sweep.run(cases, executor=pool, progress=True)
     (RESULTS / "mpc_vs_pi.json").write_text(json.dumps(rows, indent=1, default=str))
 
     # one table per trajectory, one row per (condition, controller)

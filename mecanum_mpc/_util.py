@@ -1,5 +1,6 @@
 """Small shared helpers: one validation rule for numbers and one for string choices (each with an error naming
-the value and what was expected), the CPU model for reports, files written whole or not at all."""
+the value and what was expected), the CPU model and package versions for reports, files written whole or not at
+all, a progress bar for long work."""
 
 from __future__ import annotations
 
@@ -8,13 +9,28 @@ import math
 import numbers
 import os
 import platform
+import sys
 import tempfile
+import tomllib
+from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, ClassVar, TypeVar
 
 import numpy as np
 
-__all__ = ["Choice", "real", "positive", "nonnegative", "integer", "atomic_write", "cpu_model", "current_umask"]
+__all__ = [
+    "Choice",
+    "real",
+    "positive",
+    "nonnegative",
+    "integer",
+    "atomic_write",
+    "cpu_model",
+    "package_versions",
+    "current_umask",
+    "read_toml",
+    "ProgressBar",
+]
 
 _C = TypeVar("_C", bound="Choice")
 
@@ -117,6 +133,54 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+#: The packages whose versions a run's record carries.
+REPORTED_PACKAGES: tuple[str, ...] = ("mecanum_mpc", "casadi", "numpy", "osqp")
+
+
+def package_versions(names: tuple[str, ...] = REPORTED_PACKAGES) -> dict[str, str | None]:
+    """The installed version of each package (None when it is not installed)."""
+    versions: dict[str, str | None] = {}
+    for name in names:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+class ProgressBar:
+    """A progress callback ``(done, total)`` that draws a tqdm bar on stderr.
+
+    The bar appears only once the work has taken ``delay`` s, and never when ``disable`` is true or stderr is
+    not a terminal; it closes itself when ``done`` reaches ``total`` (or at the end of a ``with`` block). Library
+    functions take such a callback (``progress=``) and never draw one themselves.
+    """
+
+    def __init__(self, desc: str = "", unit: str = "step", delay: float = 2.0, disable: bool = False) -> None:
+        from tqdm import tqdm
+
+        # disable=None: tqdm turns itself off when its file is not a terminal
+        self._bar = tqdm(desc=desc or None, unit=unit, delay=delay, disable=True if disable else None,
+                         file=sys.stderr, dynamic_ncols=True)
+
+    def __call__(self, done: int, total: int) -> None:
+        if self._bar.total != total:
+            self._bar.total = total
+        self._bar.update(done - self._bar.n)
+        if done >= total:
+            self.close()
+
+    def close(self) -> None:
+        """End the bar (idempotent)."""
+        self._bar.close()
+
+    def __enter__(self) -> "ProgressBar":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> Path:
     """Create ``path`` whole or not at all: ``write(tmp)`` fills a temporary file in the same folder, which then
     replaces ``path`` (with the permissions a plain ``open`` would give). Returns ``path``."""
@@ -131,6 +195,22 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> 
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def read_toml(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
+    """The tables of a TOML file; ValueError naming ``what`` and the file when it is missing, unreadable or not
+    valid TOML."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"{what} {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{what} {str(path)!r} cannot be read: {exc}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{what} {str(path)!r} is not valid TOML: {exc}") from None
 
 
 def current_umask() -> int:

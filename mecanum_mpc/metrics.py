@@ -11,6 +11,10 @@ Definitions (the fields of the command line's JSON output, see the README):
   the fraction of control steps in which some commanded torque is within 0.1 % of the limit.
 - Wheel speeds are taken on both grids: ``max_abs_wheel_speed`` and ``wheel_speed_violation``
   (the largest excess over the limit, 0 if none).
+- ``solve_time_ms`` is each step's time as the controller reports it (``StepInfo.solve_time_s``: a generated
+  solver's own C clock, the wall time of the whole step for the Python controllers); ``step_time_ms`` is the
+  wall time of each ``controller.step`` call through Python as the simulator measures it, the same clock for
+  every controller (``None`` for a result without it).
 - A metric with no samples is ``None``.
 """
 
@@ -55,6 +59,7 @@ FIELDS: tuple[str, ...] = (
     "effort",
     "energy",
     "solve_time_ms",
+    "step_time_ms",
     "failures",
     "fallbacks",
     "clamps",
@@ -99,6 +104,19 @@ def _max(values: np.ndarray) -> float | None:
     return float(np.max(values)) if values.size else None
 
 
+def _time_stats(seconds: np.ndarray | None) -> dict[str, float | None]:
+    """Median, 95th and 99th percentiles and maximum of per-step times, ms (None each without samples)."""
+    if seconds is None or not seconds.size:
+        return {"median": None, "p95": None, "p99": None, "max": None}
+    ms = seconds * 1e3
+    return {
+        "median": float(np.median(ms)),
+        "p95": float(np.percentile(ms, 95)),
+        "p99": float(np.percentile(ms, 99)),
+        "max": float(np.max(ms)),
+    }
+
+
 def summarize(result: "SimResult") -> dict[str, Any]:
     """Every metric of the JSON contract, as plain Python values (see the module docstring)."""
     pos = position_errors(result)
@@ -106,16 +124,6 @@ def summarize(result: "SimResult") -> dict[str, Any]:
     u = result.u
     wheel = np.concatenate([np.abs(result.wheel_speeds).ravel(), np.abs(result.wheel_speeds_u).ravel()])
     max_wheel = _max(wheel)
-    times_ms = np.asarray(result.info.solve_time_s) * 1e3
-    if times_ms.size:
-        solve: dict[str, float | None] = {
-            "median": float(np.median(times_ms)),
-            "p95": float(np.percentile(times_ms, 95)),
-            "p99": float(np.percentile(times_ms, 99)),
-            "max": float(np.max(times_ms)),
-        }
-    else:
-        solve = {"median": None, "p95": None, "p99": None, "max": None}
     at_limit = np.abs(u) >= result.torque_max * (1.0 - SATURATION_TOLERANCE)
     return {
         "controller": result.controller,
@@ -131,7 +139,8 @@ def summarize(result: "SimResult") -> dict[str, Any]:
         "saturation_fraction": float(np.mean(np.any(at_limit, axis=1))) if u.size else None,
         "effort": float(np.sum(result.u_applied**2) * dt_c) if u.size else None,
         "energy": float(np.sum(np.abs(result.u_applied * result.wheel_speeds_u)) * dt_c) if u.size else None,
-        "solve_time_ms": solve,
+        "solve_time_ms": _time_stats(np.asarray(result.info.solve_time_s)),
+        "step_time_ms": _time_stats(None if result.step_time_s is None else np.asarray(result.step_time_s)),
         "failures": int(result.failures),
         "fallbacks": int(result.fallbacks),
         "clamps": int(result.clamps),

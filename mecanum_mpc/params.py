@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
 
-from ._util import Choice, positive
+from ._util import Choice, positive, read_toml
 
 __all__ = ["RobotParams", "TorqueMapping", "NUMERIC_FIELDS"]
 
@@ -120,17 +119,7 @@ class RobotParams:
         The keys may stand at the top level or in a ``[robot]`` table. Unknown keys and wrong
         types are errors (``ValueError`` naming the key).
         """
-        path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise ValueError(f"parameter file {str(path)!r} does not exist") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ValueError(f"parameter file {str(path)!r} cannot be read: {exc}") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"parameter file {str(path)!r} is not valid TOML: {exc}") from None
+        data = read_toml(path, "parameter file")
         if set(data) == {"robot"} and isinstance(data["robot"], dict):
             data = data["robot"]
         return cls.from_dict(data, source=str(path))

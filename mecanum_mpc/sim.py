@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any, overload
 
@@ -24,6 +25,10 @@ logger = logging.getLogger(__name__)
 
 #: A disturbance: time (s) -> external wrench [Fx, Fy, T] in the global frame (N, N, N m).
 Disturbance = Callable[[float], Any]
+#: A progress report: (control steps done, total control steps).
+Progress = Callable[[int, int], None]
+#: How many progress reports a run makes at most (plus the final one).
+PROGRESS_REPORTS = 100
 
 
 class StepRecord(Sequence[StepInfo]):
@@ -122,9 +127,11 @@ class SimResult:
     commanded torques, ``u_applied`` (m, 4) the torques the plant received (after the delay),
     ``x_measured`` (m, 6) the state the controller was given (after noise and the measurement hook),
     ``reference_u`` (m, 6) the reference state at each control time, ``wheel_speeds_u`` (m, 4) the
-    plant's wheel speeds when each command was computed, ``info`` (m StepInfo). ``failures`` counts unsuccessful steps, ``fallbacks`` and ``clamps`` the steps
-    where the controller fell back or its final clamp acted. ``torque_max`` and
-    ``wheel_speed_max`` are the plant's limits.
+    plant's wheel speeds when each command was computed, ``info`` (m StepInfo), ``step_time_s`` (m,) the wall
+    time of each ``controller.step`` call as the simulator measures it (the same clock for every controller,
+    where ``info.solve_time_s`` is the controller's own account: a generated solver's C clock, for one).
+    ``failures`` counts unsuccessful steps, ``fallbacks`` and ``clamps`` the steps where the controller fell
+    back or its final clamp acted. ``torque_max`` and ``wheel_speed_max`` are the plant's limits.
     """
 
     t: np.ndarray
@@ -148,6 +155,7 @@ class SimResult:
     plant_variant: str = ""
     x_measured: np.ndarray | None = None
     reference_u: np.ndarray | None = None
+    step_time_s: np.ndarray | None = None
 
 
 def force_pulse(
@@ -190,6 +198,7 @@ def simulate(
     delay: float = 0.0,
     measurement: Callable[[float, np.ndarray], np.ndarray] | None = None,
     seed: int | None = 0,
+    progress: Progress | None = None,
 ) -> SimResult:
     """Run ``controller`` in closed loop on ``plant`` along ``reference``.
 
@@ -226,6 +235,9 @@ def simulate(
         (t, x_measured) -> x passed to the controller, applied after the noise (fault injection).
     seed : int or None
         Seed of the noise generator.
+    progress : callable, optional
+        Called as ``progress(steps_done, total_steps)`` about every hundredth of the run and once at its end
+        (e.g. to drive a progress bar; the simulator itself never prints).
     """
     if not isinstance(controller, Controller):
         raise ValueError(f"controller={controller!r} does not implement reset/step/dt/model")
@@ -263,11 +275,14 @@ def simulate(
     u_app = np.zeros((m, 4))
     w_u = np.zeros((m, 4))
     x_seen = np.zeros((m, 6))
+    step_time = np.zeros(m)
     record = StepRecord(m, keep_predictions)
-    for arr in (x_rec, w_rec, u_cmd, u_app, w_u, x_seen, *record.columns()):
+    for arr in (x_rec, w_rec, u_cmd, u_app, w_u, x_seen, step_time, *record.columns()):
         arr.fill(0)
     ref_u = reference.sample(t_u).state if m else np.zeros((0, 6))
     pending = [np.zeros(4)] * delay_steps
+    report_every = max(1, m // PROGRESS_REPORTS)
+    next_report = report_every if progress is not None else m + 1  # one comparison a step when there is none
 
     controller.reset(x0)
     x = x0.copy()
@@ -281,7 +296,9 @@ def simulate(
         if measurement is not None:
             x_meas = np.asarray(measurement(t, x_meas), dtype=float)
         x_seen[j] = x_meas if np.shape(x_meas) == (6,) else np.nan  # a bad hook: the controller says so
+        started = time.perf_counter()
         out = controller.step(t, x_meas, reference)
+        step_time[j] = time.perf_counter() - started
         u = np.asarray(out.u, dtype=float).ravel()
         if u.shape != (4,) or not np.all(np.isfinite(u)):
             raise RuntimeError(f"controller {type(controller).__name__} returned u={u!r} at t={t}: need 4 finite torques")
@@ -295,6 +312,12 @@ def simulate(
         x = np.asarray(step_plant(x, u, d)).ravel()
         if not np.all(np.isfinite(x)):
             raise RuntimeError(f"the plant state became non-finite at t={t + ctrl_dt}: {x.tolist()}")
+        if j + 1 >= next_report:
+            assert progress is not None
+            progress(j + 1, m)
+            next_report += report_every
+    if progress is not None and m % report_every:
+        progress(m, m)
     x_rec[n] = x
     w_rec[n] = J @ x[3:6]
 
@@ -321,6 +344,7 @@ def simulate(
         plant_variant=plant.variant.value,
         x_measured=x_seen,
         reference_u=ref_u,
+        step_time_s=step_time,
     )
     if failures:
         logger.info("%d of %d control steps failed (%s)", failures, m, record.status_counts())

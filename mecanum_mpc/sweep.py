@@ -26,14 +26,12 @@ import dataclasses
 import functools
 import math
 import os
-import sys
-import time
-from collections.abc import Callable, Iterable, Sequence
-from typing import IO, Any
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from ._util import integer, positive
+from ._util import ProgressBar, integer, positive
 from .control.base import Controller
 from .model import MecanumModel
 from .params import RobotParams
@@ -49,6 +47,7 @@ __all__ = [
     "run",
     "matrix",
     "monte_carlo",
+    "Options",
     "ProgressBar",
 ]
 
@@ -68,6 +67,30 @@ CONDITIONS: dict[str, dict[str, Any]] = {
 
 #: Offset of the default start from the reference's first pose: (+0.3 m, -0.3 m, +0.2 rad).
 DEFAULT_X0_OFFSET = (0.3, -0.3, 0.2)
+
+
+class Options(tuple[tuple[str, Any], ...]):
+    """Keyword arguments frozen as sorted ``(name, value)`` pairs: hashable and picklable, so a :class:`Case`
+    can carry them. Mappings inside become :class:`Options`, sequences and arrays nested tuples.
+
+    ``Options.of({"Q": [1, 2], "osqp_settings": {"eps_abs": 1e-8}})``; ``.to_dict()`` gives the mapping back
+    (with mappings restored, sequences as tuples).
+    """
+
+    @classmethod
+    def of(cls, mapping: Mapping[str, Any] | None = None) -> "Options":
+        return cls(sorted((str(k), _freeze(v)) for k, v in (mapping or {}).items()))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: v.to_dict() if isinstance(v, Options) else v for k, v in self}
+
+
+def _freeze(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return Options.of(value)
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return tuple(_freeze(v) for v in (value.tolist() if isinstance(value, np.ndarray) else value))
+    return value
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,6 +134,15 @@ class Case:
     disturbance_observer : float in (0, 1] or None
         The NMPC's disturbance-observer gain (offset-free MPC, see :class:`~mecanum_mpc.control.nmpc.NMPC`);
         None: none. Applies to the Python NMPC only.
+    ocp_options : Options
+        Further :class:`~mecanum_mpc.control.nmpc.TrackingOCP` keywords (weights, slacks, substeps; not
+        ``horizon``, ``dt``). Python NMPC only.
+    mpc_options : Options
+        Further :class:`~mecanum_mpc.control.nmpc.NMPC` keywords (``qp_solver``, ``rti_iterations``, option
+        mappings; not ``solver``, ``disturbance_observer``). Python NMPC only.
+    pi_options : Options
+        Further :class:`~mecanum_mpc.control.pi.CascadedPI` keywords (not ``dt``); ``gains``, a mapping of
+        :class:`~mecanum_mpc.control.pi.PIGains` fields, replaces those of the default gains.
     """
 
     controller: str = "mpc"
@@ -133,6 +165,9 @@ class Case:
     seed: int = 0
     label: str = ""
     disturbance_observer: float | None = None
+    ocp_options: Options = Options()
+    mpc_options: Options = Options()
+    pi_options: Options = Options()
 
     def __post_init__(self) -> None:
         if self.controller not in ("mpc", "pi"):
@@ -145,8 +180,15 @@ class Case:
         if self.x0 is not None:
             if len(self.x0) != 3 or not all(math.isfinite(float(v)) for v in self.x0):
                 raise ValueError(f"x0={self.x0!r} must be 3 finite numbers X,Y,THETA")
-        if self.disturbance_observer is not None and self.solver.startswith("codegen:"):
-            raise ValueError("disturbance_observer is an option of the Python NMPC; the generated solver has none")
+        for name in ("ocp_options", "mpc_options", "pi_options"):
+            value = getattr(self, name)
+            if not isinstance(value, Options):
+                object.__setattr__(self, name, Options.of(value))
+        if self.solver.startswith("codegen:"):
+            for name in ("disturbance_observer", "ocp_options", "mpc_options"):
+                if getattr(self, name):
+                    raise ValueError(f"{name} is an option of the Python NMPC: a generated solver's problem and "
+                                     "solver are fixed when it is generated")
         for field, factor in self.plant_scale:
             if field not in dataclasses.asdict(self.params) or not (factor > 0 and math.isfinite(factor)):
                 raise ValueError(f"plant_scale entry ({field!r}, {factor!r}) needs a parameter name and a positive factor")
@@ -194,19 +236,26 @@ def _cached_controller(
     params: RobotParams,
     variant: str,
     disturbance_observer: float | None = None,
+    ocp_options: Options = Options(),
+    mpc_options: Options = Options(),
+    pi_options: Options = Options(),
 ) -> Controller:
     model = MecanumModel(params, variant)
     if kind == "pi":
-        from .control.pi import CascadedPI
+        from .control.pi import CascadedPI, default_gains
 
-        return CascadedPI(model, dt=dt)
+        kwargs = pi_options.to_dict()
+        if "gains" in kwargs:
+            kwargs["gains"] = default_gains(model, dt).replace(**kwargs["gains"])
+        return CascadedPI(model, dt=dt, **kwargs)
     if solver.startswith("codegen:"):
         from . import codegen
 
         return codegen.load(solver.split(":", 1)[1])
     from .control.nmpc import NMPC, TrackingOCP
 
-    return NMPC(TrackingOCP(model, horizon=horizon, dt=dt), solver=solver, disturbance_observer=disturbance_observer)
+    ocp = TrackingOCP(model, horizon=horizon, dt=dt, **ocp_options.to_dict())
+    return NMPC(ocp, solver=solver, disturbance_observer=disturbance_observer, **mpc_options.to_dict())
 
 
 def build_controller(case: Case) -> Controller:
@@ -220,6 +269,9 @@ def build_controller(case: Case) -> Controller:
         case.params,
         case.model_variant,
         case.disturbance_observer,
+        case.ocp_options if case.controller == "mpc" else Options(),
+        case.mpc_options if case.controller == "mpc" else Options(),
+        case.pi_options if case.controller == "pi" else Options(),
     )
 
 
@@ -241,8 +293,10 @@ def _duration(case: Case, reference: Any) -> float:
     return 20.0
 
 
-def simulate_case(case: Case, keep_predictions: bool = False) -> Any:
-    """Run one case and return its :class:`~mecanum_mpc.sim.SimResult`."""
+def simulate_case(
+    case: Case, keep_predictions: bool = False, progress: Callable[[int, int], None] | None = None
+) -> Any:
+    """Run one case and return its :class:`~mecanum_mpc.sim.SimResult` (``progress``: see :func:`~.sim.simulate`)."""
     from .sim import force_pulse, simulate
 
     reference = build_reference(case.trajectory)
@@ -268,6 +322,7 @@ def simulate_case(case: Case, keep_predictions: bool = False) -> Any:
         disturbance=disturbance,
         delay=case.delay,
         seed=case.seed,
+        progress=progress,
     )
 
 
@@ -282,28 +337,10 @@ def run_case(case: Case) -> dict[str, Any]:
 
 
 # -- many cases -------------------------------------------------------------------------------------
-class ProgressBar:
-    """A one-line text progress bar for :func:`run`: ``progress=ProgressBar()`` (writes to stderr)."""
-
-    def __init__(self, stream: IO[str] | None = None, width: int = 30) -> None:
-        self.stream = stream if stream is not None else sys.stderr
-        self.width = width
-        self._start = time.monotonic()
-
-    def __call__(self, done: int, total: int) -> None:
-        filled = int(self.width * done / max(total, 1))
-        elapsed = time.monotonic() - self._start
-        bar = "#" * filled + "." * (self.width - filled)
-        self.stream.write(f"\r[{bar}] {done}/{total} cases, {elapsed:.0f} s")
-        if done == total:
-            self.stream.write("\n")
-        self.stream.flush()
-
-
 def run(
     cases: Iterable[Case],
     executor: concurrent.futures.Executor | Any | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | bool | None = None,
     fn: Callable[[Case], Any] = run_case,
 ) -> list[Any]:
     """Run every case and return ``fn(case)`` for each, in the order of ``cases``.
@@ -315,8 +352,9 @@ def run(
         Anything with ``submit(fn, case) -> Future``: a ``ProcessPoolExecutor`` (the default, with
         one worker per core), a ``ThreadPoolExecutor``, ``dask.distributed.Client.get_executor()``.
         The default pool is shut down on return; a given executor is left open.
-    progress : callable, optional
-        Called as ``progress(done, total)`` as cases finish (e.g. :class:`ProgressBar`).
+    progress : callable or bool, optional
+        Called as ``progress(done, total)`` as cases finish; True: a :class:`ProgressBar` (tqdm, on stderr,
+        shown after 2 s when stderr is a terminal). Default: nothing is shown.
     fn : callable
         What to run per case (picklable for process pools); default :func:`run_case`.
     """
@@ -324,6 +362,9 @@ def run(
     for c in cases:
         if not isinstance(c, Case):
             raise ValueError(f"{c!r} is not a sweep.Case")
+    if progress is True:
+        progress = ProgressBar("cases", unit="case")
+    report = progress if callable(progress) else None
     own = executor is None
     if own:
         executor = concurrent.futures.ProcessPoolExecutor(max_workers=min(len(cases), os.cpu_count() or 1) or 1)
@@ -336,8 +377,8 @@ def run(
         for f in concurrent.futures.as_completed(futures):
             results[index[id(f)]] = f.result()
             done += 1
-            if progress is not None:
-                progress(done, len(cases))
+            if report is not None:
+                report(done, len(cases))
         return results
     finally:
         if own:

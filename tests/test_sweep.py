@@ -6,7 +6,7 @@ import pytest
 
 from mecanum_mpc import sweep
 
-TIMING = ("solve_time_ms",)
+TIMING = ("solve_time_ms", "step_time_ms")
 
 
 def _strip(rows):
