@@ -39,6 +39,9 @@ __all__ = [
     "sweep",
     "logs",
     "tuning",
+    "plotting",
+    "animation",
+    "config",
 ]
 
 # Heavier parts load on first use, so that `import mecanum_mpc` and `mecanum-mpc --help` stay fast.
@@ -53,6 +56,8 @@ _LAZY = {
     "plotting": ("mecanum_mpc.plotting", None),
     "logs": ("mecanum_mpc.logs", None),
     "tuning": ("mecanum_mpc.tuning", None),
+    "animation": ("mecanum_mpc.animation", None),
+    "config": ("mecanum_mpc.config", None),
 }
 
 
