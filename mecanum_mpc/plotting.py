@@ -7,7 +7,7 @@ nothing global changes and no display is needed.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence, Union, cast
 
@@ -31,10 +31,19 @@ __all__ = [
     "run_figure",
     "comparison_figure",
     "save_figure",
+    "named_runs",
+    "COLORS",
 ]
 
 Runs = Union["SimResult", Mapping[str, "SimResult"]]
-_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+#: One color a run, in order (the animation uses the same).
+COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+_COLORS = COLORS
+#: Drawing order of the path panel: the tracks, then the reference on top of them.
+TRACK_ZORDER = 2.0
+REFERENCE_ZORDER = 4.0
+#: The smallest error shown on a log scale (an exact zero would have no place on it).
+ERROR_FLOOR = 1e-12
 
 
 def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.0, 4.0)) -> Axes:
@@ -44,27 +53,30 @@ def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.0, 4.0)) -> Axes:
     return fig.add_subplot()
 
 
-def _runs(results: Runs) -> dict[str, "SimResult"]:
+def named_runs(results: Runs) -> dict[str, "SimResult"]:
+    """The runs of ``results`` by name (one result: named by its controller)."""
     if isinstance(results, Mapping):
         return dict(results)
     return {results.controller or "run": results}
 
 
 def plot_path(results: Runs, ax: Axes | None = None, heading_every: float = 2.0) -> Figure | SubFigure:
-    """XY path of each run with the reference, and heading arrows every ``heading_every`` s."""
+    """XY path of each run, the reference drawn on top, and each run's heading arrows every ``heading_every`` s
+    (staggered between runs, so that runs on the same path do not cover each other's arrows)."""
     ax = _axes(ax, (6.0, 5.0))
-    runs = _runs(results)
-    first = next(iter(runs.values()))
+    named = named_runs(results)
+    first = next(iter(named.values()))
     ref = first.reference
-    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.2, label="reference")
-    for (name, res), color in zip(runs.items(), _COLORS):
-        ax.plot(res.x[:, 0], res.x[:, 1], color=color, lw=1.5, label=name)
+    scale = 0.08 * max(np.ptp(ref[:, 0]), np.ptp(ref[:, 1]), 0.5)
+    for i, ((name, res), color) in enumerate(zip(named.items(), _COLORS)):
+        ax.plot(res.x[:, 0], res.x[:, 1], color=color, lw=1.8, label=name, zorder=TRACK_ZORDER)
         step = max(1, int(round(heading_every / res.dt)))
-        xs = res.x[::step]
-        scale = 0.08 * max(np.ptp(ref[:, 0]), np.ptp(ref[:, 1]), 0.5)
+        xs = res.x[(i * step) // len(named)::step]
         ax.quiver(xs[:, 0], xs[:, 1], np.cos(xs[:, 2]) * scale, np.sin(xs[:, 2]) * scale, color=color,
-                  angles="xy", scale_units="xy", scale=1, width=0.004)
-    ax.plot(first.x[0, 0], first.x[0, 1], "ko", ms=4, label="start")
+                  angles="xy", scale_units="xy", scale=1, width=0.005, zorder=TRACK_ZORDER + 0.5)
+    # thin, dark and dashed, above the tracks: visible where a run follows it closely
+    ax.plot(ref[:, 0], ref[:, 1], color="k", ls=(0, (4, 3)), lw=0.9, label="reference", zorder=REFERENCE_ZORDER)
+    ax.plot(first.x[0, 0], first.x[0, 1], "ko", ms=4, label="start", zorder=REFERENCE_ZORDER + 1)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
@@ -73,32 +85,51 @@ def plot_path(results: Runs, ax: Axes | None = None, heading_every: float = 2.0)
     return ax.figure
 
 
-def plot_position_error(results: Runs, ax: Axes | None = None) -> Figure | SubFigure:
-    """Position error |(X, Y) - (Xref, Yref)| over time, log scale."""
+def _settled_window(ax: Axes) -> None:
+    """The line at the start of the settled window (the ``*_settled`` metrics), labelled on the axes."""
+    ax.axvline(metrics.SETTLE_TIME, color="0.35", ls=":", lw=1.2,
+               label=f"t = {metrics.SETTLE_TIME:g} s: settled window starts")
+    # above the axes, where no legend or curve can cover it
+    ax.text(metrics.SETTLE_TIME, 1.01, "settled window \u2192", transform=ax.get_xaxis_transform(),
+            ha="left", va="bottom", fontsize="small", color="0.35")
+
+
+def _error_plot(results: Runs, ax: Axes | None, errors: Callable[["SimResult"], np.ndarray], label: str) -> Axes:
+    """|error| of each run over time, on a log scale when the values span more than two decades."""
     ax = _axes(ax)
-    for (name, res), color in zip(_runs(results).items(), _COLORS):
-        ax.semilogy(res.t, np.maximum(metrics.position_errors(res), 1e-9), color=color, label=name)
-    ax.axvline(metrics.SETTLE_TIME, color="0.6", ls=":", lw=1)
+    named = named_runs(results)
+    values = {name: np.abs(errors(res)) for name, res in named.items()}
+    positive = np.concatenate([v[v > 0] for v in values.values()] + [np.zeros(0)])
+    log = positive.size > 0 and positive.max() > 100.0 * positive.min()
+    for (name, v), res, color in zip(values.items(), named.values(), _COLORS):
+        ax.plot(res.t, np.maximum(v, ERROR_FLOOR) if log else v, color=color, label=name)
+    if log:
+        ax.set_yscale("log")
+    _settled_window(ax)
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("position error [m]")
+    ax.set_ylabel(label)
     ax.legend(loc="best", fontsize="small")
-    return ax.figure
+    return ax
+
+
+def plot_position_error(results: Runs, ax: Axes | None = None) -> Figure | SubFigure:
+    """Position error |(X, Y) - (Xref, Yref)| over time (log scale when it spans decades)."""
+    return _error_plot(results, ax, metrics.position_errors, "position error [m]").figure
 
 
 def plot_heading_error(results: Runs, ax: Axes | None = None) -> Figure | SubFigure:
-    """Wrapped heading error over time."""
-    ax = _axes(ax)
-    for (name, res), color in zip(_runs(results).items(), _COLORS):
-        ax.plot(res.t, metrics.heading_errors(res), color=color, label=name)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("heading error [rad]")
-    ax.legend(loc="best", fontsize="small")
-    return ax.figure
+    """|Wrapped heading error| over time (log scale when it spans decades)."""
+    return _error_plot(results, ax, metrics.heading_errors, "|heading error| [rad]").figure
 
 
-def _limits(ax: Axes, limit: float) -> None:
+def _limits(ax: Axes, limit: float, unit: str) -> None:
     for sign in (1, -1):
-        ax.axhline(sign * limit, color="k", ls="--", lw=1)
+        ax.axhline(sign * limit, color="k", ls="--", lw=1, label=f"limit \u00b1{limit:g} {unit}" if sign > 0 else None)
+
+
+def _outside_legend(ax: Axes) -> None:
+    """The legend to the right of the axes: off the limit lines, which run across the whole width."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize="small")
 
 
 def plot_torques(result: "SimResult", ax: Axes | None = None, label: str | None = None) -> Figure | SubFigure:
@@ -106,11 +137,11 @@ def plot_torques(result: "SimResult", ax: Axes | None = None, label: str | None 
     ax = _axes(ax)
     for i in range(4):
         ax.step(result.t_u, result.u[:, i], where="post", lw=1, label=f"T{i + 1}")
-    _limits(ax, result.torque_max)
+    _limits(ax, result.torque_max, "N m")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("torque [N m]")
     ax.set_title(f"{label or result.controller}: wheel torques")
-    ax.legend(loc="upper right", fontsize="small", ncol=4)
+    _outside_legend(ax)
     return ax.figure
 
 
@@ -119,28 +150,34 @@ def plot_wheel_speeds(result: "SimResult", ax: Axes | None = None, label: str | 
     ax = _axes(ax)
     for i in range(4):
         ax.plot(result.t, result.wheel_speeds[:, i], lw=1, label=f"w{i + 1}")
-    _limits(ax, result.wheel_speed_max)
+    _limits(ax, result.wheel_speed_max, "rad/s")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("wheel speed [rad/s]")
     ax.set_title(f"{label or result.controller}: wheel speeds")
-    ax.legend(loc="upper right", fontsize="small", ncol=4)
+    _outside_legend(ax)
     return ax.figure
 
 
 def plot_solve_times(results: Runs, ax: Axes | None = None) -> Figure | SubFigure:
-    """Histogram of per-step solve times, ms, log-spaced bins."""
+    """Histogram of per-step solve times (as each controller reports them), ms, log-spaced bins, each controller
+    normalised to its own number of steps (the PI steps ten times as often as the MPC)."""
     ax = _axes(ax)
-    runs = _runs(results)
-    times = {name: np.asarray(res.info.solve_time_s) * 1e3 for name, res in runs.items()}
+    times = {name: np.asarray(res.info.solve_time_s) * 1e3 for name, res in named_runs(results).items()}
     positive = np.concatenate([t[t > 0] for t in times.values()] + [np.array([1e-3])])
     bins = np.logspace(np.log10(positive.min()), np.log10(max(positive.max(), positive.min() * 10)), 40)
+    tallest = 0.0
     for (name, t), color in zip(times.items(), _COLORS):
+        if not t.size:
+            continue
         # matplotlib takes an array of edges; its stub says Sequence[float], which ndarray is not
-        ax.hist(np.clip(t, bins[0], bins[-1]), bins=cast(Sequence[float], bins), color=color, alpha=0.6,
-                label=f"{name} (median {np.median(t):.3g} ms)")
+        heights, _, _ = ax.hist(np.clip(t, bins[0], bins[-1]), bins=cast(Sequence[float], bins),
+                                weights=np.full(t.size, 1.0 / t.size), color=color, alpha=0.55,
+                                label=f"{name} (median {np.median(t):.3g} ms, {t.size} steps)")
+        tallest = max(tallest, float(np.max(heights)))
+    ax.set_ylim(0.0, 1.45 * tallest if tallest > 0 else 1.0)  # room for the legend above the bars
     ax.set_xscale("log")
-    ax.set_xlabel("solve time per step [ms]")
-    ax.set_ylabel("steps")
+    ax.set_xlabel("solve time per step [ms] (as the controller reports it)")
+    ax.set_ylabel("fraction of the controller's steps")
     ax.legend(loc="best", fontsize="small")
     return ax.figure
 
