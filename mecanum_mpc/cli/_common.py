@@ -20,6 +20,7 @@ __all__ = [
     "check_output",
     "write_json",
     "load_params",
+    "progress_bar",
 ]
 
 
@@ -91,3 +92,10 @@ def load_params(path: Path | None) -> Any:
     from ..params import RobotParams
 
     return RobotParams() if path is None else RobotParams.from_toml(path)
+
+
+def progress_bar(args: argparse.Namespace, desc: str, unit: str = "step") -> Any:
+    """A progress bar on stderr for work that takes more than 2 s (none with ``--quiet``, or off a terminal)."""
+    from .._util import ProgressBar
+
+    return ProgressBar(desc, unit=unit, disable=bool(getattr(args, "quiet", False)))

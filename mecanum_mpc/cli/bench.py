@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .._util import cpu_model
-from ._common import UsageError, check_output, horizon, write_json
+from ._common import UsageError, check_output, horizon, progress_bar, write_json
 from .track import SOLVERS
 
 __all__ = ["add_parser", "run"]
@@ -17,9 +17,10 @@ def add_parser(sub: Any) -> None:
     """The ``bench`` subcommand."""
     bench = sub.add_parser("bench", help="solve-time table of every MPC backend on the reference problem")
     bench.add_argument("--steps", type=horizon, default=100, help="closed-loop steps per backend (default 100)")
-    bench.add_argument("--horizon", type=horizon, default=20)
-    bench.add_argument("--solvers", default=",".join(SOLVERS), help="comma-separated backends")
-    bench.add_argument("--json", type=Path, default=None)
+    bench.add_argument("--horizon", type=horizon, default=20, help="MPC horizon N, intervals (default 20)")
+    bench.add_argument("--solvers", default=",".join(SOLVERS), help="comma-separated backends (codegen:DIR too)")
+    bench.add_argument("--json", type=Path, default=None,
+                       help="write each backend's metrics (solve-time statistics included) as JSON")
     bench.set_defaults(handler=run)
 
 
@@ -36,18 +37,21 @@ def run(args: argparse.Namespace) -> int:
     rows = {}
     for s in solvers:
         case = Case(controller="mpc", solver=s, horizon=args.horizon, duration=args.steps * 0.05)
-        summary = metrics.summarize(simulate_case(case))
-        rows[s] = summary
+        with progress_bar(args, s) as bar:
+            rows[s] = metrics.summarize(simulate_case(case, progress=bar))
     base = rows.get("ipopt", {}).get("solve_time_ms", {}).get("median")
-    header = f"{'solver':<16}{'median ms':>11}{'p95 ms':>10}{'p99 ms':>10}{'max ms':>10}{'RMSE m':>10}{'fail':>6}{'vs ipopt':>10}"
+    header = (f"{'solver':<16}{'median ms':>11}{'p95 ms':>10}{'p99 ms':>10}{'max ms':>10}{'step ms':>10}"
+              f"{'RMSE m':>10}{'fail':>6}{'vs ipopt':>10}")
     print(f"reference problem, N={args.horizon}, {args.steps} steps; CPU: {cpu_model()}")
+    print("times per step: the solver's own clock (a generated solver's C clock); 'step ms': the median wall time "
+          "of the whole step through Python")
     print(header)
     print("-" * len(header))
     for s, r in rows.items():
         t = r["solve_time_ms"]
         ratio = f"{base / t['median']:.1f}x" if base and t["median"] else "n/a"
         print(f"{s:<16}{t['median']:>11.3f}{t['p95']:>10.3f}{t['p99']:>10.3f}{t['max']:>10.3f}"
-              f"{r['rmse_position']:>10.4f}{r['failures']:>6d}{ratio:>10}")
+              f"{r['step_time_ms']['median']:>10.3f}{r['rmse_position']:>10.4f}{r['failures']:>6d}{ratio:>10}")
     if args.json is not None:
         write_json(args.json, rows)
     return 0

@@ -14,23 +14,44 @@ __all__ = ["add_parser", "run"]
 def add_parser(sub: Any) -> None:
     """The ``codegen`` subcommand."""
     cg = sub.add_parser("codegen", help="generate (and build) the C solver of the real-time iteration")
-    cg.add_argument("--out", type=Path, required=True, help="output directory")
-    cg.add_argument("--horizon", type=horizon, default=20)
-    cg.add_argument("--dt", type=positive_float("dt"), default=0.05)
+    cg.add_argument("--out", type=Path, required=True,
+                    help="output directory (created, with missing parents; an existing one needs --overwrite)")
+    cg.add_argument("--horizon", type=horizon, default=None,
+                    help="MPC horizon N, intervals (default 20; overrides the config's [ocp] horizon)")
+    cg.add_argument("--dt", type=positive_float("dt"), default=None,
+                    help="interval and control period, s (default 0.05; overrides the config's [ocp] dt)")
     cg.add_argument("--params", type=Path, default=None, help="robot parameters, TOML")
+    cg.add_argument("--config", type=Path, default=None,
+                    help="controller configuration, TOML: its [ocp] section is the generated problem")
     cg.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
     cg.add_argument("--build", action="store_true", help="compile the library and the example")
     cg.set_defaults(handler=run)
 
 
+def _missing_parents(path: Path) -> list[Path]:
+    """The ancestors of ``path`` that do not exist yet, outermost first."""
+    missing = [p for p in path.absolute().parents if not p.exists()]
+    return missing[::-1]
+
+
 def run(args: argparse.Namespace) -> int:
     """Generate the solver into ``--out`` (and build it with ``--build``)."""
     from .. import codegen
-    from ..control.nmpc import TrackingOCP
+    from ..config import ControllerConfig, load
     from ..model import MecanumModel
 
-    ocp = TrackingOCP(MecanumModel(load_params(args.params)), horizon=args.horizon, dt=args.dt)
-    out = codegen.generate(ocp, args.out, overwrite=args.overwrite)
+    config = load(args.config) if args.config is not None else ControllerConfig()
+    flags = {"horizon": args.horizon, "dt": args.dt}
+    ocp = config.tracking_ocp(MecanumModel(load_params(args.params)), **{k: v for k, v in flags.items() if v is not None})
+    created = _missing_parents(args.out)
+    for directory in created:
+        directory.mkdir()
+    try:
+        out = codegen.generate(ocp, args.out, overwrite=args.overwrite)
+    except BaseException:
+        for directory in reversed(created):  # nothing half-made remains
+            directory.rmdir()
+        raise
     print(f"generated {out}")
     if args.build:
         built = codegen.build(args.out)

@@ -1,4 +1,4 @@
-"""The `mecanum-mpc` command line: track, compare, codegen, bench.
+"""The `mecanum-mpc` command line: track, compare, codegen, bench, config.
 
 Bad input prints one line on stderr and exits with status 2; no output file is written then. Each command
 lives in its own module with ``add_parser(subparsers)`` and a handler; this module only dispatches.
@@ -6,29 +6,37 @@ lives in its own module with ``add_parser(subparsers)`` and a handler; this modu
 
 from __future__ import annotations
 
+import argparse
 import logging
 import sys
 from typing import Sequence
 
 from .._version import __version__
-from . import bench, codegen, track
+from . import bench, codegen, config, track
 from ._common import Parser, UsageError
 
 __all__ = ["build_parser", "main"]
+
+QUIET_HELP = "no progress bars (they appear on stderr, when it is a terminal, for work longer than 2 s)"
 
 
 def build_parser() -> Parser:
     """The parser of every command."""
     parser = Parser(
         prog="mecanum-mpc",
-        description="Model predictive control of mecanum-drive robots: track, compare, codegen, bench.",
+        description="Model predictive control of mecanum-drive robots: track, compare, codegen, bench, config.",
     )
     parser.add_argument("--version", action="version", version=f"mecanum-mpc {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
+    parser.add_argument("-q", "--quiet", action="store_true", help=QUIET_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     track.add_parsers(sub)
     codegen.add_parser(sub)
     bench.add_parser(sub)
+    config.add_parser(sub)
+    for command in sub.choices.values():
+        # also after the command (`track ... --quiet`); SUPPRESS keeps a --quiet given before it
+        command.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help=QUIET_HELP)
     return parser
 
 

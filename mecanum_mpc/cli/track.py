@@ -1,4 +1,9 @@
-"""`mecanum-mpc track` and `mecanum-mpc compare`: closed-loop runs of the MPC and the PI, their metrics and figures."""
+"""`mecanum-mpc track` and `mecanum-mpc compare`: closed-loop runs of the MPC and the PI, their metrics, logs,
+figures and animations.
+
+Settings come from, in order of precedence: the command-line flags (``--horizon``, ``--dt``, ``--solver``,
+``--pi-dt``), the ``--config`` file, the built-in defaults.
+"""
 
 from __future__ import annotations
 
@@ -9,9 +14,10 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from ._common import UsageError, check_output, horizon, load_params, positive_float, write_json
+from ._common import UsageError, check_output, horizon, load_params, positive_float, progress_bar, write_json
+from ._report import format_header, format_table, run_metadata
 
-__all__ = ["SOLVERS", "TRAJECTORY_CHOICES", "add_run_options", "add_parsers", "format_table", "run"]
+__all__ = ["SOLVERS", "TRAJECTORY_CHOICES", "add_run_options", "add_parsers", "format_table", "log_paths", "run"]
 
 SOLVERS = ("ipopt", "sqp", "fatrop", "rti")
 TRAJECTORY_CHOICES = ("lemniscate", "circle", "square", "line", "s_curve", "fast_lemniscate")
@@ -55,17 +61,27 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
                    help=f"{', '.join(TRAJECTORY_CHOICES)} or PATH.csv (default lemniscate)")
     p.add_argument("--duration", type=positive_float("duration"), default=None,
                    help="simulated time, s (default 20, or a CSV's last time)")
-    p.add_argument("--dt", type=positive_float("dt"), default=0.05, help="MPC period, s (default 0.05)")
-    p.add_argument("--pi-dt", type=positive_float("pi-dt"), default=0.005, help="PI period, s (default 0.005)")
-    p.add_argument("--horizon", type=horizon, default=20, help="MPC horizon N (default 20)")
-    p.add_argument("--solver", type=_solver, default="rti",
-                   help=f"MPC backend: {', '.join(SOLVERS)} or codegen:DIR (default rti)")
+    p.add_argument("--dt", type=positive_float("dt"), default=None,
+                   help="MPC period, s (default 0.05; overrides the config's [ocp] dt)")
+    p.add_argument("--pi-dt", type=positive_float("pi-dt"), default=None,
+                   help="PI period, s (default 0.005; overrides the config's [pi] dt)")
+    p.add_argument("--horizon", type=horizon, default=None,
+                   help="MPC horizon N (default 20; overrides the config's [ocp] horizon)")
+    p.add_argument("--solver", type=_solver, default=None,
+                   help=f"MPC backend: {', '.join(SOLVERS)} or codegen:DIR (default rti; overrides the config's "
+                   "[solver] name)")
     p.add_argument("--plant", choices=("seed", "rigid_body"), default="seed", help="plant model variant (default seed)")
     p.add_argument("--x0", type=_pose, default=None,
                    help="absolute start pose X,Y,THETA at rest (default: reference start + (0.3, -0.3, 0.2))")
     p.add_argument("--params", type=Path, default=None, help="robot parameters, TOML")
-    p.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
+    p.add_argument("--config", type=Path, default=None,
+                   help="controller configuration, TOML (mecanum-mpc config --default prints one); flags override it")
+    p.add_argument("--json", type=Path, default=None, help="write the metrics and the run's settings as JSON")
     p.add_argument("--plot", type=Path, default=None, help="write a figure (PNG)")
+    p.add_argument("--log", type=Path, default=None,
+                   help="write the run's log, RUN.csv or RUN.npz (compare: RUN-mpc.csv and RUN-pi.csv)")
+    p.add_argument("--animate", type=Path, default=None,
+                   help="write an animation, RUN.gif (or RUN.mp4 with ffmpeg on the PATH)")
 
 
 def add_parsers(sub: Any) -> None:
@@ -93,99 +109,106 @@ def _record_dt(periods: Sequence[float]) -> float:
     )
 
 
-def _cases(args: argparse.Namespace, controllers: Sequence[str]) -> list[Any]:
+def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) -> list[Any]:
+    """One Case a controller: the config file's settings, the flags over them."""
     from ..sweep import Case
 
     params = load_params(args.params)
-    periods = [args.dt if c == "mpc" else args.pi_dt for c in controllers]
-    record = _record_dt(periods)
     if args.trajectory.lower().endswith(".csv") and not Path(args.trajectory).is_file():
         raise UsageError(f"trajectory file {args.trajectory!r} does not exist")
-    return [
-        Case(
-            controller=c,
-            solver=args.solver,
-            trajectory=args.trajectory,
-            duration=args.duration,
-            mpc_dt=args.dt,
-            pi_dt=args.pi_dt,
-            horizon=args.horizon,
-            params=params,
-            plant_variant=args.plant,
-            x0=args.x0,
-            record_dt=record,
-        )
-        for c in controllers
-    ]
+    fields = config.case_fields() if config is not None else {}
+    flags = {"horizon": args.horizon, "mpc_dt": args.dt, "solver": args.solver, "pi_dt": args.pi_dt}
+    fields.update({k: v for k, v in flags.items() if v is not None})
+    defaults = Case()
+    periods = [fields.get("mpc_dt", defaults.mpc_dt) if c == "mpc" else fields.get("pi_dt", defaults.pi_dt)
+               for c in controllers]
+    common = dict(trajectory=args.trajectory, duration=args.duration, params=params, plant_variant=args.plant,
+                  x0=args.x0, record_dt=_record_dt(periods))
+    if str(fields.get("solver", "")).startswith("codegen:"):
+        fields = _for_generated(fields, config if "mpc" in controllers else None, common)
+    return [Case(controller=c, **common, **fields) for c in controllers]
 
 
-_ROWS = (
-    ("rmse_position", "position RMSE [m]", "{:.4g}"),
-    ("rmse_position_settled", "settled position RMSE (t>=5 s) [m]", "{:.3g}"),
-    ("max_position_error", "max position error [m]", "{:.4g}"),
-    ("rmse_heading", "heading RMSE [rad]", "{:.4g}"),
-    ("max_abs_torque", "max |torque| [N m]", "{:.4g}"),
-    ("saturation_fraction", "steps at a torque limit", "{:.1%}"),
-    ("max_abs_wheel_speed", "max |wheel speed| [rad/s]", "{:.4g}"),
-    ("wheel_speed_violation", "wheel-speed violation [rad/s]", "{:.3g}"),
-    ("effort", "effort sum T^2 dt [N^2 m^2 s]", "{:.4g}"),
-    ("energy", "energy sum |T w| dt [J]", "{:.4g}"),
-    ("failures", "failed steps", "{:d}"),
-    ("steps", "control steps", "{:d}"),
-)
+def _for_generated(fields: dict[str, Any], config: Any, common: dict[str, Any]) -> dict[str, Any]:
+    """The case fields for a generated solver: its problem is fixed, so the configuration must agree with it."""
+    from ..config import checked_controller
+    from ..sweep import Case, Options
+
+    if config is not None:
+        solver = checked_controller(Case(controller="mpc", solver=fields["solver"], **common))
+        generated = getattr(solver, "ocp")  # the generated problem, rebuilt from the solver's manifest
+        overrides = {k: fields[f] for k, f in (("horizon", "horizon"), ("dt", "mpc_dt")) if f in fields}
+        conflicts = config.generated_conflicts(generated, **overrides)
+        if conflicts:
+            raise UsageError(f"{config.source}: --solver {fields['solver']} runs the problem it was generated for; "
+                             f"the configuration differs: {'; '.join(conflicts)}")
+    return {**fields, "ocp_options": Options(), "mpc_options": Options(), "disturbance_observer": None}
 
 
-def _format(value: Any, fmt: str) -> str:
-    if value is None:
-        return "n/a"
-    try:
-        return fmt.format(value)
-    except (ValueError, TypeError):
-        return str(value)
+def log_paths(path: Path | None, controllers: Sequence[str]) -> dict[str, Path]:
+    """Where each run's log goes: ``path`` for one run; for several, the controller's name before the suffix
+    (run.csv: run-mpc.csv, run-pi.csv)."""
+    if path is None:
+        return {}
+    if len(controllers) == 1:
+        return {controllers[0]: path}
+    return {c: path.with_name(f"{path.stem}-{c}{path.suffix}") for c in controllers}
 
 
-def format_table(summaries: dict[str, dict[str, Any]]) -> str:
-    """A plain-text table: one row per metric, one column per run."""
-    names = list(summaries)
-    rows = [("metric", *names)]
-    for key, label, fmt in _ROWS:
-        rows.append((label, *(_format(summaries[n].get(key), fmt) for n in names)))
-    for stat in ("median", "p95", "max"):
-        rows.append((f"solve time {stat} [ms]", *(_format(summaries[n]["solve_time_ms"][stat], "{:.3g}") for n in names)))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = []
-    for j, r in enumerate(rows):
-        lines.append("  ".join(c.ljust(widths[0]) if i == 0 else c.rjust(widths[i]) for i, c in enumerate(r)))
-        if j == 0:
-            lines.append("  ".join("-" * w for w in widths))
-    return "\n".join(lines)
+def _check_outputs(args: argparse.Namespace, controllers: Sequence[str]) -> dict[str, Path]:
+    """Refuse unwritable outputs before any work; returns the log paths."""
+    from ..animation import check_writable
+
+    check_output(args.json, "json")
+    check_output(args.plot, "plot")
+    logs = log_paths(args.log, controllers)
+    for path in logs.values():
+        if path.suffix.lower() not in (".csv", ".npz"):
+            raise UsageError(f"--log {str(args.log)!r} must end in .csv or .npz")
+        check_output(path, "log")
+    if args.animate is not None:
+        check_output(args.animate, "animate")
+        check_writable(args.animate)
+    return logs
 
 
 # -- commands -------------------------------------------------------------------------------------
 def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
-    """Run each controller on the same plant; print the table; write the JSON and the figure if asked."""
-    from .. import metrics, plotting
+    """Run each controller on the same plant; print the settings and the table; write what was asked for."""
+    from .. import logs, metrics, plotting
+    from ..config import checked_controller, load
     from ..sweep import simulate_case
 
-    check_output(args.json, "json")
-    check_output(args.plot, "plot")
-    cases = _cases(args, controllers)
-    results, summaries = {}, {}
+    log_files = _check_outputs(args, controllers)
+    config = load(args.config) if args.config is not None else None
+    cases = _cases(args, controllers, config)
+    results, summaries, metas = {}, {}, {}
     for case in cases:
+        controller = checked_controller(case, config)  # built once here; the run reuses it
+        keep = args.animate is not None and case.controller == "mpc"  # the animation shows the MPC's plan
         start = time.perf_counter()
-        res = simulate_case(case, keep_predictions=False)
+        with progress_bar(args, f"{case.controller} run") as bar:
+            res = simulate_case(case, keep_predictions=keep, progress=bar)
         logger.info("%s ran in %.1f s", case.controller, time.perf_counter() - start)
         results[case.controller] = res
-        s = metrics.summarize(res)
-        s["controller"] = case.controller
-        s["solver"] = case.solver if case.controller == "mpc" else None
-        summaries[case.controller] = s
+        metas[case.controller] = {**run_metadata(case, controller, args.params, args.config),
+                                  "duration": float(res.t[-1])}
+        summaries[case.controller] = {**metrics.summarize(res), "controller": case.controller,
+                                      "solver": case.solver if case.controller == "mpc" else None,
+                                      "meta": metas[case.controller]}
     first = results[controllers[0]]
-    print(f"{first.trajectory}, {first.t[-1]:g} s, plant {first.plant_variant}")
+    print(format_header(first, metas))
     print(format_table(summaries))
     if args.json is not None:
         write_json(args.json, summaries if len(controllers) > 1 else summaries[controllers[0]])
+    for name, path in log_files.items():
+        logs.write_log(logs.from_result(results[name], meta=metas[name]), path)
     if args.plot is not None:
         fig = plotting.comparison_figure(results) if len(controllers) > 1 else plotting.run_figure(first)
         plotting.save_figure(fig, args.plot)
+    if args.animate is not None:
+        from ..animation import animate
+
+        with progress_bar(args, "animation", unit="frame") as bar:
+            animate(results if len(results) > 1 else first, args.animate, cases[0].params, progress=bar)
     return 0
