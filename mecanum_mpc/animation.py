@@ -31,7 +31,7 @@ __all__ = ["RunAnimation", "animate", "SUFFIXES", "check_writable"]
 #: The formats :func:`animate` writes, by suffix.
 SUFFIXES = (".gif", ".mp4")
 #: Frames per second, the figure size (inches) and resolution of the default animation: a 20 s run in real time
-#: is 201 frames of 600 x 300 pixels, about 1.3 MB as a GIF.
+#: is 201 frames of 600 x 300 pixels (the README gives the size of such a GIF).
 FPS = 10
 FIGSIZE = (7.5, 3.75)
 DPI = 80

@@ -104,7 +104,7 @@ def test_wheel_bars_show_the_speeds_colored_by_the_limit(saved, run):
 def test_a_twenty_second_gif_stays_under_two_megabytes(saved):
     anim, path = saved
     # the frames of a short run, extrapolated to the 201 frames of 20 s (later frames draw a longer trace, which
-    # compresses as well as the rest; the measured 20 s GIF is about 1.3 MB)
+    # compresses as well as the rest), with a margin of 20 %
     per_frame = path.stat().st_size / len(anim.times)
     assert per_frame * 201 < 2e6 * 0.8
 

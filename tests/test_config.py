@@ -127,7 +127,7 @@ def test_a_generated_solvers_problem_is_compared_key_by_key(default_config):
         ("[ocp]\nR = [1.0, 1.0, -1.0, 1.0]\n", "c.toml: [ocp]: R=[[1.0, 0.0, 0.0, 0.0]"),
         ("[ocp]\nQf = [[1.0, 2.0, 0, 0, 0, 0], [2.0, 1.0, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], [0, 0, 0, 1, 0, 0], "
          "[0, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, 1]]\n", "must be positive semidefinite"),
-        ("[ocp]\ndt = -0.1\n", "c.toml: [ocp]: dt=-0.1 must be a positive"),
+        ("[ocp]\ndt = -0.1\n", "c.toml: [ocp]: dt=-0.1 must be positive"),
         ("[solver]\nname = \"ipop\"\n", "c.toml: [solver] name: solver='ipop' is not one of: ipopt, sqp, fatrop, rti"),
         ("[solver]\nqp_solver = 3\n", "c.toml: [solver] qp_solver = 3: expected one of: osqp, hpipm, daqp or a string"),
         ("[solver]\nosqp_settings = 1e-6\n", "c.toml: [solver] osqp_settings = 1e-06: expected a table"),
