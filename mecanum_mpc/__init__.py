@@ -39,6 +39,9 @@ __all__ = [
     "sweep",
     "logs",
     "tuning",
+    "plotting",
+    "animation",
+    "config",
     "identify",
     "ParameterEstimator",
 ]
@@ -55,6 +58,8 @@ _LAZY = {
     "plotting": ("mecanum_mpc.plotting", None),
     "logs": ("mecanum_mpc.logs", None),
     "tuning": ("mecanum_mpc.tuning", None),
+    "animation": ("mecanum_mpc.animation", None),
+    "config": ("mecanum_mpc.config", None),
     "identify": ("mecanum_mpc.identify", None),
     "ParameterEstimator": ("mecanum_mpc.control.nmpc", "ParameterEstimator"),
 }

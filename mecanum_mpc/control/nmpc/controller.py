@@ -104,9 +104,9 @@ class NMPC:
         Offset-free MPC: the gain of an estimated constant global-frame wrench (3, [Fx N, Fy N, T N m]) in the
         predictions. None (default): none. Not supported by the generated C solver.
     estimator : None, "rls" or ParameterEstimator
-        Adaptive MPC: every step feeds the measurement and the previous torques to a
-        :class:`~mecanum_mpc.control.nmpc.estimator.ParameterEstimator` and uses its estimate from the next step
-        on (:meth:`set_params`; nothing is rebuilt). ``reset`` starts it again from the model's parameters.
+        Adaptive MPC: each step feeds the measurement and the previous torques to a ParameterEstimator ("rls":
+        one with its defaults) and uses its estimate from the next step on, through set_params (nothing is
+        rebuilt); reset starts it again from the model's parameters. docs/identification.md explains it.
 
     Raises
     ------
