@@ -14,7 +14,7 @@ from scipy.interpolate import CubicHermiteSpline, CubicSpline
 from .base import Trajectory, _times
 from .shapes import _spline_heading, _spline_path
 
-__all__ = ["from_csv", "to_csv"]
+__all__ = ["from_csv", "to_csv", "read_path_csv"]
 
 # CSV contract
 _CSV_REQUIRED = ("t", "x", "y", "theta")
@@ -81,6 +81,61 @@ def from_csv(path: str | Path) -> Trajectory:
 
 def _read_csv(p: Path) -> tuple[list[str], list[tuple[int, list[float]]]]:
     """Validated header (column names) and data rows (row number, values) of a CSV trajectory file."""
+    header_line, columns, records = _read_records(p, _CSV_REQUIRED, _CSV_VELOCITY)
+    _check_header(p, header_line, columns, _CSV_REQUIRED, _CSV_VELOCITY)
+    velocity = [c for c in _CSV_VELOCITY if c in columns]
+    if velocity and len(velocity) < len(_CSV_VELOCITY):
+        absent = [c for c in _CSV_VELOCITY if c not in columns]
+        raise ValueError(
+            f"{p}: velocity columns come together: has {', '.join(map(repr, velocity))} but not "
+            f"{', '.join(map(repr, absent))}"
+        )
+    rows = _parse_rows(p, columns, records, min_rows=4)
+    it = columns.index("t")
+    for (prev_line, prev), (line, row) in zip(rows, rows[1:]):
+        if row[it] == prev[it]:
+            raise ValueError(
+                f"{p}: row {line}: duplicated t = {row[it]!r} (as in row {prev_line}); t must be strictly increasing"
+            )
+        if row[it] < prev[it]:
+            raise ValueError(
+                f"{p}: row {line}: t = {row[it]!r} is less than t = {prev[it]!r} in row {prev_line}; "
+                "t must be strictly increasing"
+            )
+    return columns, rows
+
+
+def read_path_csv(path: str | Path) -> np.ndarray:
+    """The points of an untimed path from a CSV file: columns ``x, y`` (m) and optionally ``theta`` (rad).
+
+    The file follows the trajectory CSV's rules (UTF-8, a header row, any column order, case-insensitive,
+    finite numbers in range, errors naming row and column) but has no ``t`` column (a file with one is already
+    timed: read it with :func:`from_csv`) and needs only 2 data rows.
+
+    Returns
+    -------
+    ndarray, shape (n, 2) or (n, 3)
+        ``[x, y]`` or ``[x, y, theta]`` in the file's row order.
+    """
+    p = Path(path)
+    header_line, columns, records = _read_records(p, ("x", "y"), ("theta",))
+    if "t" in columns:
+        raise ValueError(
+            f"{p}: has a 't' column: it is a timed trajectory, not a path (a path has columns x, y[, theta]; "
+            "to retime a trajectory, load it with trajectory.from_csv and pass the Trajectory)"
+        )
+    _check_header(p, header_line, columns, ("x", "y"), ("theta",))
+    rows = _parse_rows(p, columns, records, min_rows=2)
+    order = ["x", "y"] + (["theta"] if "theta" in columns else [])
+    index = [columns.index(name) for name in order]
+    return np.array([[row[i] for i in index] for _, row in rows], dtype=float)
+
+
+def _read_records(
+    p: Path, required: tuple[str, ...], optional: tuple[str, ...]
+) -> tuple[int, list[str], list[tuple[int, list[str]]]]:
+    """The header's line number, its (lower-case) column names and the data records of a CSV file."""
+    expected = ",".join(required) + (f"[,{','.join(optional)}]" if optional else "")
     if not p.exists():
         raise ValueError(f"{p}: no such file")
     if p.is_dir():
@@ -96,7 +151,7 @@ def _read_csv(p: Path) -> tuple[list[str], list[tuple[int, list[float]]]]:
             f"{p}: is not UTF-8 text (cannot decode byte 0x{raw[err.start]:02x} at offset {err.start})"
         ) from None
     if not text.strip():
-        raise ValueError(f"{p}: empty file (expected a header row t,x,y,theta[,vx,vy,omega] and data rows)")
+        raise ValueError(f"{p}: empty file (expected a header row {expected} and data rows)")
     records: list[tuple[int, list[str]]] = []
     reader = csv.reader(io.StringIO(text))
     try:
@@ -106,41 +161,46 @@ def _read_csv(p: Path) -> tuple[list[str], list[tuple[int, list[float]]]]:
     except csv.Error as err:
         raise ValueError(f"{p}: row {reader.line_num}: not valid CSV ({err})") from None
     if not records:
-        raise ValueError(f"{p}: no header row (expected t,x,y,theta[,vx,vy,omega] and data rows)")
+        raise ValueError(f"{p}: no header row (expected {expected} and data rows)")
     header_line, header = records[0]
-    columns = [c.lower() for c in header]
     if all(_is_number(c) for c in header):
         raise ValueError(
-            f"{p}: missing column(s) {', '.join(map(repr, _CSV_REQUIRED))}: the first row must be a header "
-            f"naming the columns (required: {', '.join(_CSV_REQUIRED)}; optional: {', '.join(_CSV_VELOCITY)})"
+            f"{p}: missing column(s) {', '.join(map(repr, required))}: the first row must be a header "
+            f"naming the columns (required: {', '.join(required)}; optional: {', '.join(optional)})"
         )
+    return header_line, [c.lower() for c in header], records[1:]
+
+
+def _check_header(
+    p: Path, header_line: int, columns: list[str], required: tuple[str, ...], optional: tuple[str, ...]
+) -> None:
+    """Every column named, once, known, and every required one present."""
     for i, name in enumerate(columns):
         if not name:
             raise ValueError(f"{p}: row {header_line} (header): column {i + 1} has no name")
     duplicated = sorted({c for c in columns if columns.count(c) > 1})
     if duplicated:
         raise ValueError(f"{p}: duplicated column(s) {', '.join(map(repr, duplicated))}")
-    known = _CSV_REQUIRED + _CSV_VELOCITY
+    known = required + optional
     unknown = [c for c in columns if c not in known]
     if unknown:
         raise ValueError(
             f"{p}: unknown column(s) {', '.join(map(repr, unknown))} (known: {', '.join(known)})"
         )
-    missing = [c for c in _CSV_REQUIRED if c not in columns]
+    missing = [c for c in required if c not in columns]
     if missing:
         raise ValueError(
-            f"{p}: missing column(s) {', '.join(map(repr, missing))} (required: {', '.join(_CSV_REQUIRED)}; "
-            f"optional: {', '.join(_CSV_VELOCITY)})"
+            f"{p}: missing column(s) {', '.join(map(repr, missing))} (required: {', '.join(required)}; "
+            f"optional: {', '.join(optional)})"
         )
-    velocity = [c for c in _CSV_VELOCITY if c in columns]
-    if velocity and len(velocity) < len(_CSV_VELOCITY):
-        absent = [c for c in _CSV_VELOCITY if c not in columns]
-        raise ValueError(
-            f"{p}: velocity columns come together: has {', '.join(map(repr, velocity))} but not "
-            f"{', '.join(map(repr, absent))}"
-        )
+
+
+def _parse_rows(
+    p: Path, columns: list[str], records: list[tuple[int, list[str]]], min_rows: int
+) -> list[tuple[int, list[float]]]:
+    """The data records as numbers: each cell a finite number within its column's range."""
     rows: list[tuple[int, list[float]]] = []
-    for line, cells in records[1:]:
+    for line, cells in records:
         if len(cells) != len(columns):
             raise ValueError(f"{p}: row {line} has {len(cells)} cells, the header has {len(columns)}")
         values = []
@@ -158,20 +218,9 @@ def _read_csv(p: Path) -> tuple[list[str], list[tuple[int, list[float]]]]:
                 )
             values.append(value)
         rows.append((line, values))
-    if len(rows) < 4:
-        raise ValueError(f"{p}: {len(rows)} data row(s), at least 4 are needed")
-    it = columns.index("t")
-    for (prev_line, prev), (line, row) in zip(rows, rows[1:]):
-        if row[it] == prev[it]:
-            raise ValueError(
-                f"{p}: row {line}: duplicated t = {row[it]!r} (as in row {prev_line}); t must be strictly increasing"
-            )
-        if row[it] < prev[it]:
-            raise ValueError(
-                f"{p}: row {line}: t = {row[it]!r} is less than t = {prev[it]!r} in row {prev_line}; "
-                "t must be strictly increasing"
-            )
-    return columns, rows
+    if len(rows) < min_rows:
+        raise ValueError(f"{p}: {len(rows)} data row(s), at least {min_rows} are needed")
+    return rows
 
 
 def _is_number(text: str) -> bool:
