@@ -1,5 +1,5 @@
 """Reference trajectories for tracking: pose, velocity and acceleration at any time t (line, circle, lemniscate,
-square, waypoint splines, CSV files).
+square, waypoint splines, CSV files), and the time-optimal timing of a geometric path (:func:`time_optimal`).
 
 A :class:`Trajectory` composes a *path* (X(t), Y(t) in the global frame, with analytic derivatives up to the
 jerk) with a *heading* (theta(t)): a fixed angle, the path's tangent, or a given function with its derivatives.
@@ -17,8 +17,10 @@ is wrapped into (-pi, pi]. Consumers should still compare headings through a wra
 """
 
 from .base import HeadingFunction, PathFunction, ReferenceSample, Trajectory
-from .csvfile import from_csv, to_csv
+from .csvfile import from_csv, read_path_csv, to_csv
+from .paths import PathGeometry, path_geometry, rounded_polyline
 from .shapes import TRAJECTORY_NAMES, circle, get, lemniscate, line, s_curve, square, waypoints
+from .timing import Limit, TimedPath, TimingProfile, time_optimal
 
 __all__ = [
     "ReferenceSample",
@@ -34,5 +36,13 @@ __all__ = [
     "s_curve",
     "from_csv",
     "to_csv",
+    "read_path_csv",
     "get",
+    "time_optimal",
+    "TimedPath",
+    "TimingProfile",
+    "Limit",
+    "PathGeometry",
+    "path_geometry",
+    "rounded_polyline",
 ]
