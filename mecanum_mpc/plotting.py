@@ -20,6 +20,7 @@ from ._util import atomic_write
 
 if TYPE_CHECKING:
     from .sim import SimResult
+    from .trajectory import TimedPath, TimingProfile
 
 __all__ = [
     "plot_path",
@@ -28,6 +29,7 @@ __all__ = [
     "plot_torques",
     "plot_wheel_speeds",
     "plot_solve_times",
+    "plot_timing",
     "run_figure",
     "comparison_figure",
     "save_figure",
@@ -142,6 +144,34 @@ def plot_solve_times(results: Runs, ax: Axes | None = None) -> Figure | SubFigur
     ax.set_xlabel("solve time per step [ms]")
     ax.set_ylabel("steps")
     ax.legend(loc="best", fontsize="small")
+    return ax.figure
+
+
+def plot_timing(timed: Union["TimedPath", "TimingProfile"], ax: Axes | None = None) -> Figure | SubFigure:
+    """The speed profile sdot(s) of a time-optimal timing against its limit curves.
+
+    The wheel-speed limit's bound on sdot, the torque limit's velocity curve (the largest sdot at which some
+    sddot keeps the torques within their limit), and marks where each limit binds.
+    """
+    timing: "TimingProfile" = getattr(timed, "timing", timed)
+    ax = _axes(ax, (7.0, 4.0))
+    s = timing.s
+    top = 1.25 * float(np.max(timing.sdot_wheel_limit[np.isfinite(timing.sdot_wheel_limit)], initial=1.0))
+    ax.plot(s, np.minimum(timing.sdot_wheel_limit, 2 * top), "--", color="tab:blue", lw=1.2,
+            label="wheel-speed limit")
+    ax.plot(s, np.minimum(timing.sdot_torque_limit, 2 * top), ":", color="tab:red", lw=1.4,
+            label="torque limit (velocity curve)")
+    ax.plot(s, timing.sdot, color="k", lw=1.6, label="planned speed")
+    for limit, color in (("wheel_speed", "tab:blue"), ("torque", "tab:red")):
+        hit = np.array([b == limit for b in timing.binding])
+        ax.plot(s[hit], timing.sdot[hit], "o", color=color, ms=3, label=f"{limit.replace('_', ' ')} binds "
+                f"({timing.fraction(limit):.0%} of the path)")
+    ax.set_ylim(0.0, top)
+    ax.set_xlabel("arc length s [m]")
+    ax.set_ylabel("path speed [m/s]")
+    ax.set_title(f"time-optimal timing: {timing.duration:.3g} s over {timing.length:.3g} m, "
+                 f"margin {timing.margin:g} ({timing.variant})")
+    ax.legend(loc="lower center", fontsize="small")
     return ax.figure
 
 

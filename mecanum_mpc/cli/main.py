@@ -1,4 +1,4 @@
-"""The `mecanum-mpc` command line: track, compare, codegen, bench.
+"""The `mecanum-mpc` command line: track, compare, codegen, bench, plan.
 
 Bad input prints one line on stderr and exits with status 2; no output file is written then. Each command
 lives in its own module with ``add_parser(subparsers)`` and a handler; this module only dispatches.
@@ -11,7 +11,7 @@ import sys
 from typing import Sequence
 
 from .._version import __version__
-from . import bench, codegen, track
+from . import bench, codegen, plan, track
 from ._common import Parser, UsageError
 
 __all__ = ["build_parser", "main"]
@@ -21,7 +21,7 @@ def build_parser() -> Parser:
     """The parser of every command."""
     parser = Parser(
         prog="mecanum-mpc",
-        description="Model predictive control of mecanum-drive robots: track, compare, codegen, bench.",
+        description="Model predictive control of mecanum-drive robots: track, compare, codegen, bench, plan.",
     )
     parser.add_argument("--version", action="version", version=f"mecanum-mpc {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
@@ -29,6 +29,7 @@ def build_parser() -> Parser:
     track.add_parsers(sub)
     codegen.add_parser(sub)
     bench.add_parser(sub)
+    plan.add_parser(sub)
     return parser
 
 
