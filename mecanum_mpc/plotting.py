@@ -153,8 +153,8 @@ def plot_timing(timed: Union["TimedPath", "TimingProfile"], ax: Axes | None = No
     The wheel-speed limit's bound on sdot, the torque limit's velocity curve (the largest sdot at which some
     sddot keeps the torques within their limit), and marks where each limit binds.
     """
-    timing: "TimingProfile" = getattr(timed, "timing", timed)
-    ax = _axes(ax, (7.0, 4.0))
+    timing = cast("TimingProfile", getattr(timed, "timing", timed))
+    ax = _axes(ax, (8.0, 4.5))
     s = timing.s
     top = 1.25 * float(np.max(timing.sdot_wheel_limit[np.isfinite(timing.sdot_wheel_limit)], initial=1.0))
     ax.plot(s, np.minimum(timing.sdot_wheel_limit, 2 * top), "--", color="tab:blue", lw=1.2,
@@ -171,7 +171,7 @@ def plot_timing(timed: Union["TimedPath", "TimingProfile"], ax: Axes | None = No
     ax.set_ylabel("path speed [m/s]")
     ax.set_title(f"time-optimal timing: {timing.duration:.3g} s over {timing.length:.3g} m, "
                  f"margin {timing.margin:g} ({timing.variant})")
-    ax.legend(loc="lower center", fontsize="small")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, fontsize="small")
     return ax.figure
 
 

@@ -67,6 +67,8 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Plan, then write the CSV (and the figure); print the duration and where each limit binds."""
+    from matplotlib.figure import Figure
+
     from .. import plotting, trajectory
     from .._util import atomic_write
 
@@ -86,9 +88,16 @@ def run(args: argparse.Namespace) -> int:
         heading=None if heading == "path" else heading, grid=args.grid,
     )
     timing = timed.timing
-    figure = plotting.plot_timing(timed) if args.plot is not None else None
+    figure = None
+    if args.plot is not None:
+        figure = Figure(figsize=(8.0, 4.5), layout="constrained")
+        plotting.plot_timing(timed, figure.add_subplot())
     times = timed.sample_times(SAMPLES_PER_INTERVAL)
-    atomic_write(args.out, lambda tmp: trajectory.to_csv(timed, tmp, times))
+
+    def write(tmp: str) -> None:
+        trajectory.to_csv(timed, tmp, times)
+
+    atomic_write(args.out, write)
     if figure is not None:
         try:
             plotting.save_figure(figure, args.plot)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -30,7 +31,7 @@ __all__ = ["Limit", "TimingProfile", "TimedPath", "time_optimal"]
 logger = logging.getLogger(__name__)
 
 #: Sub-intervals of every grid interval at whose ends the limits are imposed in each linear program.
-CONSTRAINED_SUBINTERVALS = 8
+CONSTRAINED_SUBINTERVALS = 4
 #: Sub-intervals of every grid interval at whose ends the solution is checked (and the limits tightened).
 CHECKED_SUBINTERVALS = 40
 #: The largest torque and wheel speed the timing may use, as a fraction of the (1 - margin) limits, on the
@@ -115,6 +116,7 @@ class TimedPath(Trajectory):
         self.geometry = geometry
         self.timing = timing
         self._a = np.asarray(timing.sddot[:-1])
+        self._last: tuple[np.ndarray, tuple[np.ndarray, ...]] | None = None  # the path and heading share a call
 
         def path(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
             q, v, a, j = self._pose_derivatives(t)
@@ -150,11 +152,17 @@ class TimedPath(Trajectory):
         tau = np.linspace(0.0, 1.0, per_interval + 1)[:-1]
         return np.concatenate([(t[:-1, None] + tau[None, :] * np.diff(t)[:, None]).ravel(), t[-1:]])
 
-    def _pose_derivatives(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _pose_derivatives(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Pose, velocity, acceleration and jerk of [X, Y, theta] at times t, each (n, 3); the last call's
+        result is kept, since the trajectory asks for its path and its heading at the same times in turn."""
+        if self._last is not None and self._last[0] is t:
+            return self._last[1]
         s, v, a = self.path_state(t)
         q, q1, q2, q3 = self.geometry.evaluate(s)
         v, a = v[:, None], a[:, None]
-        return q, q1 * v, q2 * v**2 + q1 * a, q3 * v**3 + 3.0 * q2 * v * a
+        out = (q, q1 * v, q2 * v**2 + q1 * a, q3 * v**3 + 3.0 * q2 * v * a)
+        self._last = (t, out)
+        return out
 
 
 def time_optimal(
@@ -229,8 +237,8 @@ def time_optimal(
 def _name(path: PathInput) -> str:
     if isinstance(path, Trajectory):
         return f"{path.name}_time_optimal"
-    if isinstance(path, str) or hasattr(path, "stem"):
-        return f"{getattr(path, 'stem', None) or str(path)}_time_optimal"
+    if isinstance(path, (str, Path)):
+        return f"{Path(path).stem or 'path'}_time_optimal"
     return "time_optimal"
 
 
@@ -293,20 +301,25 @@ def _linear_program(ds: float, c: np.ndarray, scale: np.ndarray, tangent: np.nda
     zeta = (c[:, :, 12] * scale[:, 1, None] ** 2)[:, :, None]  # bounds the squared wheel speed
     coef_left = np.concatenate([left, -left, zeta * (1.0 - t3)], axis=2).reshape(n, -1)
     coef_right = np.concatenate([right, -right, zeta * t3], axis=2).reshape(n, -1)
-    rhs = np.concatenate([1.0 - offset, 1.0 + offset, np.ones_like(zeta)], axis=2).ravel()
-    per = coef_left.shape[1]
-    rows = np.arange(n * per).reshape(n, per)
-    # b_0 and b_n are 0: interval i couples variables i - 1 and i (b_1 .. b_(n-1) are variables 0 .. n - 2)
+    rhs = np.concatenate([1.0 - offset, 1.0 + offset, np.ones_like(zeta)], axis=2).reshape(n, -1)
+    # b_0 = b_n = 0; b_1 .. b_(n-1) are the variables 0 .. n - 2, each at most its own (unscaled) wheel-speed limit
+    upper = np.concatenate([[0.0], 1.0 / np.maximum(c[1:, 0, 12], 1e-300), [0.0]])
+    # rows that the bounds alone satisfy are left out (the same program, a smaller one)
+    needed = (np.maximum(coef_left, 0.0) * upper[:-1, None] + np.maximum(coef_right, 0.0) * upper[1:, None]
+              > rhs)
+    interval, _ = np.nonzero(needed)
+    row = np.arange(interval.shape[0])
+    left, right = coef_left[needed], coef_right[needed]
+    has_left, has_right = interval >= 1, interval <= n - 2
     A = sparse.csr_matrix(
-        (np.concatenate([coef_left[1:].ravel(), coef_right[:-1].ravel()]),
-         (np.concatenate([rows[1:].ravel(), rows[:-1].ravel()]),
-          np.concatenate([np.repeat(np.arange(n - 1), per), np.repeat(np.arange(n - 1), per)]))),
-        shape=(n * per, n - 1),
+        (np.concatenate([left[has_left], right[has_right]]),
+         (np.concatenate([row[has_left], row[has_right]]),
+          np.concatenate([interval[has_left] - 1, interval[has_right]]))),
+        shape=(row.shape[0], n - 1),
     )
-    upper = 1.0 / np.maximum(c[1:, 0, 12], 1e-300)  # b at inner grid point i: its own (unscaled) wheel-speed limit
-    bounds = np.column_stack([np.zeros(n - 1), upper])
     result = linprog(
-        -np.ones(n - 1), A_ub=A, b_ub=rhs, bounds=bounds, method="highs",
+        -np.ones(n - 1), A_ub=A, b_ub=rhs[needed], bounds=np.column_stack([np.zeros(n - 1),
+        upper[1:-1]]), method="highs",
         options={"primal_feasibility_tolerance": 0.1 * _LP_TOLERANCE, "dual_feasibility_tolerance": 1e-10},
     )
     if result.status != 0 or result.x is None:
