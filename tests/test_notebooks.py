@@ -23,5 +23,6 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
     assert images, f"{path.name} shows no figure"
 
 
-def test_there_are_four_notebooks():
-    assert [p.name for p in NOTEBOOKS] == ["01_model.ipynb", "02_tracking.ipynb", "03_mpc_vs_pi.ipynb", "04_codegen.ipynb"]
+def test_the_notebooks_are_there():
+    assert [p.name for p in NOTEBOOKS] == ["01_model.ipynb", "02_tracking.ipynb", "03_mpc_vs_pi.ipynb", "04_codegen.ipynb",
+                                           "06_planning.ipynb"]
