@@ -15,26 +15,6 @@ __all__ = ["add_parser", "run", "SAMPLES_PER_INTERVAL"]
 SAMPLES_PER_INTERVAL = 16
 
 
-def _margin(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"margin {text!r} is not a number") from None
-    if not math.isfinite(value) or not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"margin {text!r} must be in [0, 1)")
-    return value
-
-
-def _grid(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"grid {text!r} is not an integer") from None
-    if value < 3:
-        raise argparse.ArgumentTypeError(f"grid {text!r} must be an integer >= 3")
-    return value
-
-
 def _heading(text: str) -> str | float:
     if text in ("tangent", "path"):
         return text
@@ -52,7 +32,7 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser("plan", help="time-optimal timing of a path (CSV x,y[,theta]) under the robot's limits")
     p.add_argument("path", type=Path, metavar="PATH.csv", help="the path: columns x, y and optionally theta; no t")
     p.add_argument("--out", type=Path, required=True, help="the timed trajectory, CSV (t,x,y,theta,vx,vy,omega)")
-    p.add_argument("--margin", type=_margin, default=0.1,
+    p.add_argument("--margin", type=float, default=0.1,
                    help="share of the wheel-speed and torque limits left unused, in [0, 1) (default 0.1)")
     p.add_argument("--params", type=Path, default=None, help="robot parameters, TOML")
     p.add_argument("--variant", choices=("seed", "rigid_body"), default="seed",
@@ -60,7 +40,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--heading", type=_heading, default=None,
                    help="'tangent', 'path' (the file's theta column) or a fixed angle in rad "
                         "(default: the theta column if the file has one, else the tangent)")
-    p.add_argument("--grid", type=_grid, default=200, help="grid points along the path (default 200)")
+    p.add_argument("--grid", type=int, default=200, help="grid points along the path, >= 3 (default 200)")
     p.add_argument("--plot", type=Path, default=None, help="write the speed profile against the limits (PNG)")
     p.set_defaults(handler=run)
 

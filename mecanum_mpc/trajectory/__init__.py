@@ -7,8 +7,9 @@ jerk) with a *heading* (theta(t)): a fixed angle, the path's tangent, or a given
 reference state ``[X, Y, theta, vx, vy, omega]`` (velocities in the reference's own heading frame).
 
 Every trajectory is defined for all t. ``line``, ``circle`` and ``lemniscate`` have no last time (the circle and
-the lemniscate repeat with their period). Finite trajectories (``square``, ``waypoints``, ``s_curve``, CSV files)
-hold their first pose at rest before their first time and their last pose at rest beyond their last time.
+the lemniscate repeat with their period). Finite trajectories (``square``, ``waypoints``, ``s_curve``, CSV files,
+``time_optimal``'s timed paths) hold their first pose at rest before their first time and their last pose at rest
+beyond their last time.
 
 Headings are continuous (unwrapped) wherever this module can make them so: analytically for the circle, the
 square and given headings, and for tangent headings of finite or periodic paths by tracking the branch of

@@ -263,10 +263,10 @@ def _solve(ds: float, con: np.ndarray, chk: np.ndarray, start: np.ndarray) -> tu
     for rounds in range(1, MAX_ROUNDS + 1):
         b = _linear_program(ds, con, scale, tangent)
         w = np.sqrt(b)
-        moved = float(np.max(np.abs(w - np.sqrt(tangent)))) <= FRICTION_TOLERANCE * max(float(np.max(w)), 1e-12)
+        settled = float(np.max(np.abs(w - np.sqrt(tangent)))) <= FRICTION_TOLERANCE * max(float(np.max(w)), 1e-12)
         peak = np.column_stack([_peak(r) for r in _ratios(w, ds, chk, per_wheel=True)])
         over = peak > TARGET_RATIO + _LP_TOLERANCE
-        if moved and not np.any(over):
+        if settled and not np.any(over):
             return w, rounds
         reached = np.column_stack([r.max(axis=1) for r in _ratios(w, ds, con)])
         needed = peak / (np.maximum(reached, 1e-12) * TARGET_RATIO)
@@ -358,6 +358,9 @@ def _profile(
     sdot_torque: np.ndarray, margin: float, variant: str, rounds: int,
 ) -> TimingProfile:
     """The grid record of a solution (torque and wheel ratios at the checked sub-points, shape (n, m + 1))."""
+    if not np.all(w[:-1] + w[1:] > 0.0):
+        i = int(np.argmin(w[:-1] + w[1:]))
+        raise RuntimeError(f"time_optimal: the timing stops on [{s[i]:.6g}, {s[i + 1]:.6g}] m of the path")
     dt = 2.0 * ds / (w[:-1] + w[1:])
     t = np.concatenate([[0.0], np.cumsum(dt)])
     a = (w[1:] ** 2 - w[:-1] ** 2) / (2.0 * ds)
