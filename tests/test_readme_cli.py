@@ -60,6 +60,12 @@ def _check_outputs(words: list[str], cwd: Path, stdout: str) -> int:
         if "--build" in words:
             assert (out / "libmmpc.so").is_file()
         checked += 1
+    if command == "plan":
+        from mecanum_mpc import trajectory
+
+        timed = trajectory.from_csv(cwd / _option(words, "--out"))  # a trajectory that track reads
+        assert timed.t_end is not None and timed.t_end > 1.0
+        checked += 1
     if command == "bench":
         assert re.search(r"^rti\s+\d", stdout, re.M), stdout
         checked += 1
