@@ -394,3 +394,25 @@ def test_cli_writes_a_toml_that_params_reads(tmp_path):
                         "--out", str(tmp_path / "two.toml")], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "(known)" in r.stdout and r.stdout.count("(known)") == 2
+
+
+def test_the_readme_identification_commands_run_as_written(tmp_path):
+    import re
+    import shlex
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    section = text.split("## Run logs and identification", 1)[1].split("\n## ", 1)[0]
+    lines = [ln.strip() for ln in re.findall(r"```bash\n(.*?)```", section, re.S)[0].splitlines() if ln.strip()]
+    assert any(" identify " in f" {ln} " for ln in lines)
+    for line in lines:
+        words = shlex.split(line)
+        assert words[0] == "mecanum-mpc"
+        r = subprocess.run([sys.executable, "-m", "mecanum_mpc.cli", *words[1:]], cwd=tmp_path, capture_output=True,
+                           text=True, timeout=600)
+        assert r.returncode == 0, (line, r.stderr)
+        if "--out" in words:
+            out = RobotParams.from_toml(tmp_path / words[words.index("--out") + 1])  # a TOML that --params reads
+            if "--variant" not in words:  # the log's plant: the default robot, seed model, no noise
+                assert out.mass == pytest.approx(RobotParams().mass, rel=1e-6)
+    assert json.loads((tmp_path / "fit.json").read_text())["fitted"] == list(FOUR)
