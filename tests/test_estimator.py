@@ -84,6 +84,21 @@ def test_noisy_measurements_still_converge():
     assert est.estimate["inertia"] == pytest.approx(truth.inertia, rel=0.03)
 
 
+def test_a_window_removes_the_closed_loop_bias_of_noise():
+    # in closed loop the torques react to the measurement noise, which a one-period regression then mistakes
+    # for the torques' effect (the mass comes out about 30 % low here); summed over a window of periods the noise
+    # telescopes to the window's ends and the correlation is diluted
+    noise = (0.005, 0.005, 0.005, 0.02, 0.02, 0.05)
+    for seed in (0, 1):
+        errors = {}
+        for window in (1, 10):
+            est = ParameterEstimator(MecanumModel(NOMINAL), window=window)
+            simulate(NMPC(TrackingOCP(MecanumModel(NOMINAL)), estimator=est), trajectory.lemniscate(), X0,
+                     duration=40.0, plant=MecanumModel(MISMATCH), noise_std=noise, seed=seed, keep_predictions=False)
+            errors[window] = abs(est.estimate["mass"] / MISMATCH.mass - 1)
+        assert errors[10] < 0.05 and errors[10] < errors[1], errors
+
+
 def _inside(est):
     for name in ESTIMATED:
         value = est.estimate[name]
@@ -124,32 +139,37 @@ def test_zero_excitation_changes_nothing():
     est = ParameterEstimator(MecanumModel(NOMINAL), forgetting=0.9)
     _feed(est, *_excited_run(MISMATCH, "seed", steps=100))
     x_rest = np.array([1.0, 2.0, 0.3, 0.0, 0.0, 0.0])
-    est.update(x_rest, np.zeros(4), 0.05)  # the last pair that moves
-    rho, P = est.rho.copy(), est.P.copy()
+    for _ in range(est.window):  # the last window that moves
+        est.update(x_rest, np.zeros(4), 0.05)
+    rho, P, skipped = est.rho.copy(), est.P.copy(), est.skipped
     for _ in range(500):
         assert not est.update(x_rest, np.zeros(4), 0.05)
     np.testing.assert_array_equal(est.rho, rho)
     np.testing.assert_array_equal(est.P, P)  # no wind-up: nothing forgotten without information
-    assert est.skipped >= 3 * 499
+    assert est.skipped - skipped == 3 * (500 // est.window)
 
 
-def test_a_spike_moves_the_estimate_a_bounded_amount():
+@pytest.mark.parametrize("window", [1, 10])
+def test_a_spike_moves_the_estimate_a_bounded_amount(window):
     xs, us = _excited_run(MISMATCH, "seed", steps=400)
     spiked = xs.copy()
     spiked[250, 3] += 50.0  # one velocity sample 50 m/s off
-    gated = ParameterEstimator(MecanumModel(NOMINAL))
-    ungated = ParameterEstimator(MecanumModel(NOMINAL), gate=1e12)
+    gated = ParameterEstimator(MecanumModel(NOMINAL), window=window)
+    ungated = ParameterEstimator(MecanumModel(NOMINAL), window=window, gate=1e12)
     _feed(gated, spiked, us)
     _feed(ungated, spiked, us)
+
+    def worst(est):
+        return max(abs(est.estimate[n] / getattr(MISMATCH, n) - 1) for n in ESTIMATED)
+
     # oracle for what the spike would do: the same estimator without the gate
-    gated_err = abs(gated.estimate["mass"] / MISMATCH.mass - 1)
-    ungated_err = abs(ungated.estimate["mass"] / MISMATCH.mass - 1)
-    assert gated_err < 0.01 < ungated_err
+    assert worst(gated) < 0.2 * worst(ungated), (worst(gated), worst(ungated))
+    assert abs(gated.estimate["mass"] / MISMATCH.mass - 1) < 0.01
     assert gated.clipped >= 1
 
 
 def test_a_missing_sample_starts_a_new_pair():
-    est = ParameterEstimator(MecanumModel(NOMINAL))
+    est = ParameterEstimator(MecanumModel(NOMINAL), window=1)
     xs, us = _excited_run(MISMATCH, "seed", steps=6)
     assert not est.update(xs[0], np.zeros(4), 0.05)
     assert est.update(xs[1], us[0], 0.05)
@@ -251,7 +271,7 @@ class _Recorder:
 
 def test_adaptive_wrapper_hands_the_estimate_before_each_step():
     inner = _Recorder(MecanumModel(NOMINAL))
-    wrapped = Adaptive(inner, ParameterEstimator(inner.model))
+    wrapped = Adaptive(inner, ParameterEstimator(inner.model, window=1))
     xs, _ = _excited_run(MISMATCH, "seed", steps=5)
     wrapped.reset(xs[0])
     assert inner.handed == [NOMINAL]

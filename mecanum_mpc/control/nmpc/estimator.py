@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import casadi as ca
 import numpy as np
 
-from ..._util import positive, real
+from ..._util import integer, positive, real
 from ...model import MecanumModel
 from ...params import NUMERIC_FIELDS, RobotParams
 from ..base import ControlOutput
@@ -67,11 +67,12 @@ class ParameterEstimator:
     The velocity dynamics are affine in theta, ``v' = f0(x, u) + Phi(x, u) theta`` (f0: the rotating-frame terms
     of ``variant="rigid_body"``, which are known). Over one period h with the torques held, the trapezoidal rule
     gives one regression row per velocity, ``v_{k+1} - v_k - h (f0_k + f0_{k+1})/2 = h (Phi_k + Phi_{k+1})/2
-    theta``, from two consecutive measured states and the torques applied between them. Each row is scaled by
-    its assumed noise; its innovation is clipped at ``gate`` predicted standard deviations (a spike moves the
-    estimate a bounded amount); a row whose regressor carries less than ``min_excitation`` is skipped, without
-    forgetting (no covariance wind-up at rest); the covariance never exceeds its prior; and after every update
-    the physical parameters are projected into their box, so a bad sample never yields a non-physical model.
+    theta``, from two consecutive measured states and the torques applied between them; ``window`` consecutive
+    periods are summed into one row. Each row is scaled by its assumed noise; its innovation is clipped at
+    ``gate`` predicted standard deviations (a spike moves the estimate a bounded amount); a row whose regressor
+    carries less than ``min_excitation`` is skipped, without forgetting (no covariance wind-up at rest); the
+    covariance never exceeds its prior; and after every update the physical parameters are projected into their
+    box, so a bad sample never yields a non-physical model.
 
     Parameters
     ----------
@@ -79,18 +80,25 @@ class ParameterEstimator:
         The model assumed (variant, wheel radius, half length, torque mapping); its parameters are the
         starting estimate (and the scale of the box).
     forgetting : float in (0, 1], default 0.995
-        lambda: each update discounts past rows by this factor (memory of about 1 / (1 - lambda) rows).
+        lambda per period: an update discounts the past by ``lambda ** periods`` (a memory of about
+        1 / (1 - lambda) periods).
     bounds : (low, high) or mapping, default (0.5, 2.0)
         The box on each estimated parameter: factors of the model's values, or a mapping from some of
         ``ESTIMATED`` to absolute (low, high) pairs (the others keep the factors (0.5, 2.0)).
     prior : float, default 1.0
         Relative standard deviation of the starting estimate (the initial covariance, and its cap).
-    noise_std : (3,) floats, default (1e-3, 1e-3, 1e-3)
-        Assumed standard deviation of each row's equation error (m/s, m/s, rad/s per period).
+    noise_std : (3,) floats, default (0.01, 0.01, 0.01)
+        Assumed standard deviation of each row's equation error (m/s, m/s, rad/s): about sqrt(2) times the
+        velocity measurement noise.
     gate : float, default 3.0
         Innovations are clipped at this many predicted standard deviations.
     min_excitation : float, default 1e-4
         Least squared norm of a row's scaled regressor (relative parameter effect over noise) for an update.
+    window : int, default 10
+        Periods summed into one row. The rows of consecutive periods add up, and the measurement noise of the
+        sum telescopes to that of the window's two ends, so a longer window raises the signal over the noise
+        and dilutes the correlation between the noise and the torques that a feedback loop creates (which
+        biases a one-period regression); the estimate then changes once a window.
 
     Attributes
     ----------
@@ -107,9 +115,10 @@ class ParameterEstimator:
         forgetting: float = 0.995,
         bounds: tuple[float, float] | Mapping[str, tuple[float, float]] = (0.5, 2.0),
         prior: float = 1.0,
-        noise_std: tuple[float, float, float] = (1e-3, 1e-3, 1e-3),
+        noise_std: tuple[float, float, float] = (0.01, 0.01, 0.01),
         gate: float = 3.0,
         min_excitation: float = 1e-4,
+        window: int = 10,
     ) -> None:
         if not isinstance(model, MecanumModel):
             raise ValueError(f"model={model!r} must be a MecanumModel")
@@ -122,6 +131,7 @@ class ParameterEstimator:
         self.noise_std = noise
         self.gate = positive(gate, "gate")
         self.min_excitation = real(min_excitation, "min_excitation", low=0.0)
+        self.window = integer(window, "window", 1)
         nominal = {name: getattr(model.params, name) for name in ESTIMATED}
         self.low, self.high = self._box(bounds, nominal)
         self._theta_nominal = _theta(nominal)
@@ -170,6 +180,7 @@ class ParameterEstimator:
         self.rho = np.ones(4)  # theta / theta_nominal
         self.P = np.diag(self._p0)
         self._x_prev: np.ndarray | None = None
+        self._sum_y, self._sum_phi, self._periods = np.zeros(3), np.zeros((3, 4)), 0
         self.updates = self.skipped = self.rejected = self.clipped = 0
 
     @property
@@ -200,6 +211,8 @@ class ParameterEstimator:
         x = np.asarray(x, dtype=float).ravel()
         u = np.asarray(u, dtype=float).ravel()
         prev, self._x_prev = self._x_prev, None
+        if prev is None or not (np.all(np.isfinite(x)) and x.shape == (6,)):
+            self._sum_y[:], self._sum_phi[:], self._periods = 0.0, 0.0, 0  # a window spans consecutive samples
         try:
             h = float(dt)
         except (TypeError, ValueError):
@@ -212,23 +225,31 @@ class ParameterEstimator:
             return False
         if not (np.isfinite(h) and h > 0):
             self.rejected += 1
+            self._sum_y[:], self._sum_phi[:], self._periods = 0.0, 0.0, 0
             return False
         self._xa[:], self._xb[:], self._u[:], self._h[0] = prev, x, u, h
         self._regress[1]()
-        y = self._y
-        phi = self._phi.reshape(3, 4, order="F") * self._theta_nominal  # rows: effects of relative changes
+        # the rows of consecutive periods add up: their measurement noise telescopes to that of the window's ends
+        self._sum_y += self._y
+        self._sum_phi += self._phi.reshape(3, 4, order="F")
+        self._periods += 1
+        if self._periods < self.window:
+            return False
+        y = self._sum_y / self.noise_std
+        phi = self._sum_phi * self._theta_nominal / self.noise_std[:, None]  # effects of relative changes
+        lam = self.forgetting**self._periods
+        self._sum_y[:], self._sum_phi[:], self._periods = 0.0, 0.0, 0
         changed = False
         for r in range(3):
-            changed |= self._update_row(y[r] / self.noise_std[r], phi[r] / self.noise_std[r])
+            changed |= self._update_row(float(y[r]), phi[r], lam)
         if changed:
             self._project()
         return changed
 
-    def _update_row(self, y: float, phi: np.ndarray) -> bool:
+    def _update_row(self, y: float, phi: np.ndarray, lam: float) -> bool:
         if float(phi @ phi) < self.min_excitation:
             self.skipped += 1
             return False
-        lam = self.forgetting
         Pphi = self.P @ phi
         spread = float(phi @ Pphi)
         e = y - float(phi @ self.rho)
