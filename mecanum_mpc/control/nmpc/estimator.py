@@ -193,8 +193,10 @@ class ParameterEstimator:
         """The estimated physical parameters (mass kg, viscous_friction N s/m, inertia kg m^2,
         rotational_friction N m s), always within their box."""
         th = self.theta
-        return {"mass": 1 / th[0], "viscous_friction": th[1] / th[0], "inertia": 1 / th[2],
-                "rotational_friction": th[3] / th[2]}
+        values = {"mass": 1 / th[0], "viscous_friction": th[1] / th[0], "inertia": 1 / th[2],
+                  "rotational_friction": th[3] / th[2]}
+        # the projection keeps theta in the box; this clip only removes the rounding of the divisions
+        return {n: min(max(float(v), self.low[n]), self.high[n]) for n, v in values.items()}
 
     @property
     def params(self) -> RobotParams:
@@ -231,7 +233,7 @@ class ParameterEstimator:
         self._regress[1]()
         # the rows of consecutive periods add up: their measurement noise telescopes to that of the window's ends
         self._sum_y += self._y
-        self._sum_phi += self._phi.reshape(3, 4, order="F")
+        self._sum_phi += self._phi.reshape(3, 4, order="F") * self._tustin(h)[:, None]
         self._periods += 1
         if self._periods < self.window:
             return False
@@ -246,6 +248,17 @@ class ParameterEstimator:
             self._project()
         return changed
 
+    def _tustin(self, h: float) -> np.ndarray:
+        """The exact factor of each row's regressor, shape (3,): for ``v' = -a v + c`` with c held over h,
+        ``v_{k+1} - v_k = h g(a h) (c - a (v_k + v_{k+1}) / 2)`` with ``g(s) = tanh(s/2) / (s/2)``, so the trapezoidal
+        rows times g (at the current estimate of a = b/M or beta/I) have no discretization error."""
+        th = self.theta
+        out = np.empty(3)
+        for rows, a in ((slice(0, 2), th[1]), (slice(2, 3), th[3])):
+            s = max(float(a) * h, 0.0) / 2.0
+            out[rows] = math.tanh(s) / s if s > 1e-8 else 1.0
+        return out
+
     def _update_row(self, y: float, phi: np.ndarray, lam: float) -> bool:
         if float(phi @ phi) < self.min_excitation:
             self.skipped += 1
@@ -254,10 +267,13 @@ class ParameterEstimator:
         spread = float(phi @ Pphi)
         e = y - float(phi @ self.rho)
         limit = self.gate * math.sqrt(1.0 + spread)
+        weight = 1.0
         if abs(e) > limit:
-            e = math.copysign(limit, e)
+            # Huber: the row counts with weight limit / |e|, in the estimate and in its covariance alike (a
+            # clipped row that shrank the covariance in full would stall the estimate where it stands)
+            weight = limit / abs(e)
             self.clipped += 1
-        gain = Pphi / (lam + spread)
+        gain = weight * Pphi / (lam + weight * spread)
         self.rho = self.rho + gain * e
         P = (self.P - gain[:, None] * Pphi[None, :]) / lam
         P = 0.5 * (P + P.T)
