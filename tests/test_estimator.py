@@ -63,10 +63,10 @@ def _feed(estimator, xs, us, dt=0.05):
         estimator.update(xs[k], us[k - 1], dt)
 
 
-@pytest.mark.parametrize("variant, level, tolerance", [("seed", 1.0, 1e-3), ("rigid_body", 0.3, 5e-3)])
+@pytest.mark.parametrize("variant, level, tolerance", [("seed", 1.0, 1e-4), ("rigid_body", 0.3, 5e-3)])
 def test_converges_to_a_plant_it_was_not_told(variant, level, tolerance):
-    # noise-free: what remains is the trapezoidal rule's error, which for the rotating-frame terms of the rigid
-    # body grows with (omega h)^2 (docs/identification.md); level 0.3 keeps |omega| h below 0.14 rad
+    # noise-free: the seed model's rows are exact (Tustin's factor); the rotating-frame terms of the rigid body
+    # leave an error growing with (omega h)^2 (docs/identification.md); level 0.3 keeps |omega| h below 0.14 rad
     truth = RobotParams(mass=13.4, inertia=0.29, viscous_friction=1.6, rotational_friction=0.27)
     est = ParameterEstimator(MecanumModel(NOMINAL, variant))
     _feed(est, *_excited_run(truth, variant, level=level))
