@@ -1,6 +1,7 @@
-"""Offline build of a generated solver: find the C compiler, compile the route's sources side by side, link the
-shared library and the example. The compiler and linker arguments come from :mod:`.layout`, which the
-generated Makefile and CMakeLists.txt are written from as well."""
+"""Offline build of a generated solver: find the C compiler (the target's), compile the route's sources side by
+side, link the shared library and the example, from the folder's own files alone (its ``qp/`` copy of the QP
+library). The compiler and linker arguments come from :mod:`.layout`, which the generated Makefile and
+CMakeLists.txt are written from as well."""
 
 from __future__ import annotations
 
@@ -19,9 +20,12 @@ from .layout import (
     EXAMPLE_NAME,
     EXAMPLE_SOURCE,
     LIBRARY_NAME,
+    QP_INCLUDE,
     ROUTES,
+    SHARED_FLAGS,
+    TARGET_SPECS,
     QPRoute,
-    casadi_paths,
+    Target,
     link_flags,
     object_name,
     read_manifest,
@@ -63,14 +67,21 @@ class BuildResult:
         return f"{self.library} and {self.example} in {self.build_time_s:.1f} s"
 
 
-def _compiler(cc: str | None) -> str:
-    candidates = [cc] if cc else [os.environ.get("CC") or "", "cc", "gcc", "clang"]
+def _compiler(cc: str | None, target: Target) -> str:
+    if cc:
+        candidates = [cc]
+    elif target is Target.NATIVE:
+        candidates = [os.environ.get("CC") or "", "cc", "gcc", "clang"]
+    else:  # a cross build: $CC is most likely the machine's own compiler
+        candidates = [TARGET_SPECS[target].cc]
     for name in candidates:
         if name:
             found = shutil.which(name)
             if found:
                 return found
-    raise ValueError(f"no C compiler found (tried {', '.join(c for c in candidates if c)}): install gcc or pass cc=")
+    hint = "install gcc" if target is Target.NATIVE else f"install the cross compiler for {target.value}"
+    raise ValueError(f"no C compiler found for target={target.value!r} (tried {', '.join(c for c in candidates if c)}"
+                     f"): {hint} or pass cc=")
 
 
 def build(
@@ -87,7 +98,8 @@ def build(
     out_dir : str or path-like
         A directory written by :func:`generate`.
     cc : str, optional
-        The C compiler (default: ``$CC``, then cc, gcc, clang).
+        The C compiler (default: the folder's target's, ``aarch64-linux-gnu-gcc`` for "aarch64-linux-gnu"; for
+        "native" ``$CC``, then cc, gcc, clang).
     extra_cflags : sequence of str
         Added after the default flags ``-std=c99 -O3 -Wall -fPIC`` (e.g. ``("-Werror",)`` or
         ``("-march=native",)``).
@@ -111,18 +123,21 @@ def build(
     except ValueError as exc:
         raise ValueError(f"{str(out)!r}: manifest {exc}") from None
     route = ROUTES[qp_solver]
-    compiler = _compiler(cc)
-    paths = casadi_paths(qp_solver)
-    cflags = [*CFLAGS, *extra_cflags, "-pipe", "-I.", f"-I{paths['include']}"]
-    libs, flags = link_flags(route, str(paths["root"]))
-    ldflags = [*libs, *flags]
+    try:
+        target = Target.parse(manifest.get("target", Target.NATIVE.value))
+    except ValueError as exc:
+        raise ValueError(f"{str(out)!r}: manifest {exc}") from None
+    compiler = _compiler(cc, target)
+    cflags = [*CFLAGS, *extra_cflags, "-pipe", "-I.", f"-I{QP_INCLUDE}"]
+    libs, flags = link_flags(route)
+    ldflags = [*flags, *libs]
     library_objects = [object_name(src) for src in sources(route)]
     example_object = object_name(EXAMPLE_SOURCE)
     start = time.perf_counter()
     compile_cmds = [[compiler, *cflags, "-c", src, "-o", object_name(src)]
                     for src in (*sources(route), EXAMPLE_SOURCE)]
     link_cmds = [
-        [compiler, *cflags, "-shared", "-o", LIBRARY_NAME, *library_objects, *ldflags],
+        [compiler, *cflags, *SHARED_FLAGS, "-o", LIBRARY_NAME, *library_objects, *ldflags],
         [compiler, *cflags, "-o", EXAMPLE_NAME, example_object, *library_objects, *ldflags],
     ]
     diagnostics: list[str] = []

@@ -11,6 +11,7 @@ import json
 import logging
 import math
 import os
+import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
@@ -25,16 +26,22 @@ from ..params import NUMERIC_FIELDS
 from .layout import (
     CFLAGS,
     EXAMPLE_NAME,
-    EXAMPLE_SOURCE,
     HEADERS,
     LIBRARY_NAME,
     MANIFEST_NAME,
+    QP_DIR,
+    QP_INCLUDE,
+    QP_LIB,
     RENDERED,
     ROUTES,
+    SHARED_FLAGS,
     STATUS_TEXT,
+    TARGET_SPECS,
+    VERSION_SCRIPT,
     QPRoute,
     Route,
-    casadi_paths,
+    Target,
+    api_functions,
     copied_templates,
     folder_files,
     link_flags,
@@ -42,6 +49,7 @@ from .layout import (
     render,
     sources,
 )
+from .qplib import QPLibrary, qp_library
 
 if TYPE_CHECKING:
     from ..control.nmpc import TrackingOCP
@@ -87,6 +95,9 @@ def generate(
     overwrite: bool = False,
     qp_solver: str = "daqp",
     qp_options: Mapping[str, Any] | None = None,
+    target: str = "native",
+    qp_lib: str | os.PathLike[str] | None = None,
+    cache_dir: str | os.PathLike[str] | None = None,
 ) -> Path:
     """Write the C solver of the real-time iteration of ``ocp`` into ``out_dir``.
 
@@ -106,6 +117,15 @@ def generate(
         Keys of :data:`DEFAULT_QP_OPTIONS`: for "hpipm" ``mode`` ("speed_abs", "speed", "balance",
         "robust"), ``iter_max``, ``mu0``, ``tol_stat``, ``tol_eq``, ``tol_ineq``, ``tol_comp``; for "daqp"
         ``daqp_primal_tol``, ``daqp_iter_limit``.
+    target : {"native", "aarch64-linux-gnu"}
+        The machine the folder is built for: its QP library (copied into the folder) and its default compiler.
+    qp_lib : str or path-like, optional
+        Where the QP library comes from: a casadi wheel (``.whl``) or a casadi package folder (``include/`` and
+        the library files). Default: the installed casadi for "native", else the casadi wheel of the installed
+        version for the target's platform, downloaded with pip into ``cache_dir`` once.
+    cache_dir : str or path-like, optional
+        Where downloaded wheels are kept (default ``$XDG_CACHE_HOME/mecanum_mpc``, else
+        ``~/.cache/mecanum_mpc``).
 
     Returns
     -------
@@ -116,24 +136,27 @@ def generate(
     ------
     ValueError
         An existing ``out_dir`` without ``overwrite`` (naming it), a parent that does not exist or is not
-        writable, an unknown ``qp_solver`` or option, or an invalid problem.
+        writable, an unknown ``qp_solver``, ``target`` or option, an invalid problem, or a QP library that is
+        missing, built for another machine, or whose headers do not declare what the solver uses.
     """
     name = QPRoute.parse(qp_solver)
+    tgt = Target.parse(target)
     route = ROUTES[name]
     data = _ocp_data(ocp)
     opts = _qp_options(qp_options)
-    paths = casadi_paths(name)
-    # everything is built before touching the disk: a failure leaves nothing behind
+    # everything is built and read before touching the disk: a failure leaves nothing behind
+    qp = qp_library(name, tgt, qp_lib, cache_dir)
     functions = _casadi_functions(ocp.model, data)
-    manifest = _manifest(ocp.model, data, opts, paths, name)
-    root = str(paths["root"])
+    manifest = _manifest(ocp.model, data, opts, name, tgt, qp)
     values = {
         "mmpc_config.h": _config_values(data, ocp.model.p_nominal, opts, name),
-        "Makefile": _makefile_values(route, root),
-        "CMakeLists.txt": _cmake_values(route, root),
+        "Makefile": _makefile_values(route, tgt),
+        "CMakeLists.txt": _cmake_values(route),
         "README.md": {"VERSION": __version__, "N": data["horizon"], "DT": data["dt"], "QP_SOLVER": name.value,
-                      "LIBRARY": LIBRARY_NAME, "EXAMPLE": EXAMPLE_NAME,
+                      "LIBRARY": LIBRARY_NAME, "EXAMPLE": EXAMPLE_NAME, "TARGET": tgt.value,
+                      "CC": TARGET_SPECS[tgt].cc, "RUN": TARGET_SPECS[tgt].run, "QP_LIBRARY": route.library,
                       "REBUILD": manifest["rebuild_for_another_target"]},
+        VERSION_SCRIPT: {"SYMBOLS": "\n".join(f"    {f};" for f in api_functions())},
     }
     texts = {file: render(file) for file in copied_templates(route)}
     texts.update({file: render(file + ".in", values[file]) for file in RENDERED})
@@ -150,6 +173,9 @@ def generate(
     cg.generate(str(out) + os.sep)
     for file, text in texts.items():
         (out / file).write_text(text, encoding="utf-8")
+    for file, content in qp.files.items():
+        (out / file).parent.mkdir(parents=True, exist_ok=True)
+        (out / file).write_bytes(content)
     logger.info("generated the C solver (N=%d, dt=%g s) in %s", data["horizon"], data["dt"], out)
     return out
 
@@ -228,7 +254,10 @@ def _prepare_out_dir(out_dir: str | os.PathLike[str], overwrite: bool) -> Path:
         if not os.access(out, os.W_OK | os.X_OK):
             raise ValueError(f"out_dir {str(out)!r} is not writable")
         for name in owned_files():  # only what generate/build write: nothing else is touched
-            (out / name).unlink(missing_ok=True)
+            if (out / name).is_dir() and not (out / name).is_symlink():
+                shutil.rmtree(out / name)  # qp/: the QP library's copy
+            else:
+                (out / name).unlink(missing_ok=True)
         return out
     parent = out.parent if str(out.parent) else Path(".")
     if parent.exists() and not parent.is_dir():
@@ -292,38 +321,37 @@ def _config_values(data: dict[str, Any], p: np.ndarray, opts: dict[str, Any], qp
     }
 
 
-def _makefile_values(route: Route, casadi_dir: str) -> dict[str, Any]:
-    libs, flags = link_flags(route, "$(QP_LIB)")
+def _makefile_values(route: Route, target: Target) -> dict[str, Any]:
+    libs, flags = link_flags(route, "$(QP_LIB)", "$$ORIGIN")
     return {
         "LIBRARY": LIBRARY_NAME,
         "EXAMPLE": EXAMPLE_NAME,
+        "TARGET": target.value,
+        "CC": TARGET_SPECS[target].cc,
         "QP_LIBRARY": route.library,
-        "QP_FILES": " and ".join(route.library_files),
-        "CASADI_DIR": casadi_dir,
+        "QP_INCLUDE": QP_INCLUDE,
+        "QP_LIB": QP_LIB,
         "CFLAGS": " ".join(CFLAGS),
         "LDLIBS": " ".join(libs),
-        "LDFLAGS": " ".join(flags),
+        "LDFLAGS": " ".join(f"'{f}'" if "$" in f else f for f in flags),
+        "SHARED_FLAGS": " ".join(SHARED_FLAGS),
+        "VERSION_SCRIPT": VERSION_SCRIPT,
         "SOURCES": " ".join(sources(route)),
         "HEADERS": " ".join(HEADERS),
     }
 
 
-def _cmake_values(route: Route, casadi_dir: str) -> dict[str, Any]:
-    variables = [f"{name.upper()}_LIBRARY" for name in route.libraries]
-    find = [
-        f'find_library({var} NAMES {f"{file} {name}" if route.static else name} '
-        'PATHS "${QP_DIR}" NO_DEFAULT_PATH REQUIRED)'
-        for var, name, file in zip(variables, route.libraries, route.library_files)
-    ]
-    rpath = "" if route.static else (
-        'set_target_properties(mmpc PROPERTIES BUILD_RPATH "${QP_DIR}" INSTALL_RPATH "${QP_DIR}")')
+def _cmake_values(route: Route) -> dict[str, Any]:
+    libs = [f"${{CMAKE_CURRENT_SOURCE_DIR}}/{route.folder_path(name)}" for name in route.static_libs]
+    libs += [f"${{CMAKE_CURRENT_BINARY_DIR}}/{name}" for name in route.shared_libs]
     return {
+        "VERSION": __version__,
         "QP_LIBRARY": route.library,
-        "CASADI_DIR": casadi_dir,
+        "QP_INCLUDE": QP_INCLUDE,
         "SOURCES": " ".join(sources(route)),
-        "QP_FIND": "\n".join(find),
-        "QP_LINK": " ".join(f'"${{{var}}}"' for var in variables) + " m",
-        "QP_RPATH": rpath,
+        "QP_LINK": " ".join(f'"{lib}"' for lib in libs) + " m",
+        "SHARED_QP_LIBS": " ".join(route.shared_libs),
+        "VERSION_SCRIPT": VERSION_SCRIPT,
     }
 
 
@@ -344,14 +372,15 @@ def _versions() -> dict[str, str]:
 
 
 def _manifest(
-    model: MecanumModel, data: dict[str, Any], opts: dict[str, Any], paths: dict[str, Path], qp_solver: QPRoute
+    model: MecanumModel, data: dict[str, Any], opts: dict[str, Any], qp_solver: QPRoute, target: Target,
+    qp: QPLibrary,
 ) -> dict[str, Any]:
     """Everything a reader (or :func:`~mecanum_mpc.codegen.load`) needs to know about the folder."""
     route = ROUTES[qp_solver]
     formulation = route.formulation
     if data["torque_rate"]:
         formulation += "; state augmented with u_{k-1} for the torque-rate weight"
-    libs, flags = link_flags(route, str(paths["root"]))
+    libs, flags = link_flags(route)
     return {
         "generator": f"mecanum_mpc.codegen {__version__}",
         "horizon": data["horizon"],
@@ -375,25 +404,44 @@ def _manifest(
         "initial_guess": "after reset(x0): x0 repeated, zero torques (as the Python rti backend)",
         "qp_solver": qp_solver.value,
         "qp_formulation": formulation,
-        "qp_library": f"{route.library}, the casadi wheel's",
+        "qp_library": _qp_record(route, qp),
         "qp_options": opts,
-        "versions": _versions(),
+        "target": target.value,
+        "versions": {**_versions(), route.name.lower(): f"the {route.name} of casadi {qp.casadi_version}"},
         "example_plant": {"integrator": "rk4", "substeps": PLANT_SUBSTEPS, "params": "the default parameters"},
         "build": {
-            "cc": "cc (or $CC)",
+            "target": target.value,
+            "cc": f"{TARGET_SPECS[target].cc} (or $CC)",
             "cflags": list(CFLAGS),
-            "include_dirs": [".", str(paths["include"])],
+            "include_dirs": [".", QP_INCLUDE],
             "sources": list(sources(route)),
             "link": [*libs, *flags],
+            "shared_library_flags": list(SHARED_FLAGS),
+            "exported": list(api_functions()),
+            "run": TARGET_SPECS[target].run,
             "linking": f"{route.library}, and libm; the generated C is plain C99",
             "outputs": [LIBRARY_NAME, EXAMPLE_NAME],
         },
         "rebuild_for_another_target": (
-            f"{route.rebuild}, then compile {', '.join(sources(route))} (and {EXAMPLE_SOURCE}) with any C99 "
-            "compiler: make CASADI_DIR=<folder with include/ and the library>, or cmake -DQP_DIR=<...>; "
-            "the generated code needs only libc, libm and the QP library"
+            f"generate again with target=... (the casadi wheel of that platform), or {route.rebuild} and pass "
+            f"qp_lib=<folder with include/ and {', '.join(route.library_files)}>; then make (CC=<compiler>) or "
+            "cmake: the folder needs only a C99 compiler, libc, libm and its own qp/"
         ),
         "api": list(_API),
         "status_codes": {str(k): v for k, v in STATUS_TEXT.items()},
-        "files": list(folder_files(route)),
+        "files": sorted({*folder_files(route), *qp.files}),
+    }
+
+
+def _qp_record(route: Route, qp: QPLibrary) -> dict[str, Any]:
+    """The manifest's record of the QP library copied into the folder: what, from where, which files."""
+    return {
+        "name": route.name,
+        "linking": route.library,
+        "source": qp.origin,
+        "casadi_version": qp.casadi_version,
+        "version": f"the {route.name} bundled with casadi {qp.casadi_version} (its headers carry no version number)",
+        "headers": f"{QP_INCLUDE}/ (sha256 of all: {qp.headers_sha256})",
+        "files": {name: f"sha256:{digest}" for name, digest in qp.libraries.items()},
+        "licenses": sorted(name for name in qp.files if name.startswith(f"{QP_DIR}/licenses/")),
     }

@@ -1,8 +1,10 @@
-"""What a generated solver folder holds and what each QP route needs.
+"""What a generated solver folder holds and what each QP route and target needs.
 
-The file names, the routes' C sources and QP libraries (the one place that knows how to link them), where the
-casadi wheel keeps those libraries, the rendering of the templates and the reading of a folder's manifest:
-shared by :mod:`~mecanum_mpc.codegen.generate`, :mod:`~mecanum_mpc.codegen.build` and the loader.
+The file names, the routes' C sources and QP libraries (the one place that knows where they lie in a folder and
+how to link them), the targets and their compilers, where the installed casadi keeps the QP libraries, the
+rendering of the templates and the reading of a folder's manifest: shared by
+:mod:`~mecanum_mpc.codegen.generate`, :mod:`~mecanum_mpc.codegen.build`, :mod:`~mecanum_mpc.codegen.qplib` and
+the loader.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from .._util import Choice
 
 __all__ = [
     "QP_SOLVERS",
+    "TARGETS",
     "STATUS_TEXT",
     "LIBRARY_NAME",
     "EXAMPLE_NAME",
@@ -44,31 +47,53 @@ QP_SOLVERS: tuple[str, ...] = tuple(r.value for r in QPRoute)
 class Route:
     """What one QP route adds to the common solver: its C source and the QP library it links.
 
-    ``libraries`` are link names (``libNAME.a`` when ``static``, else ``libNAME.so``); ``headers`` lie under the
-    library's include folder. The texts go into the Makefile, CMakeLists.txt and the manifest.
+    The QP library's files are copied into every generated folder: the headers (those the route's source
+    includes, and what they include) under ``qp/include/``, ``static_libs`` under ``qp/lib/``, ``shared_libs``
+    next to the solver's library (found there through ``$ORIGIN``), ``licenses`` (paths under the casadi
+    wheel's ``include/licenses/``) under ``qp/licenses/``. ``functions``, ``macros`` and ``types`` are what the
+    route's source uses from those headers: generate checks that the copied headers declare them.
     """
 
     source: str
-    headers: tuple[str, ...]
-    libraries: tuple[str, ...]
-    static: bool
+    static_libs: tuple[str, ...]
+    shared_libs: tuple[str, ...]
+    licenses: tuple[str, ...]
+    functions: tuple[str, ...]
+    macros: tuple[str, ...]
+    types: tuple[str, ...]
+    name: str  # the QP library's name
     library: str  # what is linked, and how
     formulation: str  # the QP as the route solves it
     rebuild: str  # how to build the QP library for another target
 
     @property
     def library_files(self) -> tuple[str, ...]:
-        suffix = ".a" if self.static else ".so"
-        return tuple(f"lib{name}{suffix}" for name in self.libraries)
+        """The library files, as named in the casadi wheel."""
+        return (*self.static_libs, *self.shared_libs)
 
+    def folder_path(self, library: str) -> str:
+        """Where ``library`` lies in a generated folder (relative to it)."""
+        return f"{QP_LIB}/{library}" if library in self.static_libs else library
+
+
+#: The generated folder's own copy of the QP library: headers, static libraries, licence files.
+QP_DIR = "qp"
+QP_INCLUDE = f"{QP_DIR}/include"
+QP_LIB = f"{QP_DIR}/lib"
+QP_LICENSES = f"{QP_DIR}/licenses"
 
 ROUTES: dict[QPRoute, Route] = {
     QPRoute.DAQP: Route(
         source="mmpc_qp_daqp.c",
-        headers=("daqp/api.h",),
-        libraries=("daqpstat",),
-        static=True,
-        library="DAQP, linked statically (libdaqpstat.a)",
+        static_libs=("libdaqpstat.a",),
+        shared_libs=(),
+        licenses=("daqp-external/LICENSE",),
+        functions=("setup_daqp", "update_ldp", "reset_daqp_workspace", "activate_constraints", "daqp_solve",
+                   "free_daqp_ldp", "free_daqp_workspace"),
+        macros=("ACTIVE", "LOWER", "UPDATE_M", "UPDATE_d"),
+        types=("DAQPProblem", "DAQPWorkspace", "DAQPResult", "DAQPSettings"),
+        name="DAQP",
+        library="DAQP, linked statically (qp/lib/libdaqpstat.a)",
         formulation=(
             "LDP by a Riccati recursion (u = u* + K dz + L^-T y, cost J* + |y|^2/2); rows of the previously "
             "active and the violated constraints by adjoint sweeps; DAQP dual active set, warm-started; wheel-speed "
@@ -79,10 +104,18 @@ ROUTES: dict[QPRoute, Route] = {
     ),
     QPRoute.HPIPM: Route(
         source="mmpc_qp_hpipm.c",
-        headers=("hpipm_d_ocp_qp_ipm.h", "blasfeo_common.h"),
-        libraries=("hpipm", "blasfeo"),
-        static=False,
-        library="HPIPM and BLASFEO, linked as shared libraries with an rpath (libhpipm.so, libblasfeo.so)",
+        static_libs=(),
+        shared_libs=("libhpipm.so", "libblasfeo.so.0"),
+        licenses=("hpipm-external/LICENSE.txt", "blasfeo-external/LICENSE.txt"),
+        functions=("d_ocp_qp_dim_memsize", "d_ocp_qp_dim_create", "d_ocp_qp_memsize", "d_ocp_qp_create",
+                   "d_ocp_qp_sol_memsize", "d_ocp_qp_sol_create", "d_ocp_qp_ipm_arg_memsize",
+                   "d_ocp_qp_ipm_arg_create", "d_ocp_qp_ipm_ws_memsize", "d_ocp_qp_ipm_ws_create",
+                   "d_ocp_qp_ipm_solve", "d_ocp_qp_ipm_get_status", "d_ocp_qp_set_idxs_rev"),
+        macros=(),
+        types=(),
+        name="HPIPM",
+        library=("HPIPM and BLASFEO, shared libraries next to libmmpc.so (libhpipm.so, libblasfeo.so.0), found "
+                 "through an rpath of $ORIGIN"),
         formulation=(
             "sparse OCP QP, x0 eliminated, wheel-speed rows as soft general constraints "
             "(HPIPM idxs_rev, Zl=Zu=2 slack_l2, zl=zu=slack_l1)"
@@ -92,14 +125,51 @@ ROUTES: dict[QPRoute, Route] = {
     ),
 }
 
+
+class Target(Choice, option="target"):
+    """The machine the generated code is built for."""
+
+    NATIVE = "native"
+    AARCH64 = "aarch64-linux-gnu"
+
+
+#: Targets of the generated code (see docs/codegen.md).
+TARGETS: tuple[str, ...] = tuple(t.value for t in Target)
+
+
+@dataclasses.dataclass(frozen=True)
+class TargetSpec:
+    """How to build for one target: the default C compiler, where its QP library comes from, how to run there.
+
+    ``platform`` is the casadi wheel's platform tag for the target (None: the installed casadi), ``machine``
+    the ELF machine number of its libraries (None: the running interpreter's), ``run`` the example's command
+    line on the machine that built it (on the target itself it is ``./example_main``).
+    """
+
+    cc: str
+    platform: str | None
+    machine: int | None
+    run: str
+
+
+TARGET_SPECS: dict[Target, TargetSpec] = {
+    Target.NATIVE: TargetSpec(cc="cc", platform=None, machine=None, run="./example_main"),
+    Target.AARCH64: TargetSpec(
+        cc="aarch64-linux-gnu-gcc", platform="manylinux2014_aarch64", machine=183,
+        run="qemu-aarch64 -L /usr/aarch64-linux-gnu ./example_main",
+    ),
+}
+
 LIBRARY_NAME = "libmmpc.so"
 EXAMPLE_NAME = "example_main"
 MANIFEST_NAME = "manifest.json"
 EXAMPLE_SOURCE = "example_main.c"
 #: The headers of every generated folder (mmpc_config.h and mmpc_model.h are written per problem).
 HEADERS: tuple[str, ...] = ("mmpc_solver.h", "mmpc_internal.h", "mmpc_config.h", "mmpc_model.h")
+#: The version script of the shared library: it exports the C API of ``mmpc_solver.h`` and nothing else.
+VERSION_SCRIPT = "mmpc.map"
 #: Templates rendered per problem (``NAME.in`` becomes ``NAME``); the other templates are copied.
-RENDERED: tuple[str, ...] = ("mmpc_config.h", "Makefile", "CMakeLists.txt", "README.md")
+RENDERED: tuple[str, ...] = ("mmpc_config.h", "Makefile", "CMakeLists.txt", "README.md", VERSION_SCRIPT)
 MODEL_FILES: tuple[str, ...] = ("mmpc_model.c", "mmpc_model.h")  # CasADi-generated
 CFLAGS: tuple[str, ...] = ("-std=c99", "-O3", "-Wall", "-fPIC")
 
@@ -129,15 +199,18 @@ def copied_templates(route: Route) -> tuple[str, ...]:
 
 
 def folder_files(route: Route) -> tuple[str, ...]:
-    """Every file :func:`~mecanum_mpc.codegen.generate` writes for this route, sorted."""
-    return tuple(sorted({*copied_templates(route), *RENDERED, *MODEL_FILES, MANIFEST_NAME}))
+    """The files :func:`~mecanum_mpc.codegen.generate` writes for this route besides the QP library's headers
+    and licences under ``qp/``, sorted."""
+    libraries = (route.folder_path(name) for name in route.library_files)
+    return tuple(sorted({*copied_templates(route), *RENDERED, *MODEL_FILES, MANIFEST_NAME, *libraries}))
 
 
 def owned_files() -> tuple[str, ...]:
-    """Every name generate or build may have written into a folder (any route): what ``overwrite`` replaces."""
-    names: set[str] = {LIBRARY_NAME, EXAMPLE_NAME}
+    """Every name generate or build may have written into a folder (any route), the ``qp`` folder included:
+    what ``overwrite`` replaces."""
+    names: set[str] = {LIBRARY_NAME, EXAMPLE_NAME, QP_DIR}
     for route in ROUTES.values():
-        names.update(folder_files(route))
+        names.update(name for name in folder_files(route) if "/" not in name)
         names.update(object_name(src) for src in (*sources(route), EXAMPLE_SOURCE))
     return tuple(sorted(names))
 
@@ -146,23 +219,37 @@ def object_name(source: str) -> str:
     return source[: -len(".c")] + ".o"
 
 
-def link_flags(route: Route, libdir: str) -> tuple[list[str], list[str]]:
-    """The QP library's linker arguments, ``(libraries, flags)``, for a library folder ``libdir``.
+def link_flags(route: Route, libdir: str = QP_LIB, origin: str = "$ORIGIN") -> tuple[list[str], list[str]]:
+    """The QP library's linker arguments, ``(libraries, flags)``, relative to the generated folder.
 
-    ``libdir`` is a path (:func:`~mecanum_mpc.codegen.build`, the manifest) or a make variable (the Makefile).
-    A static library is linked by its file; shared ones by name, with an rpath to their folder.
+    ``libdir`` is the static libraries' folder (a make variable in the Makefile). The shared libraries of a
+    route lie next to ``libmmpc.so``: they are linked by file and found at run time through an rpath of
+    ``origin`` (``$ORIGIN``; the Makefile escapes it), written as DT_RPATH (``--disable-new-dtags``), which the
+    loader searches before ``LD_LIBRARY_PATH``, and each is a direct dependency (``--no-as-needed``) so that
+    none of them is looked up elsewhere.
     """
-    if route.static:
-        libs = [f"{libdir}/{name}" for name in route.library_files]
-        flags = []
-    else:
-        libs = [f"-L{libdir}", *(f"-l{name}" for name in route.libraries)]
-        flags = [f"-Wl,-rpath,{libdir}"]
+    libs = [f"{libdir}/{name}" for name in route.static_libs]
+    flags: list[str] = []
+    if route.shared_libs:
+        libs += list(route.shared_libs)
+        flags = ["-Wl,--no-as-needed", "-Wl,--disable-new-dtags", f"-Wl,-rpath,{origin}"]
     return [*libs, "-lm"], [*flags, "-Wl,-z,now"]
 
 
+#: The linker arguments of the shared library on top of :func:`link_flags`.
+SHARED_FLAGS: tuple[str, ...] = ("-shared", f"-Wl,--version-script={VERSION_SCRIPT}")
+
+_DECLARATION = re.compile(r"^[A-Za-z_][\w \t\*]*?\b(mmpc_\w+)\s*\(", re.MULTILINE)
+
+
+def api_functions() -> tuple[str, ...]:
+    """The functions ``mmpc_solver.h`` declares (the C API: what the shared library exports), in order."""
+    return tuple(_DECLARATION.findall(render("mmpc_solver.h")))
+
+
 def casadi_paths(qp_solver: str | None = None) -> dict[str, Path]:
-    """Where the casadi wheel keeps the QP solvers' headers and libraries (from ``casadi.__file__``).
+    """Where the installed casadi keeps the QP solvers' headers and libraries (from ``casadi.__file__``): what
+    :func:`~mecanum_mpc.codegen.generate` copies for the native target.
 
     Parameters
     ----------
@@ -184,7 +271,7 @@ def casadi_paths(qp_solver: str | None = None) -> dict[str, Path]:
     include = root / "include"
     if qp_solver is not None:
         route = ROUTES[QPRoute.parse(qp_solver)]
-        for path in (*(include / h for h in route.headers), *(root / f for f in route.library_files)):
+        for path in (include, *(root / f for f in route.library_files)):
             if not path.exists():
                 raise ValueError(f"the casadi installation at {str(root)!r} has no {path.name}, which the "
                                  f"{qp_solver!r} QP route needs")
