@@ -1,12 +1,14 @@
 """The generated solver as a controller: the ctypes binding of its library, :class:`CompiledNMPC` and :func:`load`.
 
 The library's API is ``mmpc_solver.h`` (templates/); this module mirrors its ``mmpc_info`` record and calls it
-through ctypes with persistent buffers, so a control step allocates no array but the returned ones.
+through ctypes with persistent buffers: a control step passes addresses into preallocated blocks (the reference
+sampled for many control times at once, the returned inputs and plans) and builds only its step record.
 """
 
 from __future__ import annotations
 
 import ctypes
+import math
 import os
 import weakref
 from pathlib import Path
@@ -17,15 +19,21 @@ import numpy as np
 from ..control.base import ControlOutput, StepInfo, check_state
 from ..model import MecanumModel
 from ..params import RobotParams
+from ..trajectory import Trajectory
 from .layout import LIBRARY_NAME, STATUS_TEXT, read_manifest
+from .qplib import MACHINES, elf_machine, native_machine
 
 if TYPE_CHECKING:
     from ..control.nmpc import TrackingOCP
-    from ..trajectory import Trajectory
 
 __all__ = ["CompiledNMPC", "load"]
 
 NX, NU, NP = MecanumModel.nx, MecanumModel.nu, MecanumModel.n_params
+#: Times within this distance (s) of a control-grid time k dt use the cached reference sample at k dt.
+_GRID_TOLERANCE = 1e-9
+#: Control steps per block: of reference samples (one vectorized call of the trajectory), inputs and plans.
+_BLOCK = 128
+_DOUBLE = ctypes.sizeof(ctypes.c_double)
 
 
 class _Info(ctypes.Structure):
@@ -78,13 +86,18 @@ def _bind(lib: ctypes.CDLL) -> None:
 class CompiledNMPC:
     """The generated real-time-iteration NMPC, through its compiled library: a Controller.
 
-    Made by :func:`load`. ``step`` samples the reference window in Python
-    (``Trajectory.window(t, dt, N + 1).state``), passes it with the measurement to ``mmpc_step`` and returns
+    Made by :func:`load`. ``step`` passes the reference window (``Trajectory.window(t, dt, N + 1).state``) with
+    the measurement to ``mmpc_step`` and returns
     the same :class:`~mecanum_mpc.control.base.StepInfo` as the Python ``NMPC``: ``solve_time_s`` is the C
     step's own ``CLOCK_MONOTONIC`` time, ``x_pred`` the C solver's plan, ``status`` the text of
     :data:`STATUS_TEXT`. A failed QP or a non-finite measurement gives the shifted previous plan's next input
     (zero when there is none) with ``success=False, fallback=True`` and ``x_pred=None``, as the Python backend;
     ``step`` never raises on them. :meth:`info_record` has every field of the C step's record.
+
+    A :class:`~mecanum_mpc.trajectory.Trajectory` is sampled for a block of control times at once, and its
+    windows are read from that block while t stays on the control grid (within 1e-9 s of some ``k dt``, which
+    then stands for t); any other t, or another kind of reference, is sampled on its own. The returned ``u`` and
+    ``x_pred`` are rows of preallocated blocks (each step its own rows).
 
     Attributes
     ----------
@@ -138,12 +151,15 @@ class CompiledNMPC:
         # persistent buffers: their addresses are passed on every step
         self._x = np.zeros(NX)
         self._ref = np.zeros((N + 1, NX))
-        self._u = np.zeros(NU)
         self._info = _Info()
         self._px = self._x.ctypes.data
         self._pref = self._ref.ctypes.data
-        self._pu = self._u.ctypes.data
         self._pinfo = ctypes.addressof(self._info)
+        self._offsets = self.dt * np.arange(N + 1, dtype=float)
+        self._cache: tuple[Trajectory, int, np.ndarray, int] | None = None  # reference, k0, block, its address
+        self._slot = _BLOCK
+        self._us = self._xs = np.empty(0)
+        self._pus = self._pxs = 0
         self._step = lib.mmpc_step
         self._get_prediction = lib.mmpc_get_prediction
 
@@ -153,30 +169,61 @@ class CompiledNMPC:
         x0 = check_state(x0, "x0")
         self._x[:] = x0
         self._lib.mmpc_reset(self._check(), self._px)
+        self._cache = None
 
-    def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:
+    def step(self, t: float, x: np.ndarray, reference: Trajectory) -> ControlOutput:
         """One real-time iteration at time t (s) from the measured state x (6,) along ``reference``."""
         x = np.asarray(x, dtype=float)
         if x.size != NX:
             raise ValueError(f"x has {x.size} entries, expected 6 [X, Y, theta, vx, vy, omega]")
-        self._x[:] = x.ravel()
-        self._ref[:] = reference.window(float(t), self.dt, self.horizon + 1).state
-        status = self._step(self._check(), self._px, self._pref, self._pu, self._pinfo)
+        self._x[:] = x.reshape(NX)
+        pref = self._window(t, reference)
+        j = self._slot
+        if j == _BLOCK:
+            self._new_block()
+            j = 0
+        self._slot = j + 1
+        status = self._step(self._check(), self._px, pref, self._pus + j * (NU * _DOUBLE), self._pinfo)
         info = self._info
         x_pred = None
         if status == 0:
-            x_pred = np.empty((self.horizon + 1, NX))
-            self._get_prediction(self._handle, x_pred.ctypes.data)
+            self._get_prediction(self._handle, self._pxs + j * ((self.horizon + 1) * NX * _DOUBLE))
+            x_pred = self._xs[j]
         step_info = StepInfo(
             success=status == 0,
-            status=STATUS_TEXT.get(status, f"status_{status}"),
+            status=STATUS_TEXT.get(status) or f"status_{status}",
             iterations=info.iterations,
             solve_time_s=info.solve_time_s,
             x_pred=x_pred,
             fallback=bool(info.fallback),
             clamped=bool(info.clamped),
         )
-        return ControlOutput(self._u.copy(), step_info)
+        return ControlOutput(self._us[j], step_info)
+
+    def _window(self, t: float, reference: Trajectory) -> int:
+        """The address of the reference window at t: a row of the cached block while t is on the grid."""
+        t = float(t)
+        if isinstance(reference, Trajectory) and math.isfinite(t):
+            k = round(t / self.dt)
+            if abs(t - k * self.dt) <= _GRID_TOLERANCE:
+                c = self._cache
+                if c is None or c[0] is not reference or not 0 <= k - c[1] <= _BLOCK:
+                    times = self.dt * np.arange(k, k + _BLOCK + self.horizon + 1, dtype=float)
+                    block = np.ascontiguousarray(reference.sample(times).state, dtype=float)
+                    c = self._cache = (reference, k, block, block.ctypes.data)
+                return c[3] + (k - c[1]) * (NX * _DOUBLE)
+            self._ref[:] = reference.sample(t + self._offsets).state
+        else:  # any object with a window(t0, dt, n) whose .state is (n, 6)
+            self._ref[:] = reference.window(t, self.dt, self.horizon + 1).state
+        return self._pref
+
+    def _new_block(self) -> None:
+        """Fresh blocks of returned inputs and plans (the previous ones stay with the steps that returned them)."""
+        self._us = np.zeros((_BLOCK, NU))
+        self._xs = np.empty((_BLOCK, self.horizon + 1, NX))
+        self._pus = self._us.ctypes.data
+        self._pxs = self._xs.ctypes.data
+        self._slot = 0
 
     # -- extras -------------------------------------------------------------------------------------
     def set_params(self, params: RobotParams | Sequence[float] | np.ndarray) -> None:
@@ -291,4 +338,10 @@ def load(out_dir: str | os.PathLike[str]) -> CompiledNMPC:
     library = out / LIBRARY_NAME
     if not library.is_file():
         raise ValueError(f"{str(out)!r} has no {LIBRARY_NAME}: run build({str(out)!r}) first")
+    with open(library, "rb") as f:
+        machine, here = elf_machine(f.read(64)), native_machine()
+    if here is not None and machine != here:
+        raise ValueError(f"{str(library)!r} is built for {MACHINES.get(machine, machine)} (target "
+                         f"{manifest.get('target', 'native')!r}), not for this machine "
+                         f"({MACHINES.get(here, here)}): run it there (example_main, or link it into a program)")
     return CompiledNMPC(out.resolve(), manifest, library.resolve())

@@ -23,12 +23,12 @@ import casadi as ca
 
 from .layout import QP_INCLUDE, QP_LICENSES, ROUTES, TARGET_SPECS, QPRoute, Route, Target, casadi_paths, render
 
-__all__ = ["QPLibrary", "qp_library", "default_cache_dir"]
+__all__ = ["QPLibrary", "qp_library", "default_cache_dir", "elf_machine", "native_machine"]
 
 logger = logging.getLogger(__name__)
 
 #: ELF machine numbers, for messages.
-_MACHINES = {3: "x86", 40: "arm", 62: "x86-64", 183: "aarch64"}
+MACHINES = {3: "x86", 40: "arm", 62: "x86-64", 183: "aarch64"}
 _INCLUDE = re.compile(r'^[ \t]*#[ \t]*include[ \t]*[<"]([^>"]+)[>"]', re.MULTILINE)
 _LOCAL_INCLUDE = re.compile(r'^[ \t]*#[ \t]*include[ \t]*"([^"]+)"', re.MULTILINE)
 _COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.DOTALL)
@@ -156,7 +156,7 @@ def _download(version: str, platform: str, cache_dir: str | os.PathLike[str] | N
     return final
 
 
-def _elf_machine(data: bytes) -> int | None:
+def elf_machine(data: bytes) -> int | None:
     """The ELF machine number of an ELF file or of the first ELF member of an ``ar`` archive; None if neither."""
     if data[:4] == b"\x7fELF" and len(data) >= 20:
         return int(struct.unpack_from("<H" if data[5] == 1 else ">H", data, 18)[0])
@@ -166,15 +166,16 @@ def _elf_machine(data: bytes) -> int | None:
             size = int(data[offset + 48: offset + 58].decode("ascii", "replace").strip() or 0)
             body = data[offset + 60: offset + 60 + size]
             if body[:4] == b"\x7fELF":
-                return _elf_machine(body[:64])
+                return elf_machine(body[:64])
             offset += 60 + size + (size & 1)
     return None
 
 
-def _native_machine() -> int | None:
+def native_machine() -> int | None:
+    """The ELF machine number of the running interpreter (None if it cannot be read)."""
     try:
         with open(os.path.realpath(sys.executable), "rb") as f:
-            return _elf_machine(f.read(64))
+            return elf_machine(f.read(64))
     except OSError:  # pragma: no cover - the interpreter is a file
         return None
 
@@ -243,15 +244,15 @@ def _read(route: Route, qp_solver: QPRoute, target: Target, source: _Source) -> 
     spec = TARGET_SPECS[target]
     files: dict[str, bytes] = {}
     libraries: dict[str, str] = {}
-    machine = spec.machine if spec.machine is not None else _native_machine()
+    machine = spec.machine if spec.machine is not None else native_machine()
     for name in route.library_files:
         data = source.read(name)
         if data is None:
             raise ValueError(f"{source.origin} has no {name}, which the {qp_solver.value!r} QP route needs")
-        found = _elf_machine(data)
+        found = elf_machine(data)
         if machine is not None and found != machine:
-            raise ValueError(f"{name} of {source.origin} is built for {_MACHINES.get(found, found)}, not for "
-                             f"target={target.value!r} ({_MACHINES.get(machine, machine)})")
+            raise ValueError(f"{name} of {source.origin} is built for {MACHINES.get(found, found)}, not for "
+                             f"target={target.value!r} ({MACHINES.get(machine, machine)})")
         files[route.folder_path(name)] = data
         libraries[route.folder_path(name)] = hashlib.sha256(data).hexdigest()
     roots = [inc for inc in _LOCAL_INCLUDE.findall(render(route.source)) if not inc.startswith("mmpc_")]
