@@ -20,6 +20,10 @@ def add_parser(sub: Any) -> None:
     cg.add_argument("--params", type=Path, default=None, help="robot parameters, TOML")
     cg.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
     cg.add_argument("--build", action="store_true", help="compile the library and the example")
+    cg.add_argument("--target", default="native", help="native (default) or aarch64-linux-gnu (a cross build)")
+    cg.add_argument("--qp-lib", type=Path, default=None,
+                    help="the QP library's source: a casadi wheel or package folder (default: the installed casadi, "
+                         "or for another target its casadi wheel, downloaded with pip into the user's cache)")
     cg.set_defaults(handler=run)
 
 
@@ -30,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from ..model import MecanumModel
 
     ocp = TrackingOCP(MecanumModel(load_params(args.params)), horizon=args.horizon, dt=args.dt)
-    out = codegen.generate(ocp, args.out, overwrite=args.overwrite)
+    out = codegen.generate(ocp, args.out, overwrite=args.overwrite, target=args.target, qp_lib=args.qp_lib)
     print(f"generated {out}")
     if args.build:
         built = codegen.build(args.out)
