@@ -6,8 +6,8 @@ For every horizon N (default 10, 20, 40, 80) this script generates and builds th
 substeps, the reference lemniscate, x0 = [0.3, -0.3, 0.2, 0, 0, 0], 400 steps, repeated ``--repeats`` times;
 its own CLOCK_MONOTONIC timer per step), then runs the same closed loop through ``mecanum_mpc.simulate`` with the
 loaded library and with the Python backends. "Through Python" is the wall time of ``controller.step`` (the
-reference window sampled with ``Trajectory.window``, the ctypes call, the info record), measured the same way
-for every controller.
+reference window, the ctypes call, the info record), measured the same way for every controller; for the
+compiled solver it stands next to the C step's own time in the same steps, and their ratio.
 
 Writes ``benchmarks/results/codegen.md`` next to this script and prints the table and the CPU. Usage::
 
@@ -176,8 +176,8 @@ def render(rows: list[dict[str, Any]], cpu: str, args: argparse.Namespace) -> st
         "",
         "- **C-level**: `example_main` (no Python), the step's own CLOCK_MONOTONIC time (shift, linearization, QP, "
         f"update), {args.repeats} closed loops; *first* = the cold first step after `mmpc_create` + `mmpc_reset`.",
-        "- **through Python**: wall time of `controller.step` in `simulate` (reference window sampled with "
-        "`Trajectory.window`, the ctypes call, the `StepInfo`), measured the same way for every controller.",
+        "- **through Python**: wall time of `controller.step` in `simulate` (the reference window, the ctypes "
+        "call, the `StepInfo`), measured the same way for every controller.",
         "- Python backends: `NMPC(ocp, solver='rti')` (OSQP), `NMPC(ocp, solver='ipopt')` and, for N <= 20, "
         "`NMPC(ocp, solver='rti', qp_solver='daqp')` (the parity reference); "
         f"{args.py_repeats} rounds of closed loops through Python, the controllers taking turns in each round; "
@@ -223,6 +223,20 @@ def render(rows: list[dict[str, Any]], cpu: str, args: argparse.Namespace) -> st
             )
     lines += [
         "",
+        "## Through Python against the C step itself (the same steps, one process)",
+        "",
+        "Wall time of `CompiledNMPC.step` next to the C step's own time in those steps (`StepInfo.solve_time_s`, "
+        "CLOCK_MONOTONIC inside `mmpc_step`), and `example_main`'s C-level median for comparison.",
+        "",
+        "| N | through Python median us | C step median us | ratio | example_main median us |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        cp = r["compiled_py"]
+        wall, own = cp["wall_us"]["median"], cp["own_us"]["median"]
+        lines.append(f"| {r['N']} | {wall:.1f} | {own:.1f} | {wall / own:.2f} | {r['daqp']['c']['median_us']:.1f} |")
+    lines += [
+        "",
         "## Checks",
         "",
     ]
@@ -256,6 +270,12 @@ def render(rows: list[dict[str, Any]], cpu: str, args: argparse.Namespace) -> st
             f"{'met' if c['p99_us'] <= 3 * c['median_us'] else 'not met'}), cold first step "
             f"{c['first_step_us']:.0f} us (goal <= 1000: {'met' if c['first_step_us'] <= 1000 else 'not met'})",
         ]
+    for r in rows:
+        if r["N"] == 20:
+            cp = r["compiled_py"]
+            ratio = cp["wall_us"]["median"] / cp["own_us"]["median"]
+            lines.append(f"- through Python the median step is {ratio:.2f} x the C step's own median (goal <= 3: "
+                         f"{'met' if ratio <= 3 else 'not met'})")
     lines.append("")
     return "\n".join(lines)
 
