@@ -21,7 +21,7 @@ from ..model import MecanumModel
 from ..params import RobotParams
 from ..trajectory import Trajectory
 from .layout import LIBRARY_NAME, STATUS_TEXT, read_manifest
-from .qplib import MACHINES, elf_machine, native_machine
+from .qplib import elf_machine, machine_name, native_machine
 
 if TYPE_CHECKING:
     from ..control.nmpc import TrackingOCP
@@ -341,7 +341,7 @@ def load(out_dir: str | os.PathLike[str]) -> CompiledNMPC:
     with open(library, "rb") as f:
         machine, here = elf_machine(f.read(64)), native_machine()
     if here is not None and machine != here:
-        raise ValueError(f"{str(library)!r} is built for {MACHINES.get(machine, machine)} (target "
+        raise ValueError(f"{str(library)!r} is built for {machine_name(machine)} (target "
                          f"{manifest.get('target', 'native')!r}), not for this machine "
-                         f"({MACHINES.get(here, here)}): run it there (example_main, or link it into a program)")
+                         f"({machine_name(here)}): run it there (example_main, or link it into a program)")
     return CompiledNMPC(out.resolve(), manifest, library.resolve())

@@ -23,7 +23,7 @@ import casadi as ca
 
 from .layout import QP_INCLUDE, QP_LICENSES, ROUTES, TARGET_SPECS, QPRoute, Route, Target, casadi_paths, render
 
-__all__ = ["QPLibrary", "qp_library", "default_cache_dir", "elf_machine", "native_machine"]
+__all__ = ["QPLibrary", "qp_library", "default_cache_dir", "elf_machine", "machine_name", "native_machine"]
 
 logger = logging.getLogger(__name__)
 
@@ -171,6 +171,11 @@ def elf_machine(data: bytes) -> int | None:
     return None
 
 
+def machine_name(machine: int | None) -> str:
+    """A readable name of an ELF machine number."""
+    return MACHINES.get(machine, f"machine {machine}") if machine is not None else "no ELF machine"
+
+
 def native_machine() -> int | None:
     """The ELF machine number of the running interpreter (None if it cannot be read)."""
     try:
@@ -251,8 +256,8 @@ def _read(route: Route, qp_solver: QPRoute, target: Target, source: _Source) -> 
             raise ValueError(f"{source.origin} has no {name}, which the {qp_solver.value!r} QP route needs")
         found = elf_machine(data)
         if machine is not None and found != machine:
-            raise ValueError(f"{name} of {source.origin} is built for {MACHINES.get(found, found)}, not for "
-                             f"target={target.value!r} ({MACHINES.get(machine, machine)})")
+            raise ValueError(f"{name} of {source.origin} is built for {machine_name(found)}, not for "
+                             f"target={target.value!r} ({machine_name(machine)})")
         files[route.folder_path(name)] = data
         libraries[route.folder_path(name)] = hashlib.sha256(data).hexdigest()
     roots = [inc for inc in _LOCAL_INCLUDE.findall(render(route.source)) if not inc.startswith("mmpc_")]
