@@ -127,6 +127,9 @@ def build(
         target = Target.parse(manifest.get("target", Target.NATIVE.value))
     except ValueError as exc:
         raise ValueError(f"{str(out)!r}: manifest {exc}") from None
+    if not (out / QP_INCLUDE).is_dir():
+        raise ValueError(f"{str(out)!r} has no {QP_INCLUDE}/ (the folder's copy of the QP library): it was written "
+                         "by an older mecanum_mpc, generate it again")
     compiler = _compiler(cc, target)
     cflags = [*CFLAGS, *extra_cflags, "-pipe", "-I.", f"-I{QP_INCLUDE}"]
     libs, flags = link_flags(route)
