@@ -67,12 +67,14 @@ class ParameterEstimator:
     The velocity dynamics are affine in theta, ``v' = f0(x, u) + Phi(x, u) theta`` (f0: the rotating-frame terms
     of ``variant="rigid_body"``, which are known). Over one period h with the torques held, the trapezoidal rule
     gives one regression row per velocity, ``v_{k+1} - v_k - h (f0_k + f0_{k+1})/2 = h (Phi_k + Phi_{k+1})/2
-    theta``, from two consecutive measured states and the torques applied between them; ``window`` consecutive
-    periods are summed into one row. Each row is scaled by its assumed noise; its innovation is clipped at
-    ``gate`` predicted standard deviations (a spike moves the estimate a bounded amount); a row whose regressor
-    carries less than ``min_excitation`` is skipped, without forgetting (no covariance wind-up at rest); the
-    covariance never exceeds its prior; and after every update the physical parameters are projected into their
-    box, so a bad sample never yields a non-physical model.
+    theta``, from two consecutive measured states and the torques applied between them, its regressor times
+    Tustin's factor ``tanh(a h / 2) / (a h / 2)`` (a = b/M or beta/I at the estimate), which makes the seed model's
+    rows exact; ``window`` consecutive periods are summed into one row. Each row is scaled by its assumed noise; a
+    row whose innovation exceeds ``gate`` predicted standard deviations counts with its Huber weight (a spike
+    moves the estimate a bounded amount); a row whose regressor carries less than ``min_excitation`` is skipped,
+    without forgetting (no covariance wind-up at rest); the covariance never exceeds its prior; and after every
+    update the physical parameters are projected into their box, so a bad sample never yields a non-physical
+    model. docs/identification.md gives the equations.
 
     Parameters
     ----------
@@ -91,7 +93,7 @@ class ParameterEstimator:
         Assumed standard deviation of each row's equation error (m/s, m/s, rad/s): about sqrt(2) times the
         velocity measurement noise.
     gate : float, default 3.0
-        Innovations are clipped at this many predicted standard deviations.
+        Innovations beyond this many predicted standard deviations are down-weighted (Huber).
     min_excitation : float, default 1e-4
         Least squared norm of a row's scaled regressor (relative parameter effect over noise) for an update.
     window : int, default 10
@@ -105,7 +107,7 @@ class ParameterEstimator:
     model : MecanumModel
     updates : int
         Rows used since :meth:`reset`. ``skipped``: rows without excitation; ``rejected``: samples with a
-        non-finite entry or a non-positive interval; ``clipped``: rows whose innovation was clipped.
+        non-finite entry or a non-positive interval; ``clipped``: rows down-weighted by the gate.
     """
 
     def __init__(
