@@ -10,7 +10,8 @@ import sys
 import numpy as np
 import pytest
 
-from mecanum_mpc import NMPC, CascadedPI, MecanumModel, RobotParams, TrackingOCP, codegen, simulate, trajectory
+from mecanum_mpc import NMPC, CascadedPI, MecanumModel, RobotParams, TrackingOCP, codegen, kinematics, simulate, trajectory
+from mecanum_mpc.control.base import ControlOutput, StepInfo
 
 MODEL = MecanumModel()
 NAN = math.nan
@@ -121,9 +122,17 @@ def test_cli_catalog(tmp_path, args, message):
 
 
 # -- closed-loop fault matrix -------------------------------------------------------------------
+# Every controller under every fault, 2.5 s from the reference problem's offset start: it must keep the torques
+# within the limits, the wheels within theirs, and track. The bounds come from the physics of the robot and of the
+# fault (below), not from the runs; the do-nothing controller fails them (test_a_do_nothing_controller_fails...).
 CONTROLLERS = ["ipopt", "sqp", "fatrop", "rti", "pi"]
 REF = trajectory.lemniscate()
 X0 = REF.sample(0.0).state + np.array([0.3, -0.3, 0.2, 0, 0, 0])
+DURATION = 2.5
+SETTLED_FROM = 2.0  # s: the settled window is [2.0, 2.5] s
+NOISE_POS = 0.01  # m, the noise fault's position standard deviation
+PULSE = np.array([15.0, -10.0, 1.0])  # the force pulses' wrench (N, N, N m), 0.2 s of every second
+PULSE_LENGTH = 0.2
 
 
 def _nan_burst(t, x):
@@ -134,45 +143,145 @@ FAULTS = {
     "mass+30%": dict(plant=MecanumModel(RobotParams(mass=13.0, inertia=0.52))),
     "mass-30%": dict(plant=MecanumModel(RobotParams(mass=7.0, inertia=0.28, viscous_friction=0.7))),
     "rigid_body": dict(plant=MecanumModel(variant="rigid_body")),
-    "noise": dict(noise_std=[0.01, 0.01, 0.01, 0.05, 0.05, 0.1]),
-    "force_pulses": dict(disturbance=lambda t: np.array([15.0, -10.0, 1.0]) if (t % 1.0) < 0.2 else np.zeros(3)),
+    "noise": dict(noise_std=[NOISE_POS, NOISE_POS, 0.01, 0.05, 0.05, 0.1]),
+    "force_pulses": dict(disturbance=lambda t: PULSE if (t % 1.0) < PULSE_LENGTH else np.zeros(3)),
     "one_step_delay": dict(delay="one_step"),
     "nan_burst": dict(measurement=_nan_burst),
     "above_wheel_limit": dict(x0=np.array([0.0, 0.0, 0.0, 2.5, 0.0, 0.0])),
 }
 
+# The reference's scales over the run: top speed (0.89 m/s), top acceleration (0.42 m/s^2), top yaw rate.
+_S = REF.sample(np.linspace(0.0, DURATION, 501))
+V_REF = float(np.linalg.norm(_S.velocity_global[:, :2], axis=1).max())
+A_REF = float(np.linalg.norm(_S.acceleration_global[:, :2], axis=1).max())
+W_REF = float(np.abs(_S.velocity_global[:, 2]).max())
+#: Settled error of a fault that leaves the steady state alone: at least five times the nominal runs' (1.1e-5 m for
+#: the MPC, 3e-8 m for the PI; test_nominal_runs_settle_within_a_fifth_of_the_floor holds that).
+FLOOR = 1e-4
+#: A loop that settles within the 2 s before the settled window has a natural frequency of at least 2 rad/s, and
+#: holds an unmodelled acceleration da to within da / LOOP_RATE^2.
+LOOP_RATE = 2.0
+#: Wheel-speed excess the soft limit may leave (rad/s), as elsewhere in the tests.
+WHEEL_TOL = 1e-3
+
+
+def _physics(plant):
+    """The plant's acceleration the torque limits guarantee in every direction at zero yaw torque (m/s^2), and its
+    fastest wheel-speed change (rad/s^2), from the document's matrices."""
+    p = plant.params
+    B = kinematics.torque_to_wrench_matrix(p)
+    # zero yaw torque and |T_i| <= T_max leave |Fx + Fy|, |Fx - Fy| <= 4 T_max / R: a square whose inscribed
+    # circle has the radius 4 T_max / (sqrt 2 R)
+    assert np.allclose(np.abs(B[0] + B[1]).sum() / 2, 2 / p.wheel_radius)  # the square's side, from the matrix
+    a_min = 4 * p.torque_max / (math.sqrt(2) * p.wheel_radius * p.mass)
+    W = kinematics.inverse_kinematics_matrix(p) @ np.diag([1 / p.mass, 1 / p.mass, 1 / p.inertia]) @ B
+    return a_min, float(np.abs(W).sum(axis=1).max() * p.torque_max)
+
+
+def bounds(fault, ctrl_dt):
+    """(settled error m, max error m, wheel-speed excess rad/s, from t s) the fault allows, from physics."""
+    kwargs = FAULTS.get(fault, {})
+    plant = kwargs.get("plant", MODEL)
+    a_min, wheel_accel = _physics(plant)
+    x0 = kwargs.get("x0", X0)
+    p, q = MODEL.params, plant.params
+    allowance = FLOOR
+    if "plant" in kwargs:  # model mismatch: the acceleration the controller's model leaves out
+        da = abs(p.mass / q.mass - 1) * A_REF + abs(p.viscous_friction - q.viscous_friction) / q.mass * V_REF
+        if plant.variant.value == "rigid_body":
+            da += W_REF * V_REF  # the rotating-frame terms |omega x v|
+        allowance += da / LOOP_RATE**2
+    elif fault == "noise":
+        allowance += 3 * NOISE_POS  # three standard deviations of the measured position
+    elif fault == "force_pulses":
+        # the pulse's free displacement, as if the controller did not react at all
+        allowance += 0.5 * np.linalg.norm(PULSE[:2]) / q.mass * PULSE_LENGTH**2
+    elif fault == "one_step_delay":
+        allowance += V_REF * ctrl_dt  # a command one period late: the reference's travel in that period
+    # the start: the offset, plus the distance the relative velocity needs to be cancelled at the acceleration the
+    # torques guarantee (less what the reference asks for itself)
+    start = REF.sample(0.0)
+    v0 = kinematics.local_to_global(x0[2], x0[3:5]) - start.velocity_global[:2]
+    max_error = np.linalg.norm(x0[:2] - start.pose[:2]) + v0 @ v0 / (2 * (a_min - A_REF)) + allowance
+    # a late command moves the wheels at most at their fastest rate for a period; a start above the limit (a pure
+    # translation) brakes its wheels at a_min / R at least: (w0 - w_max) R / a_min, plus one control period
+    excess = WHEEL_TOL + (wheel_accel * ctrl_dt if fault == "one_step_delay" else 0.0)
+    w0 = np.abs(kinematics.inverse_kinematics_matrix(q) @ x0[3:6]).max()
+    from_t = max(0.0, w0 - q.wheel_speed_max) * q.wheel_radius / a_min + ctrl_dt
+    return allowance, max_error, excess, from_t
+
+
+def violations(res, fault, ctrl_dt):
+    """What the run breaks of the fault's bounds (empty: it passes)."""
+    settled, max_error, excess, from_t = bounds(fault, ctrl_dt)
+    err = np.hypot(*(res.x[:, :2] - res.reference[:, :2]).T)
+    wheel = np.abs(res.wheel_speeds_u[res.t_u >= from_t]).max() - res.wheel_speed_max
+    found = []
+    if not np.all(np.isfinite(res.u)) or np.abs(res.u).max() > res.torque_max + 1e-12:
+        found.append(f"torque {np.abs(res.u).max():.6g} N m beyond the limit {res.torque_max}")
+    if wheel > excess:
+        found.append(f"wheel speed {wheel:.3g} rad/s beyond the limit after {from_t:.3g} s (allowed {excess:.3g})")
+    if err[res.t >= SETTLED_FROM].max() > settled:
+        found.append(f"settled error {err[res.t >= SETTLED_FROM].max():.3g} m > {settled:.3g} m")
+    if err.max() > max_error:
+        found.append(f"max error {err.max():.3g} m > {max_error:.3g} m")
+    return found
+
+
+def _run(ctrl, fault):
+    kwargs = dict(FAULTS.get(fault, {}))
+    x0 = kwargs.pop("x0", X0)
+    if kwargs.get("delay") == "one_step":
+        kwargs["delay"] = ctrl.dt
+    return simulate(ctrl, REF, x0, duration=DURATION, keep_predictions=False, **kwargs)
+
 
 @pytest.fixture(scope="module")
 def controllers():
-    built = {}
-    for name in CONTROLLERS:
-        if name == "pi":
-            built[name] = CascadedPI(MODEL)
-        else:
-            built[name] = NMPC(TrackingOCP(MODEL), solver=name)
-    return built
+    return {name: CascadedPI(MODEL) if name == "pi" else NMPC(TrackingOCP(MODEL), solver=name) for name in CONTROLLERS}
 
 
 @pytest.mark.parametrize("fault", list(FAULTS))
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_fault_matrix(controllers, name, fault):
     ctrl = controllers[name]
-    kwargs = dict(FAULTS[fault])
-    x0 = kwargs.pop("x0", X0)
-    if kwargs.get("delay") == "one_step":
-        kwargs["delay"] = ctrl.dt
-    res = simulate(ctrl, REF, x0, duration=2.5, keep_predictions=False, **kwargs)
-    u_max = MODEL.params.torque_max
-    assert np.all(np.isfinite(res.u)) and np.max(np.abs(res.u)) <= u_max + 1e-12
-    assert res.failures == int(np.count_nonzero(~res.info.success))
-    assert res.fallbacks == int(np.count_nonzero(res.info.fallback))
-    if fault == "nan_burst":
-        bad_steps = int(np.count_nonzero((res.t_u >= 1.0) & (res.t_u < 1.3)))
-        assert res.failures >= bad_steps and res.fallbacks >= bad_steps
-        # and it recovers: the last second tracks again
-        assert np.all(res.info.success[res.t_u >= 1.6])
-    if fault == "above_wheel_limit":
-        assert np.abs(res.wheel_speeds[0]).max() > 40.0
-        if name != "pi":  # the MPC brings the wheels back within the limit in a few steps
-            assert np.abs(res.wheel_speeds[5:]).max() <= 40.0 + 1e-3
+    res = _run(ctrl, fault)
+    assert violations(res, fault, ctrl.dt) == []
     assert np.all(np.isfinite(res.x))
+    if fault == "nan_burst":  # every NaN measurement is a failed step with a fallback, and the loop recovers
+        bad = (res.t_u >= 1.0) & (res.t_u < 1.3)
+        assert np.all(~res.info.success[bad]) and np.all(res.info.fallback[bad])
+        assert np.all(res.info.success[res.t_u >= 1.6])
+    else:
+        assert res.failures == 0
+    if fault == "above_wheel_limit":
+        assert np.abs(res.wheel_speeds[0]).max() > 40.0  # the fault is real: the start is above the limit
+
+
+def test_nominal_runs_settle_within_a_fifth_of_the_floor(controllers):
+    for name, ctrl in controllers.items():
+        res = _run(ctrl, "nominal")
+        assert violations(res, "nominal", ctrl.dt) == [], name
+        err = np.hypot(*(res.x[:, :2] - res.reference[:, :2]).T)
+        assert err[res.t >= SETTLED_FROM].max() <= FLOOR / 5, name
+
+
+class DoNothing:
+    """Zero torque, reported as a success: the controller the fault matrix must not pass."""
+
+    name = "do-nothing"
+
+    def __init__(self, model, dt=0.05):
+        self.model, self.dt = model, dt
+
+    def reset(self, x0):
+        pass
+
+    def step(self, t, x, reference):
+        return ControlOutput(np.zeros(4), StepInfo(success=True, status="ok"))
+
+
+def test_a_do_nothing_controller_fails_the_fault_matrix():
+    ctrl = DoNothing(MODEL)
+    failed = [fault for fault in FAULTS if violations(_run(ctrl, fault), fault, ctrl.dt)]
+    assert len(failed) >= 7, failed
