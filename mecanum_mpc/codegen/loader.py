@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
-from ..control.base import ControlOutput, StepInfo, check_state
+from ..control.base import ControlOutput, StepInfo, check_plausible
 from ..model import MecanumModel
 from ..params import RobotParams
 from .layout import LIBRARY_NAME, STATUS_TEXT, read_manifest
@@ -149,8 +149,9 @@ class CompiledNMPC:
 
     # -- Controller protocol ----------------------------------------------------------------------
     def reset(self, x0: np.ndarray) -> None:
-        """Start a new run from x0 (6,) (or a pose (3,), at rest); ValueError if it is not finite."""
-        x0 = check_state(x0, "x0")
+        """Start a new run from x0 (6,) (or a pose (3,), at rest); ValueError if it is not finite or far outside
+        anything physical (:func:`~mecanum_mpc.control.base.state_limits`)."""
+        x0 = check_plausible(x0, self.params, "x0")
         self._x[:] = x0
         self._lib.mmpc_reset(self._check(), self._px)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -10,10 +11,11 @@ import casadi as ca
 import numpy as np
 
 from .._util import Choice, integer, positive
-from ..kinematics import global_to_local
+from ..kinematics import global_to_local, inverse_kinematics_matrix
 
 if TYPE_CHECKING:
     from ..model import MecanumModel
+    from ..params import RobotParams
     from ..trajectory import Trajectory
 
 __all__ = [
@@ -24,7 +26,24 @@ __all__ = [
     "DelayCompensation",
     "check_state",
     "clamp_torques",
+    "state_limits",
+    "implausible",
+    "check_plausible",
+    "POSITION_LIMIT",
+    "SPEED_FACTOR",
+    "fastest_time_constant",
+    "check_period",
+    "STEPS_PER_TIME_CONSTANT",
 ]
+
+#: |X|, |Y| (m) and |theta| (rad) beyond this are far outside anything a robot drives: refused, never solved for.
+POSITION_LIMIT = 1e6
+#: Velocities beyond this multiple of the largest each one can have at the wheel-speed limit are refused too.
+SPEED_FACTOR = 100.0
+#: Control steps per fastest mechanical time constant below which a period is warned about: the usual rule for
+#: digital control, which samples a system several times per time constant.
+STEPS_PER_TIME_CONSTANT = 10
+_STATE_NAMES = (("X", "m"), ("Y", "m"), ("theta", "rad"), ("vx", "m/s"), ("vy", "m/s"), ("omega", "rad/s"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +117,59 @@ def check_state(x: Any, name: str = "x0") -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}={arr.tolist()} must be finite")
     return arr
+
+
+def state_limits(params: "RobotParams") -> np.ndarray:
+    """|x_i| beyond which a state [X, Y, theta, vx, vy, omega] is far outside anything physical, shape (6,):
+    :data:`POSITION_LIMIT` for the pose, and for each velocity :data:`SPEED_FACTOR` times the largest it can have
+    alone with every wheel within ``wheel_speed_max`` (from the inverse kinematics: 200 m/s and 500 rad/s for the
+    reference robot). Solvers lose all accuracy long before (OSQP fails, and prints, on such data)."""
+    top = params.wheel_speed_max / np.abs(inverse_kinematics_matrix(params)).max(axis=0)
+    return np.concatenate([np.full(3, POSITION_LIMIT), SPEED_FACTOR * top])
+
+
+def implausible(x: np.ndarray, limits: np.ndarray) -> str | None:
+    """Why the state x (6,) is far outside anything physical (its first entry beyond ``limits``), or None."""
+    beyond = np.flatnonzero(~(np.abs(x) <= limits))
+    if beyond.size == 0:
+        return None
+    i = int(beyond[0])
+    name, unit = _STATE_NAMES[i]
+    if not math.isfinite(x[i]):
+        return f"{name}={float(x[i])} is not finite"
+    return f"{name}={float(x[i]):g} {unit} is far outside anything physical (|{name}| <= {limits[i]:g} {unit})"
+
+
+def check_plausible(x: Any, params: "RobotParams", name: str = "x0") -> np.ndarray:
+    """:func:`check_state`, and a ValueError naming the entry when the state is beyond :func:`state_limits`."""
+    arr = check_state(x, name)
+    why = implausible(arr, state_limits(params))
+    if why is not None:
+        raise ValueError(f"{name}: {why}")
+    return arr
+
+
+def fastest_time_constant(params: "RobotParams") -> float:
+    """The robot's fastest mechanical time constant min(M/b, I/beta), s: how long its velocities take to settle
+    (by 1/e) to a held torque (2 s for the reference robot, its rotation)."""
+    return min(params.mass / params.viscous_friction, params.inertia / params.rotational_friction)
+
+
+def check_period(dt: float, params: "RobotParams", what: str = "control period") -> str | None:
+    """Whether the robot can be controlled at the period dt (s): ValueError beyond its fastest time constant
+    (between two commands its velocities settle to each held torque: a controller only chooses steady states);
+    a warning text beyond a :data:`STEPS_PER_TIME_CONSTANT`-th of it (coarse control); None otherwise."""
+    tau = fastest_time_constant(params)
+    if dt > tau:
+        raise ValueError(f"the {what} {dt:g} s is longer than the robot's fastest mechanical time constant "
+                         f"min(M/b, I/beta) = {tau:g} s: between two commands its velocities settle to each held "
+                         f"torque, so it cannot be controlled; use at most {tau:g} s "
+                         f"({tau / STEPS_PER_TIME_CONSTANT:g} s or less is sensible)")
+    if dt > tau / STEPS_PER_TIME_CONSTANT:
+        return (f"the {what} {dt:g} s is longer than 1/{STEPS_PER_TIME_CONSTANT} of the robot's fastest "
+                f"mechanical time constant ({tau:g} s): fewer than {STEPS_PER_TIME_CONSTANT} control steps per time "
+                "constant, expect coarse tracking")
+    return None
 
 
 def clamp_torques(u: np.ndarray, torque_max: float) -> tuple[np.ndarray, bool]:

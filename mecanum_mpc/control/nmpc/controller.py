@@ -16,7 +16,7 @@ import numpy as np
 
 from ..._util import Choice, integer, real
 from ...params import RobotParams
-from ..base import ControlOutput, StepInfo, check_state, clamp_torques
+from ..base import ControlOutput, StepInfo, check_plausible, clamp_torques, implausible, state_limits
 from ._casadi import bind, jit_options, last_line
 from .nlp import NLPBackend
 from .observer import DisturbanceObserver
@@ -211,6 +211,7 @@ class NMPC:
             name += f"-{self.qp_solver.value}"
         self.name = name
         self.params = ocp.model.params
+        self._limits = state_limits(self.params)  # states beyond these never reach the solver
         self._p = ocp.model.p_nominal.copy()
         self._layout = Layout(ocp.horizon, ocp.soft_wheel_speed)
         ex = expressions(ocp, self._layout, disturbance=self.disturbance_observer is not None)
@@ -254,12 +255,16 @@ class NMPC:
                 f"{self.model.params.torque_mapping.value!r}; build a new NMPC for another mapping"
             )
         self.params = params
+        self._limits = state_limits(params)
         self._p[:] = params.to_vector()
         self._backend.set_params(self._p)
 
     def reset(self, x0: np.ndarray) -> None:
-        """Start a new run from x0 (6,): clears the warm starts; the first guess is x0 with zero torques."""
-        self._x_start = check_state(x0, "x0")
+        """Start a new run from x0 (6,): clears the warm starts; the first guess is x0 with zero torques.
+
+        ValueError if x0 is not finite or far outside anything physical (:func:`~mecanum_mpc.control.base.state_limits`).
+        """
+        self._x_start = check_plausible(x0, self.params, "x0")
         self._z = None
         self._plan = None
         self._plan_u = None
@@ -283,6 +288,11 @@ class NMPC:
         return self._plan
 
     # -- the step -------------------------------------------------------------------------------------------
+    def _implausible(self, states: np.ndarray) -> str | None:
+        """Why a (k, 6) array of states is far outside anything physical (its first such row), or None."""
+        rows = np.flatnonzero(np.any(~(np.abs(states) <= self._limits), axis=1))
+        return None if rows.size == 0 else implausible(states[rows[0]], self._limits)
+
     def _cold_guess(self, x: np.ndarray) -> np.ndarray:
         z = np.zeros(self._layout.nz)
         z[self._layout.x] = x
@@ -301,7 +311,8 @@ class NMPC:
         """The preparation phase for time t (s): reference window ``reference.window(t, dt, N + 1)``, shifted
         guess and, for ``"rti"``, the linearization and the QP matrices. Call :meth:`feedback` next.
 
-        A non-finite reference makes the next feedback a failed step; a non-finite t is a ValueError.
+        A non-finite reference, or one far outside anything physical (:func:`~mecanum_mpc.control.base.state_limits`), makes the
+        next feedback a failed step; a non-finite t is a ValueError.
         """
         t = float(t)
         if not math.isfinite(t):
@@ -311,6 +322,8 @@ class NMPC:
         self._pending = pending
         if window.shape != (self.horizon + 1, NX) or not np.all(np.isfinite(window)):
             pending["error"] = "the reference window is not finite"
+        elif (why := self._implausible(window)) is not None:
+            pending["error"] = f"the reference window: {why}"
         else:
             window[:, THETA] = unwrap(window[:, THETA])
             if self._z is not None or self._x_start is not None:
@@ -353,6 +366,8 @@ class NMPC:
             outcome = Outcome(False, pending["error"], 0, None)
         elif not finite:
             outcome = Outcome(False, f"the measured state is not finite: {x_hat.tolist()}", 0, None)
+        elif (why := implausible(x_hat, self._limits)) is not None:
+            outcome = Outcome(False, f"the measured state: {why}", 0, None)
         else:
             if pending["z"] is None:  # no reset(): start from the measurement
                 self._x_start = x_hat.copy()
@@ -436,7 +451,8 @@ class NMPC:
         t : float
             Time, s.
         x : ndarray, shape (6,)
-            The measured state [X, Y, theta, vx, vy, omega] (a non-finite entry makes a failed step).
+            The measured state [X, Y, theta, vx, vy, omega] (a non-finite entry, or one beyond
+            :func:`~mecanum_mpc.control.base.state_limits`, makes a failed step: the solver never sees it).
         reference : Trajectory
             Anything with ``sample(times) -> ReferenceSample``.
 
