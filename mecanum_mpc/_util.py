@@ -163,6 +163,11 @@ class ProgressBar:
         self._bar = tqdm(desc=desc or None, unit=unit, delay=delay, disable=True if disable else None,
                          file=sys.stderr, dynamic_ncols=True)
 
+    @property
+    def shown(self) -> bool:
+        """Whether the bar draws at all (stderr is a terminal and it is not disabled)."""
+        return not self._bar.disable
+
     def __call__(self, done: int, total: int) -> None:
         if self._bar.total != total:
             self._bar.total = total

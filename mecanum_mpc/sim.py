@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import resource
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any, overload
@@ -13,13 +14,14 @@ import numpy as np
 
 from . import kinematics
 from ._util import integer, nonnegative, positive
-from .control.base import Controller, StepInfo, check_state
+from .control.base import Controller, StepInfo, check_plausible, implausible, state_limits
 from .model import MecanumModel
 
 if TYPE_CHECKING:
     from .trajectory import Trajectory
 
-__all__ = ["simulate", "SimResult", "StepRecord", "force_pulse"]
+__all__ = ["simulate", "SimResult", "StepRecord", "force_pulse", "RunSize", "run_size", "check_run_size",
+           "memory_limit", "MAX_STEPS"]
 
 logger = logging.getLogger(__name__)
 
@@ -27,8 +29,20 @@ logger = logging.getLogger(__name__)
 Disturbance = Callable[[float], Any]
 #: A progress report: (control steps done, total control steps).
 Progress = Callable[[int, int], None]
-#: How many progress reports a run makes at most (plus the final one).
+#: How many progress reports a run makes at most (plus the final one), and the most steps between two.
 PROGRESS_REPORTS = 100
+PROGRESS_EVERY = 1000
+#: The most control steps one run may have: 10 million, 14 h of the PI at 200 Hz or 139 h of the MPC at 20 Hz.
+MAX_STEPS = 10_000_000
+#: The share of the available memory a run's record may take (the rest is for the work done with it: metrics,
+#: logs, figures).
+MEMORY_SHARE = 0.5
+#: The memory limit where the available memory cannot be read (no /proc/meminfo): 4 GiB.
+DEFAULT_MEMORY_LIMIT = 4 * 2**30
+# Bytes per recorded sample (t, x, reference, wheel speeds; the reference's samples while they are made) and per
+# control step (t, u, applied u, wheel speeds, measured x, step time, reference, its samples; the step record).
+_SAMPLE_BYTES = 8 * (1 + 6 + 6 + 4 + 18)
+_STEP_BYTES = 8 * (1 + 4 + 4 + 4 + 6 + 1 + 6 + 18) + (1 + 8 + 8 + 1 + 1 + 4)
 
 
 class StepRecord(Sequence[StepInfo]):
@@ -175,12 +189,105 @@ def force_pulse(
     return disturbance
 
 
+@dataclasses.dataclass(frozen=True)
+class RunSize:
+    """What a run's record holds: ``samples`` recorded states (n + 1), ``steps`` control steps (m), ``nbytes``; the
+    run's ``duration`` and ``control_dt`` (s)."""
+
+    samples: int
+    steps: int
+    nbytes: int
+    duration: float
+    control_dt: float
+
+
+def run_size(duration: float, dt: float, control_dt: float, horizon: int = 0, keep_predictions: bool = False) -> RunSize:
+    """The size of the record :func:`simulate` allocates for a run, computed without allocating it.
+
+    ``duration``, ``dt`` (recording) and ``control_dt`` in s, checked as :func:`simulate` checks them;
+    ``horizon``: the prediction's intervals N when ``keep_predictions`` keeps an (N + 1, 6) plan a step.
+    """
+    duration = positive(duration, "duration", "s")
+    dt = positive(dt, "dt", "s")
+    control_dt = positive(control_dt, "controller.dt", "s")
+    ratio = _multiple(dt, control_dt, "dt")
+    if ratio < 1:
+        raise ValueError(f"dt={dt!r} s must be at least the control period {control_dt!r} s")
+    n = int(math.floor(duration / dt + 1e-9))
+    m = n * ratio
+    per_step = _STEP_BYTES + (8 * 6 * (horizon + 1) if keep_predictions and horizon else 0)
+    return RunSize(n + 1, m, (n + 1) * _SAMPLE_BYTES + m * per_step, duration, control_dt)
+
+
+def memory_limit() -> int:
+    """The bytes a run's record may take: :data:`MEMORY_SHARE` of the memory available now (``MemAvailable`` of
+    /proc/meminfo, and no more than the process's address-space limit leaves), else :data:`DEFAULT_MEMORY_LIMIT`."""
+    available = None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    available = int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft != resource.RLIM_INFINITY:
+        left = soft - _address_space()
+        available = left if available is None else min(available, left)
+    return DEFAULT_MEMORY_LIMIT if available is None else max(0, int(MEMORY_SHARE * available))
+
+
+def _address_space() -> int:
+    """The process's virtual memory size now (VmSize of /proc/self/status), bytes; 0 when it cannot be read."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmSize:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def _gib(nbytes: float) -> str:
+    return f"{nbytes / 2**30:.3g} GiB"
+
+
+def check_run_size(*sizes: RunSize, max_steps: int = MAX_STEPS, max_memory: int | None = None) -> None:
+    """Refuse runs that cannot be done: ValueError naming the size and the limit when a run has more than
+    ``max_steps`` control steps, or the runs' records together need more than ``max_memory`` bytes (default:
+    :func:`memory_limit`). Nothing is allocated."""
+    max_steps = integer(max_steps, "max_steps", 1)
+    for size in sizes:
+        if size.steps > max_steps:
+            raise ValueError(f"a run of {size.duration:g} s at a control period of {size.control_dt:g} s has "
+                             f"{size.steps:.3g} control steps, more than the cap of {max_steps:.3g}: shorten it or "
+                             "lengthen the control period")
+    limit = memory_limit() if max_memory is None else max_memory
+    total = sum(size.nbytes for size in sizes)
+    if total > limit:
+        what = "the run's record needs" if len(sizes) == 1 else "the runs' records need"
+        source = "the given limit" if max_memory is not None else f"{MEMORY_SHARE:.0%} of the memory available to this process"
+        raise ValueError(f"{what} {_gib(total)} ({sum(s.steps for s in sizes):.3g} control steps), more than "
+                         f"{_gib(limit)} ({source}): shorten the run or lengthen the control period")
+
+
 def _multiple(value: float, base: float, what: str) -> int:
     ratio = value / base
     k = int(round(ratio))
     if k < 0 or abs(ratio - k) > 1e-6 * max(1.0, ratio):
         raise ValueError(f"{what}={value!r} s must be an integer multiple of the control period {base!r} s")
     return k
+
+
+def _check_reference(t: np.ndarray, states: np.ndarray, limits: np.ndarray) -> None:
+    """ValueError at the first recorded time where the reference state is not finite or far outside anything
+    physical."""
+    bad = np.flatnonzero(np.any(~(np.abs(states) <= limits), axis=1))
+    if bad.size:
+        k = int(bad[0])
+        why = implausible(states[k], limits)
+        raise ValueError(f"the reference at t={t[k]:g} s: {why}")
 
 
 def simulate(
@@ -199,6 +306,8 @@ def simulate(
     measurement: Callable[[float, np.ndarray], np.ndarray] | None = None,
     seed: int | None = 0,
     progress: Progress | None = None,
+    max_steps: int = MAX_STEPS,
+    max_memory: int | None = None,
 ) -> SimResult:
     """Run ``controller`` in closed loop on ``plant`` along ``reference``.
 
@@ -236,19 +345,27 @@ def simulate(
     seed : int or None
         Seed of the noise generator.
     progress : callable, optional
-        Called as ``progress(steps_done, total_steps)`` about every hundredth of the run and once at its end
-        (e.g. to drive a progress bar; the simulator itself never prints).
+        Called as ``progress(steps_done, total_steps)`` about every hundredth of the run (and at least every
+        1000 steps) and once at its end (e.g. to drive a progress bar; the simulator itself never prints).
+    max_steps, max_memory : int, optional
+        The run is refused (ValueError, before anything is allocated) beyond ``max_steps`` control steps
+        (:data:`MAX_STEPS`) or when its record needs more than ``max_memory`` bytes (default:
+        :func:`memory_limit`); see :func:`check_run_size`.
+
+    Raises
+    ------
+    ValueError
+        Bad arguments; an x0 that is not finite or far outside anything physical, or a reference that is
+        (:func:`~mecanum_mpc.control.base.state_limits`); a run too large to record.
     """
     if not isinstance(controller, Controller):
         raise ValueError(f"controller={controller!r} does not implement reset/step/dt/model")
-    x0 = check_state(x0, "x0")
     ctrl_dt = positive(controller.dt, "controller.dt", "s")
-    duration = positive(duration, "duration", "s")
-    dt = positive(dt, "dt", "s")
+    size = run_size(duration, dt, ctrl_dt, int(getattr(controller, "horizon", 0) or 0), keep_predictions)
+    check_run_size(size, max_steps=max_steps, max_memory=max_memory)
+    dt = float(dt)
     substeps = integer(substeps, "substeps", 1)
-    ratio = _multiple(dt, ctrl_dt, "dt")
-    if ratio < 1:
-        raise ValueError(f"dt={dt!r} s must be at least the control period {ctrl_dt!r} s")
+    ratio = int(round(dt / ctrl_dt))
     delay_steps = _multiple(nonnegative(delay, "delay", "s"), ctrl_dt, "delay")
     noise = np.broadcast_to(np.asarray(noise_std, dtype=float), (6,)).copy()
     if not np.all(np.isfinite(noise)) or np.any(noise < 0):
@@ -256,9 +373,9 @@ def simulate(
     plant = controller.model if plant is None else plant
     if not isinstance(plant, MecanumModel):
         raise ValueError(f"plant={plant!r} must be a MecanumModel")
+    x0 = check_plausible(x0, plant.params, "x0")
 
-    n = int(math.floor(duration / dt + 1e-9))
-    m = n * ratio
+    n, m = size.samples - 1, size.steps
     step_plant = plant.discretize(ctrl_dt, steps=substeps, disturbance=True)
     J = kinematics.inverse_kinematics_matrix(plant.params)
     rng = np.random.default_rng(seed)
@@ -268,6 +385,7 @@ def simulate(
     # not grow as it fills (benchmarks/soak.py measures that).
     t_rec = np.arange(n + 1) * dt
     ref = reference.sample(t_rec).state
+    _check_reference(t_rec, ref, state_limits(plant.params))
     x_rec = np.zeros((n + 1, 6))
     w_rec = np.zeros((n + 1, 4))
     t_u = np.arange(m) * ctrl_dt
@@ -281,7 +399,7 @@ def simulate(
         arr.fill(0)
     ref_u = reference.sample(t_u).state if m else np.zeros((0, 6))
     pending = [np.zeros(4)] * delay_steps
-    report_every = max(1, m // PROGRESS_REPORTS)
+    report_every = max(1, min(m // PROGRESS_REPORTS, PROGRESS_EVERY))
     next_report = report_every if progress is not None else m + 1  # one comparison a step when there is none
 
     controller.reset(x0)

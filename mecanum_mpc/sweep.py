@@ -44,6 +44,7 @@ __all__ = [
     "build_reference",
     "run_case",
     "simulate_case",
+    "case_size",
     "run",
     "matrix",
     "monte_carlo",
@@ -291,6 +292,17 @@ def _duration(case: Case, reference: Any) -> float:
     if case.trajectory.lower().endswith(".csv") and t_end is not None:
         return float(t_end)
     return 20.0
+
+
+def case_size(case: Case, keep_predictions: bool = False) -> Any:
+    """The :class:`~mecanum_mpc.sim.RunSize` of the case's record, known before anything is built or allocated
+    (check it with :func:`~mecanum_mpc.sim.check_run_size`)."""
+    from .sim import run_size
+
+    dt = case.mpc_dt if case.controller == "mpc" else case.pi_dt
+    horizon = case.horizon if case.controller == "mpc" else 0
+    duration = _duration(case, build_reference(case.trajectory))
+    return run_size(duration, case.record_dt, dt, horizon, keep_predictions)
 
 
 def simulate_case(

@@ -101,3 +101,32 @@ def test_the_sweep_takes_a_callback_or_draws_a_bar(monkeypatch):
         again = sweep.run(cases, executor=pool, progress=True)
     assert "2/2" in terminal.getvalue()
     assert [r["rmse_position"] for r in again] == [r["rmse_position"] for r in rows]
+
+
+def test_long_runs_report_at_least_every_progress_every_steps(monkeypatch):
+    from mecanum_mpc import sim
+
+    monkeypatch.setattr(sim, "PROGRESS_EVERY", 3)  # a long run's m // 100 steps is capped by it
+    seen = []
+    simulate(CascadedPI(MODEL, dt=0.005), trajectory.circle(), [0.1, -0.9, 0.3], duration=1.0, dt=0.005,
+             progress=lambda done, total: seen.append(done))
+    assert seen == [*range(2, 201, 2)]  # 200 steps: every 2 (m // 100 < 3)
+    seen.clear()
+    simulate(CascadedPI(MODEL, dt=0.005), trajectory.circle(), [0.1, -0.9, 0.3], duration=2.0, dt=0.005,
+             progress=lambda done, total: seen.append(done))
+    assert seen == [*range(3, 400, 3), 400]  # 400 steps: every 3, not every 4, then the end
+
+
+def test_without_a_bar_the_command_line_logs_progress_every_tenth(caplog, monkeypatch):
+    import argparse
+    import logging
+
+    from mecanum_mpc.cli._common import Progress
+
+    monkeypatch.setattr("sys.stderr", io.StringIO())  # not a terminal: no bar
+    with caplog.at_level(logging.INFO, logger="mecanum_mpc.cli"):
+        with Progress(argparse.Namespace(quiet=False), "pi run") as progress:
+            for done in range(1, 1001):
+                progress(done, 1000)
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines == [f"pi run: {k * 100} of 1000 steps ({k * 10}%)" for k in range(1, 11)]
