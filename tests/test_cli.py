@@ -142,3 +142,65 @@ def test_fast_lemniscate_reports_the_pi_violation(runs):
     # asking for more than the wheels can give, the planner tracks closer than the cascade
     assert m["rmse_position"] < p["rmse_position"]
     assert m["rmse_position_settled"] < p["rmse_position_settled"]
+
+
+def test_no_command_prints_the_usage_on_stderr_and_exits_2():
+    r = cli()
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.startswith("usage: mecanum-mpc") and "a command is required" in r.stderr
+
+
+def test_stdout_of_a_run_holds_only_its_header_and_table(tmp_path):
+    from mecanum_mpc.cli._report import format_table
+
+    # 9e5 m from the origin: plausible, and far enough for OSQP to fail steps; it must not print (it prints from C
+    # on data beyond the state limits, which never reach it)
+    out = tmp_path / "cmp.json"
+    r = cli("compare", "--x0", "9e5,0,0", "--duration", "1", "--json", str(out))
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    data = json.loads(out.read_text())
+    assert data["mpc"]["failures"] > 0  # the solver did fail, quietly
+    table = format_table(data).splitlines()
+    lines = r.stdout.splitlines()
+    assert lines[-len(table):] == table
+    header = lines[:-len(table)]
+    prefixes = ("lemniscate, 1 s, plant seed", "robot: ", "mpc: solver rti", "mpc problem: ", "pi: ", "pi gains: ",
+                "mecanum_mpc ")
+    assert len(header) == len(prefixes) and all(h.startswith(p) for h, p in zip(header, prefixes)), header
+
+
+def test_a_controller_that_fails_every_step_ends_the_run_with_status_3(tmp_path):
+    config = tmp_path / "one_iteration.toml"
+    config.write_text("[solver.osqp_settings]\nmax_iter = 1\n")  # OSQP stops before any step is solved
+    out = tmp_path / "run.json"
+    r = cli("track", "--config", str(config), "--duration", "1", "--json", str(out))
+    assert r.returncode == 3 and r.stdout == ""
+    assert r.stderr.strip().splitlines() == [
+        "mecanum-mpc: error: the mpc failed every one of its 20 control steps (maximum iterations reached: 20); "
+        "nothing written (--keep-going writes the results anyway)"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one_iteration.toml"]
+    r = cli("track", "--config", str(config), "--duration", "1", "--json", str(out), "--keep-going")
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert data["failures"] == data["steps"] == 20
+
+
+def test_ctrl_c_ends_a_run_with_status_130_and_writes_nothing(tmp_path):
+    import signal
+
+    # the child gets the default SIGINT disposition (a shell may start it with SIGINT ignored)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "mecanum_mpc.cli", "-v", "track", "--controller", "pi", "--duration", "2000",
+         "--json", "run.json", "--log", "run.csv", "--plot", "run.png"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        first = p.stderr.readline()  # logged as the run starts
+        assert first.startswith("mecanum_mpc.cli: pi run: 400000 control steps"), first
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=120)
+    finally:
+        p.kill()
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "mecanum-mpc: interrupted" and "Traceback" not in err
+    assert out == "" and list(tmp_path.iterdir()) == []

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -14,18 +16,34 @@ from .._util import atomic_write
 
 __all__ = [
     "UsageError",
+    "RunFailed",
+    "EXIT_USAGE",
+    "EXIT_FAILED",
+    "EXIT_INTERRUPTED",
     "Parser",
     "positive_float",
     "horizon",
+    "count",
+    "generated_solver",
     "check_output",
     "write_json",
     "load_params",
     "progress_bar",
+    "Progress",
 ]
+
+#: Exit statuses: bad input; a controller that failed every control step (nothing written); interrupted (Ctrl-C).
+EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 2, 3, 130
+
+logger = logging.getLogger("mecanum_mpc.cli")
 
 
 class UsageError(Exception):
     """Bad input: reported in one line, exit status 2."""
+
+
+class RunFailed(Exception):
+    """The work ran but produced nothing worth writing (a controller failed every step): one line, exit status 3."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -52,15 +70,38 @@ def positive_float(name: str) -> Any:
     return parse
 
 
-def horizon(text: str) -> int:
-    """An argparse type: the MPC horizon, an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"horizon {text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"horizon {text!r} must be an integer >= 1")
-    return value
+def count(name: str) -> Any:
+    """An argparse type: an integer >= 1, the error naming the option."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} must be an integer >= 1")
+        return value
+
+    return parse
+
+
+#: An argparse type: the MPC horizon, an integer >= 1.
+horizon = count("horizon")
+
+
+def generated_solver(path: Path) -> Path:
+    """``path`` when it holds a generated and built solver; else a UsageError saying which command makes one."""
+    from ..codegen import LIBRARY_NAME, MANIFEST_NAME
+
+    make = f"mecanum-mpc codegen --out {str(path)} --build"
+    if not path.is_dir():
+        raise UsageError(f"--solver codegen:{str(path)}: {str(path)!r} is not a directory ({make} makes one)")
+    if not (path / MANIFEST_NAME).is_file():
+        raise UsageError(f"--solver codegen:{str(path)}: {str(path)!r} holds no generated solver ({make} makes one)")
+    if not (path / LIBRARY_NAME).is_file():
+        raise UsageError(f"--solver codegen:{str(path)}: the solver in {str(path)!r} is not built "
+                         f"({make} --overwrite builds it)")
+    return path
 
 
 # -- output files ---------------------------------------------------------------------------------
@@ -94,8 +135,40 @@ def load_params(path: Path | None) -> Any:
     return RobotParams() if path is None else RobotParams.from_toml(path)
 
 
-def progress_bar(args: argparse.Namespace, desc: str, unit: str = "step") -> Any:
-    """A progress bar on stderr for work that takes more than 2 s (none with ``--quiet``, or off a terminal)."""
-    from .._util import ProgressBar
+class Progress:
+    """A progress callback ``(done, total)``: a bar on stderr for work that takes more than 2 s when stderr is a
+    terminal (none with ``--quiet``); where no bar is drawn, a log line (shown with ``--verbose``) every tenth of
+    the work and at least every :attr:`LOG_EVERY` s."""
 
-    return ProgressBar(desc, unit=unit, disable=bool(getattr(args, "quiet", False)))
+    LOG_EVERY = 10.0
+
+    def __init__(self, args: argparse.Namespace, desc: str, unit: str = "step") -> None:
+        from .._util import ProgressBar
+
+        self._bar = ProgressBar(desc, unit=unit, disable=bool(getattr(args, "quiet", False)))
+        self._desc, self._unit = desc, unit
+        self._tenth = 0
+        self._logged = time.monotonic()
+
+    def __call__(self, done: int, total: int) -> None:
+        self._bar(done, total)
+        if self._bar.shown or not logger.isEnabledFor(logging.INFO):
+            return
+        tenth = 10 * done // max(total, 1)
+        if tenth > self._tenth or time.monotonic() - self._logged >= self.LOG_EVERY:
+            self._tenth, self._logged = tenth, time.monotonic()
+            logger.info("%s: %d of %d %ss (%.0f%%)", self._desc, done, total, self._unit, 100.0 * done / max(total, 1))
+
+    def close(self) -> None:
+        self._bar.close()
+
+    def __enter__(self) -> "Progress":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def progress_bar(args: argparse.Namespace, desc: str, unit: str = "step") -> Progress:
+    """The progress callback of long work (see :class:`Progress`)."""
+    return Progress(args, desc, unit)

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .._util import cpu_model
-from ._common import UsageError, check_output, horizon, progress_bar, write_json
+from ._common import UsageError, check_output, count, generated_solver, horizon, progress_bar, write_json
 from .track import SOLVERS
 
 __all__ = ["add_parser", "run"]
@@ -16,7 +16,7 @@ __all__ = ["add_parser", "run"]
 def add_parser(sub: Any) -> None:
     """The ``bench`` subcommand."""
     bench = sub.add_parser("bench", help="solve-time table of every MPC backend on the reference problem")
-    bench.add_argument("--steps", type=horizon, default=100, help="closed-loop steps per backend (default 100)")
+    bench.add_argument("--steps", type=count("steps"), default=100, help="closed-loop steps per backend (default 100)")
     bench.add_argument("--horizon", type=horizon, default=20, help="MPC horizon N, intervals (default 20)")
     bench.add_argument("--solvers", default=",".join(SOLVERS), help="comma-separated backends (codegen:DIR too)")
     bench.add_argument("--json", type=Path, default=None,
@@ -31,9 +31,14 @@ def run(args: argparse.Namespace) -> int:
 
     check_output(args.json, "json")
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+    if not solvers:
+        raise UsageError(f"--solvers {args.solvers!r} names no solver (a comma-separated list of: "
+                         f"{', '.join(SOLVERS)}, codegen:DIR)")
     for s in solvers:
         if s not in SOLVERS and not s.startswith("codegen:"):
             raise UsageError(f"solver {s!r} is not one of: {', '.join(SOLVERS)}, codegen:DIR")
+        if s.startswith("codegen:"):
+            generated_solver(Path(s.split(":", 1)[1]))
     rows = {}
     for s in solvers:
         case = Case(controller="mpc", solver=s, horizon=args.horizon, duration=args.steps * 0.05)

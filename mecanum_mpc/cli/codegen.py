@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
-from ._common import horizon, load_params, positive_float
+from ._common import UsageError, horizon, load_params, positive_float
 
 __all__ = ["add_parser", "run"]
 
@@ -38,11 +39,17 @@ def run(args: argparse.Namespace) -> int:
     """Generate the solver into ``--out`` (and build it with ``--build``)."""
     from .. import codegen
     from ..config import ControllerConfig, load
+    from ..control.base import check_period
     from ..model import MecanumModel
 
+    if args.out.exists() and not args.overwrite:
+        raise UsageError(f"--out {str(args.out)!r} already exists: add --overwrite to replace its generated files")
     config = load(args.config) if args.config is not None else ControllerConfig()
     flags = {"horizon": args.horizon, "dt": args.dt}
     ocp = config.tracking_ocp(MecanumModel(load_params(args.params)), **{k: v for k, v in flags.items() if v is not None})
+    warning = check_period(ocp.dt, ocp.model.params, "control period (--dt)")
+    if warning is not None:
+        sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")
     created = _missing_parents(args.out)
     for directory in created:
         directory.mkdir()

@@ -13,7 +13,7 @@ from typing import Sequence
 
 from .._version import __version__
 from . import bench, codegen, config, track
-from ._common import Parser, UsageError
+from ._common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, Parser, RunFailed, UsageError
 
 __all__ = ["build_parser", "main"]
 
@@ -41,20 +41,23 @@ def build_parser() -> Parser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status (0, 2 for bad input, 130 when interrupted)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.verbose:
-        logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    if args.command is None:
-        parser.print_help()
-        return 0
+    """Run the command line; returns the exit status: 0; 2 for bad input (one line on stderr, nothing written);
+    3 when a controller failed every control step (nothing written unless ``--keep-going``); 130 when interrupted
+    (Ctrl-C: nothing half-written)."""
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if args.verbose:
+            logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+        if args.command is None:
+            parser.print_usage(sys.stderr)
+            sys.stderr.write("mecanum-mpc: error: a command is required (mecanum-mpc --help lists them)\n")
+            return EXIT_USAGE
         return int(args.handler(args))
-    except (UsageError, ValueError, OSError, ImportError) as exc:
+    except (UsageError, ValueError, OSError, ImportError, RunFailed) as exc:
         first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         sys.stderr.write(f"mecanum-mpc: error: {first_line}\n")
-        return 2
+        return EXIT_FAILED if isinstance(exc, RunFailed) else EXIT_USAGE
     except KeyboardInterrupt:
         sys.stderr.write("mecanum-mpc: interrupted\n")
-        return 130
+        return EXIT_INTERRUPTED

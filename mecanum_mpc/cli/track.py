@@ -10,11 +10,22 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from ._common import UsageError, check_output, horizon, load_params, positive_float, progress_bar, write_json
+from ._common import (
+    RunFailed,
+    UsageError,
+    check_output,
+    generated_solver,
+    horizon,
+    load_params,
+    positive_float,
+    progress_bar,
+    write_json,
+)
 from ._report import format_header, format_table, run_metadata
 
 __all__ = ["SOLVERS", "TRAJECTORY_CHOICES", "add_run_options", "add_parsers", "format_table", "log_paths", "run"]
@@ -22,6 +33,8 @@ __all__ = ["SOLVERS", "TRAJECTORY_CHOICES", "add_run_options", "add_parsers", "f
 SOLVERS = ("ipopt", "sqp", "fatrop", "rti")
 TRAJECTORY_CHOICES = ("lemniscate", "circle", "square", "line", "s_curve", "fast_lemniscate")
 RECORD_DT = 0.05
+#: Runs of fewer control steps are warned about.
+MIN_RUN_STEPS = 10
 
 logger = logging.getLogger("mecanum_mpc.cli")
 
@@ -82,6 +95,9 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
                    help="write the run's log, RUN.csv or RUN.npz (compare: RUN-mpc.csv and RUN-pi.csv)")
     p.add_argument("--animate", type=Path, default=None,
                    help="write an animation, RUN.gif (or RUN.mp4 with ffmpeg on the PATH)")
+    p.add_argument("--keep-going", action="store_true",
+                   help="write the results even when a controller failed every control step (else: exit status 3, "
+                   "nothing written)")
 
 
 def add_parsers(sub: Any) -> None:
@@ -126,7 +142,40 @@ def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) ->
                   x0=args.x0, record_dt=_record_dt(periods))
     if str(fields.get("solver", "")).startswith("codegen:"):
         fields = _for_generated(fields, config if "mpc" in controllers else None, common)
-    return [Case(controller=c, **common, **fields) for c in controllers]
+    cases = [Case(controller=c, **common, **fields) for c in controllers]
+    _check_scenario(args, cases)
+    return cases
+
+
+def _check_scenario(args: argparse.Namespace, cases: Sequence[Any]) -> None:
+    """Refuse, before anything is built or allocated, a control period the robot cannot be controlled at, a run
+    without a control step, a start far outside anything physical and a run too large to record; warn (stderr) of
+    coarse periods and of runs of fewer than :data:`MIN_RUN_STEPS` control steps."""
+    from ..control.base import check_period, check_plausible
+    from ..sim import check_run_size
+    from ..sweep import case_size
+
+    if args.x0 is not None:
+        check_plausible(args.x0, cases[0].params, "--x0")
+    sizes = [case_size(c, _keeps_predictions(args, c)) for c in cases]
+    warnings = []
+    for case, size in zip(cases, sizes):
+        period = case.mpc_dt if case.controller == "mpc" else case.pi_dt
+        flag = "--dt" if case.controller == "mpc" else "--pi-dt"
+        warnings.append(check_period(period, case.params, f"{case.controller} control period ({flag})"))
+        if size.steps == 0:
+            raise UsageError(f"a run of {size.duration:g} s has no control step of the {case.controller}'s "
+                             f"{period:g} s: make --duration longer")
+        if size.steps < MIN_RUN_STEPS:
+            warnings.append(f"the {case.controller} run has {size.steps} control steps: its metrics rest on few "
+                            "samples")
+    check_run_size(*sizes)
+    for warning in filter(None, warnings):
+        sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")
+
+
+def _keeps_predictions(args: argparse.Namespace, case: Any) -> bool:
+    return args.animate is not None and case.controller == "mpc"  # the animation shows the MPC's plan
 
 
 def _for_generated(fields: dict[str, Any], config: Any, common: dict[str, Any]) -> dict[str, Any]:
@@ -134,6 +183,7 @@ def _for_generated(fields: dict[str, Any], config: Any, common: dict[str, Any]) 
     from ..config import checked_controller
     from ..sweep import Case, Options
 
+    generated_solver(Path(fields["solver"].split(":", 1)[1]))
     if config is not None:
         solver = checked_controller(Case(controller="mpc", solver=fields["solver"], **common))
         generated = getattr(solver, "ocp")  # the generated problem, rebuilt from the solver's manifest
@@ -177,7 +227,7 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
     """Run each controller on the same plant; print the settings and the table; write what was asked for."""
     from .. import logs, metrics, plotting
     from ..config import checked_controller, load
-    from ..sweep import simulate_case
+    from ..sweep import case_size, simulate_case
 
     log_files = _check_outputs(args, controllers)
     config = load(args.config) if args.config is not None else None
@@ -185,11 +235,16 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
     results, summaries, metas = {}, {}, {}
     for case in cases:
         controller = checked_controller(case, config)  # built once here; the run reuses it
-        keep = args.animate is not None and case.controller == "mpc"  # the animation shows the MPC's plan
+        size = case_size(case, _keeps_predictions(args, case))
+        logger.info("%s run: %d control steps of %g s", case.controller, size.steps, size.control_dt)
         start = time.perf_counter()
         with progress_bar(args, f"{case.controller} run") as bar:
-            res = simulate_case(case, keep_predictions=keep, progress=bar)
+            res = simulate_case(case, keep_predictions=_keeps_predictions(args, case), progress=bar)
         logger.info("%s ran in %.1f s", case.controller, time.perf_counter() - start)
+        if res.failures == res.t_u.size and res.t_u.size and not args.keep_going:
+            counts = ", ".join(f"{status}: {n}" for status, n in res.info.status_counts().items())
+            raise RunFailed(f"the {case.controller} failed every one of its {res.t_u.size} control steps ({counts}); "
+                            "nothing written (--keep-going writes the results anyway)")
         results[case.controller] = res
         metas[case.controller] = {**run_metadata(case, controller, args.params, args.config),
                                   "duration": float(res.t[-1])}
