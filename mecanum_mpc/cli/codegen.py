@@ -26,6 +26,10 @@ def add_parser(sub: Any) -> None:
                     help="controller configuration, TOML: its [ocp] section is the generated problem")
     cg.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
     cg.add_argument("--build", action="store_true", help="compile the library and the example")
+    cg.add_argument("--target", default="native", help="native (default) or aarch64-linux-gnu (a cross build)")
+    cg.add_argument("--qp-lib", type=Path, default=None,
+                    help="the QP library's source: a casadi wheel or package folder (default: the installed casadi, "
+                         "or for another target its casadi wheel, downloaded with pip into the user's cache)")
     cg.set_defaults(handler=run)
 
 
@@ -54,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     for directory in created:
         directory.mkdir()
     try:
-        out = codegen.generate(ocp, args.out, overwrite=args.overwrite)
+        out = codegen.generate(ocp, args.out, overwrite=args.overwrite, target=args.target,
+                               qp_lib=args.qp_lib)
     except BaseException:
         for directory in reversed(created):  # nothing half-made remains
             directory.rmdir()
