@@ -112,7 +112,8 @@ class Case:
     horizon : int
         MPC horizon N.
     params : RobotParams
-        The robot the controller assumes.
+        The robot the controller assumes (a generated solver's run-time parameters are set to it) and, unless
+        ``plant_scale`` changes it, the plant.
     model_variant, plant_variant : {"seed", "rigid_body"}
     plant_scale : tuple of (field, factor)
         The plant's parameters are the controller's with these fields scaled (model mismatch).
@@ -252,7 +253,9 @@ def _cached_controller(
     if solver.startswith("codegen:"):
         from . import codegen
 
-        return codegen.load(solver.split(":", 1)[1])
+        compiled = codegen.load(solver.split(":", 1)[1])
+        compiled.set_params(params)  # the robot the case's controller assumes, as for the Python NMPC
+        return compiled
     from .control.nmpc import NMPC, TrackingOCP
 
     ocp = TrackingOCP(model, horizon=horizon, dt=dt, **ocp_options.to_dict())

@@ -180,3 +180,39 @@ def test_codegen_leaves_nothing_behind_on_bad_input(tmp_path):
     r = cli("codegen", "--out", str(tmp_path / "x" / "y" / "solver"), "--config", str(bad))
     assert r.returncode == 2 and "[ocp]: horizon=0" in r.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
+
+
+def test_a_generated_solver_runs_the_robot_of_params_in_the_solver_and_the_plant_alike(tmp_path):
+    from mecanum_mpc import codegen, metrics, simulate, trajectory
+
+    heavy, light = tmp_path / "heavy.toml", tmp_path / "light.toml"
+    RobotParams(mass=12.0).to_toml(heavy)
+    RobotParams(mass=8.0, inertia=0.3).to_toml(light)
+    out = tmp_path / "solver"
+    r = cli("codegen", "--out", str(out), "--params", str(heavy), "--horizon", "10", "--build")
+    assert r.returncode == 0, r.stderr
+    runs = {}
+    for name, extra in (("default", []), ("light", ["--params", str(light)])):
+        path = tmp_path / f"{name}.json"
+        r = cli("track", "--solver", f"codegen:{out}", "--duration", "2", "--json", str(path), *extra)
+        assert r.returncode == 0, r.stderr
+        runs[name] = json.loads(path.read_text())
+    assert runs["default"]["meta"]["params"]["values"]["mass"] == 12.0  # without --params: the generated robot
+    assert runs["light"]["meta"]["params"]["values"]["mass"] == 8.0
+
+    # oracle: the same closed loops run here, the solver's run-time parameters set by hand
+    ref = trajectory.lemniscate()
+    x0 = np.concatenate([ref.sample(0.0).pose + [0.3, -0.3, 0.2], np.zeros(3)])
+
+    def run(solver_params, plant_params):
+        solver = codegen.load(out)
+        solver.set_params(solver_params)
+        return metrics.summarize(simulate(solver, ref, x0, duration=2.0, plant=MecanumModel(plant_params)))
+
+    lighter = RobotParams(mass=8.0, inertia=0.3)
+    both = run(lighter, lighter)
+    plant_only = run(RobotParams(mass=12.0), lighter)  # what --params did before: a silent model mismatch
+    assert runs["light"]["rmse_position"] == pytest.approx(both["rmse_position"], rel=1e-12)
+    assert abs(both["rmse_position"] - plant_only["rmse_position"]) > 1e-4
+    generated = run(RobotParams(mass=12.0), RobotParams(mass=12.0))
+    assert runs["default"]["rmse_position"] == pytest.approx(generated["rmse_position"], rel=1e-12)

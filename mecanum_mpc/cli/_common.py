@@ -89,19 +89,29 @@ def count(name: str) -> Any:
 horizon = count("horizon")
 
 
-def generated_solver(path: Path) -> Path:
-    """``path`` when it holds a generated and built solver; else a UsageError saying which command makes one."""
+def generated_solver(path: Path, horizon: int | None = None, dt: float | None = None,
+                     option: str = "--solver") -> dict[str, Any]:
+    """The manifest of the generated and built solver in ``path`` (given as ``option`` codegen:PATH). UsageError
+    saying which command makes one when there is none, and naming both values when ``horizon`` or ``dt`` (s)
+    differ from the compiled ones."""
     from ..codegen import LIBRARY_NAME, MANIFEST_NAME
+    from ..codegen.layout import read_manifest
 
+    solver = f"{option} codegen:{str(path)}"
     make = f"mecanum-mpc codegen --out {str(path)} --build"
     if not path.is_dir():
-        raise UsageError(f"--solver codegen:{str(path)}: {str(path)!r} is not a directory ({make} makes one)")
+        raise UsageError(f"{solver}: {str(path)!r} is not a directory ({make} makes one)")
     if not (path / MANIFEST_NAME).is_file():
-        raise UsageError(f"--solver codegen:{str(path)}: {str(path)!r} holds no generated solver ({make} makes one)")
+        raise UsageError(f"{solver}: {str(path)!r} holds no generated solver ({make} makes one)")
     if not (path / LIBRARY_NAME).is_file():
-        raise UsageError(f"--solver codegen:{str(path)}: the solver in {str(path)!r} is not built "
-                         f"({make} --overwrite builds it)")
-    return path
+        raise UsageError(f"{solver}: the solver in {str(path)!r} is not built ({make} --overwrite builds it)")
+    manifest = read_manifest(path)
+    compiled = {"horizon": int(manifest["horizon"]), "dt": float(manifest["dt"])}
+    for name, value in (("horizon", horizon), ("dt", dt)):
+        if value is not None and not math.isclose(value, compiled[name], rel_tol=1e-12, abs_tol=0.0):
+            raise UsageError(f"--{name} {value:g}: {solver} was generated with {name} {compiled[name]:g} and runs "
+                             f"only that (mecanum-mpc codegen --out DIR --{name} {value:g} --build makes another)")
+    return manifest
 
 
 # -- output files ---------------------------------------------------------------------------------

@@ -86,8 +86,14 @@ def format_header(result: Any, metas: dict[str, dict[str, Any]]) -> str:
     first = next(iter(metas.values()))
     params, config = first["params"], first["config"]
     lines = [f"{result.trajectory}, {result.t[-1]:g} s, plant {result.plant_variant}"]
-    lines.append("robot: " + (f"{params['file']} (sha256 {params['sha256'][:16]}...)" if params["file"]
-                              else "the reference robot (no --params)"))
+    solver = first.get("solver") or {}
+    if params["file"]:
+        robot = f"{params['file']} (sha256 {params['sha256'][:16]}...)"
+    elif solver.get("generated"):
+        robot = f"the one {solver['name']} was generated for (no --params)"
+    else:
+        robot = "the reference robot (no --params)"
+    lines.append("robot: " + robot)
     if config["file"]:
         lines.append(f"config: {config['file']} (sha256 {config['sha256'][:16]}...)")
     lines += [line for m in metas.values() for line in _settings_lines(m)]

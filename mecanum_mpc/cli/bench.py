@@ -37,8 +37,8 @@ def run(args: argparse.Namespace) -> int:
     for s in solvers:
         if s not in SOLVERS and not s.startswith("codegen:"):
             raise UsageError(f"solver {s!r} is not one of: {', '.join(SOLVERS)}, codegen:DIR")
-        if s.startswith("codegen:"):
-            generated_solver(Path(s.split(":", 1)[1]))
+        if s.startswith("codegen:"):  # the table is one problem: the reference problem at --horizon
+            generated_solver(Path(s.split(":", 1)[1]), horizon=args.horizon, option="--solvers")
     rows = {}
     for s in solvers:
         case = Case(controller="mpc", solver=s, horizon=args.horizon, duration=args.steps * 0.05)

@@ -135,16 +135,44 @@ def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) ->
     fields = config.case_fields() if config is not None else {}
     flags = {"horizon": args.horizon, "mpc_dt": args.dt, "solver": args.solver, "pi_dt": args.pi_dt}
     fields.update({k: v for k, v in flags.items() if v is not None})
+    if "mpc" in controllers and str(fields.get("solver", "")).startswith("codegen:"):
+        fields, params = _for_generated(args, fields, params, config)
     defaults = Case()
     periods = [fields.get("mpc_dt", defaults.mpc_dt) if c == "mpc" else fields.get("pi_dt", defaults.pi_dt)
                for c in controllers]
     common = dict(trajectory=args.trajectory, duration=args.duration, params=params, plant_variant=args.plant,
                   x0=args.x0, record_dt=_record_dt(periods))
-    if str(fields.get("solver", "")).startswith("codegen:"):
-        fields = _for_generated(fields, config if "mpc" in controllers else None, common)
     cases = [Case(controller=c, **common, **fields) for c in controllers]
     _check_scenario(args, cases)
     return cases
+
+
+def _for_generated(args: argparse.Namespace, fields: dict[str, Any], params: Any,
+                   config: Any) -> tuple[dict[str, Any], Any]:
+    """The case fields and the robot of a run of a generated solver. Its problem is fixed: ``--horizon`` and
+    ``--dt`` must be the compiled ones, and the configuration must agree with it. The robot is ``--params`` (set
+    as the solver's run-time parameters, the plant's too), else the one it was generated for."""
+    from ..config import checked_controller
+    from ..params import RobotParams
+    from ..sweep import Case, Options
+
+    manifest = generated_solver(Path(fields["solver"].split(":", 1)[1]), args.horizon, args.dt)
+    if args.params is None:
+        params = RobotParams(**manifest["params"], torque_mapping=manifest["torque_mapping"])
+    elif params.torque_mapping.value != manifest["torque_mapping"]:
+        raise UsageError(f"--params {str(args.params)!r} has torque_mapping {params.torque_mapping.value!r}; the "
+                         f"solver {fields['solver']} was generated for {manifest['torque_mapping']!r}")
+    fields = {**fields, "horizon": int(manifest["horizon"]), "mpc_dt": float(manifest["dt"]),
+              "ocp_options": Options(), "mpc_options": Options(), "disturbance_observer": None}
+    if config is not None:
+        solver = checked_controller(Case(controller="mpc", solver=fields["solver"], params=params))
+        generated = getattr(solver, "ocp")  # the generated problem, rebuilt from the solver's manifest
+        flags = {k: v for k, v in (("horizon", args.horizon), ("dt", args.dt)) if v is not None}
+        conflicts = config.generated_conflicts(generated, **flags)
+        if conflicts:
+            raise UsageError(f"{config.source}: --solver {fields['solver']} runs the problem it was generated for; "
+                             f"the configuration differs: {'; '.join(conflicts)}")
+    return fields, params
 
 
 def _check_scenario(args: argparse.Namespace, cases: Sequence[Any]) -> None:
@@ -176,23 +204,6 @@ def _check_scenario(args: argparse.Namespace, cases: Sequence[Any]) -> None:
 
 def _keeps_predictions(args: argparse.Namespace, case: Any) -> bool:
     return args.animate is not None and case.controller == "mpc"  # the animation shows the MPC's plan
-
-
-def _for_generated(fields: dict[str, Any], config: Any, common: dict[str, Any]) -> dict[str, Any]:
-    """The case fields for a generated solver: its problem is fixed, so the configuration must agree with it."""
-    from ..config import checked_controller
-    from ..sweep import Case, Options
-
-    generated_solver(Path(fields["solver"].split(":", 1)[1]))
-    if config is not None:
-        solver = checked_controller(Case(controller="mpc", solver=fields["solver"], **common))
-        generated = getattr(solver, "ocp")  # the generated problem, rebuilt from the solver's manifest
-        overrides = {k: fields[f] for k, f in (("horizon", "horizon"), ("dt", "mpc_dt")) if f in fields}
-        conflicts = config.generated_conflicts(generated, **overrides)
-        if conflicts:
-            raise UsageError(f"{config.source}: --solver {fields['solver']} runs the problem it was generated for; "
-                             f"the configuration differs: {'; '.join(conflicts)}")
-    return {**fields, "ocp_options": Options(), "mpc_options": Options(), "disturbance_observer": None}
 
 
 def log_paths(path: Path | None, controllers: Sequence[str]) -> dict[str, Path]:
