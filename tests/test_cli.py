@@ -57,40 +57,6 @@ def test_compare_writes_both_controllers(tmp_path):
     _is_png(png)
 
 
-@pytest.mark.parametrize(
-    "args, message",
-    [
-        (["track", "--horizon", "0"], "horizon '0' must be an integer >= 1"),
-        (["track", "--dt", "-0.1"], "dt '-0.1' must be a positive"),
-        (["track", "--solver", "ipop"], "solver 'ipop' is not one of"),
-        (["track", "--controller", "lqr"], "invalid choice: 'lqr'"),
-        (["track", "--trajectory", "spiral"], "trajectory 'spiral' is not one of"),
-        (["track", "--trajectory", "missing.csv"], "does not exist"),
-        (["track", "--x0", "1,nan,0"], "x0 '1,nan,0'"),
-        (["track", "--plant", "rigid"], "invalid choice: 'rigid'"),
-        (["track", "--params", "nope.toml"], "does not exist"),
-        (["compare", "--pi-dt", "0.03"], "no common recording period"),
-        (["track", "--json", "no/such/dir/out.json"], "does not exist"),
-    ],
-)
-def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
-    r = cli(*args, "--duration", "1", cwd=tmp_path)
-    assert r.returncode == 2, (r.stdout, r.stderr)
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert message in lines[0]
-    assert list(tmp_path.iterdir()) == []  # nothing written
-
-
-def test_bad_params_file_exits_2_and_writes_nothing(tmp_path):
-    bad = tmp_path / "bad.toml"
-    bad.write_text("mass = -1.0\n")
-    out = tmp_path / "out.json"
-    r = cli("track", "--params", str(bad), "--json", str(out), "--duration", "1")
-    assert r.returncode == 2 and "mass=-1.0 must be positive" in r.stderr
-    assert not out.exists()
-
-
 def test_help_and_version():
     r = cli("--version")
     assert r.returncode == 0 and "mecanum-mpc" in r.stdout

@@ -108,24 +108,6 @@ def test_the_printed_default_config_reproduces_the_default_run(tmp_path):
             assert a["meta"].get(section) == b["meta"].get(section), (controller, section)
 
 
-@pytest.mark.parametrize(
-    "args, message",
-    [
-        (["track", "--log", "run.txt"], "--log 'run.txt' must end in .csv or .npz"),
-        (["compare", "--log", "no/dir/run.csv"], "does not exist"),
-        (["track", "--animate", "run.avi"], "must end in .gif or .mp4"),
-        (["track", "--config", "missing.toml"], "config file 'missing.toml' does not exist"),
-        (["config"], "config: nothing to do"),
-    ],
-)
-def test_bad_outputs_and_configs_exit_2_and_write_nothing(tmp_path, args, message):
-    r = cli(*args, "--duration", "1", cwd=tmp_path) if args[0] != "config" else cli(*args, cwd=tmp_path)
-    assert r.returncode == 2, (r.stdout, r.stderr)
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and message in lines[0], r.stderr
-    assert list(tmp_path.iterdir()) == []
-
-
 def test_mp4_without_ffmpeg_is_a_clear_error(tmp_path):
     import os
 
@@ -134,15 +116,6 @@ def test_mp4_without_ffmpeg_is_a_clear_error(tmp_path):
                        capture_output=True, text=True, cwd=tmp_path, env=env, timeout=600)
     assert r.returncode == 2 and "needs ffmpeg on the PATH" in r.stderr
     assert list(tmp_path.iterdir()) == []
-
-
-def test_a_bad_config_names_file_section_and_key(tmp_path):
-    path = tmp_path / "bad.toml"
-    path.write_text("[ocp]\nQ = [1.0, 2.0, 3.0]\n")
-    out = tmp_path / "out.json"
-    r = cli("track", "--config", str(path), "--duration", "1", "--json", str(out))
-    assert r.returncode == 2 and f"{path}: [ocp]: Q has shape (3,)" in r.stderr
-    assert not out.exists()
 
 
 def test_animate_writes_a_gif_of_the_run(tmp_path):
@@ -173,13 +146,6 @@ def test_codegen_creates_parents_follows_the_config_and_guards_the_generated_pro
     bad = cli("track", "--solver", f"codegen:{out}", "--config", str(other), "--duration", "1")
     assert bad.returncode == 2 and "[ocp] Q = " in bad.stderr and "the generated solver has" in bad.stderr
 
-
-def test_codegen_leaves_nothing_behind_on_bad_input(tmp_path):
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[ocp]\nhorizon = 0\n")
-    r = cli("codegen", "--out", str(tmp_path / "x" / "y" / "solver"), "--config", str(bad))
-    assert r.returncode == 2 and "[ocp]: horizon=0" in r.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
 
 
 def test_a_generated_solver_runs_the_robot_of_params_in_the_solver_and_the_plant_alike(tmp_path):

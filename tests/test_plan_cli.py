@@ -1,6 +1,6 @@
 """`mecanum-mpc plan`: a path CSV in, a trajectory CSV out that `track` reads and that is still feasible when read
-back; bad input is one line on stderr, exit status 2 and nothing written. Runs as a subprocess, except the many
-bad inputs, which call the same entry point in-process (``cli.main.main``) to spare an interpreter start each."""
+back; bad input is one line on stderr, exit status 2 and nothing written (its cases are in tests/test_cli_catalog.py).
+Runs as a subprocess."""
 
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ import pytest
 
 from mecanum_mpc import RobotParams
 from mecanum_mpc import trajectory as tr
-from mecanum_mpc.cli.main import main
 
 from test_timing import ZIGZAG, limits_used
 
@@ -73,49 +72,6 @@ def test_plan_follows_a_theta_column_and_takes_the_options(tmp_path: Path) -> No
                               heading=None, grid=120)
     assert back.t_end == pytest.approx(planned.duration, rel=1e-12)
     assert back.sample(back.t_end).pose[2] == pytest.approx(1.0, abs=1e-6)
-
-
-@pytest.mark.parametrize(
-    "args, content, message",
-    [
-        ([], None, "no such file"),
-        ([], "t,x,y\n0,0,0\n1,1,0\n", "has a 't' column"),
-        ([], "x,y\n0,0\n1,nan\n", "not finite"),
-        ([], "x,y\n0,0\n", "at least 2"),
-        ([], "x,y\n1,1\n1,1\n", "fewer than two distinct points"),
-        ([], "x,y,theta\n0,0,0\n1,0,inf\n", "not finite"),
-        (["--margin", "1.5"], "x,y\n0,0\n1,0\n", "margin=1.5 must be in [0, 1)"),
-        (["--margin", "nan"], "x,y\n0,0\n1,0\n", "margin=nan must be in [0, 1)"),
-        (["--margin", "abc"], "x,y\n0,0\n1,0\n", "invalid float value: 'abc'"),
-        (["--grid", "2"], "x,y\n0,0\n1,0\n", "grid=2 must be an integer >= 3"),
-        (["--grid", "2.5"], "x,y\n0,0\n1,0\n", "invalid int value: '2.5'"),
-        (["--variant", "rigid"], "x,y\n0,0\n1,0\n", "invalid choice: 'rigid'"),
-        (["--heading", "path"], "x,y\n0,0\n1,0\n", "has no theta column"),
-        (["--heading", "tangent"], "x,y,theta\n0,0,0\n1,0,0\n", "has a theta column"),
-        (["--heading", "north"], "x,y\n0,0\n1,0\n", "heading 'north'"),
-        (["--params", "nope.toml"], "x,y\n0,0\n1,0\n", "does not exist"),
-        (["--out", "no/such/dir/out.csv"], "x,y\n0,0\n1,0\n", "does not exist"),
-        (["--out", "path.csv"], "x,y\n0,0\n1,0\n", "is the input path"),
-    ],
-)
-def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path: Path, args: list, content: str | None,
-                                                            message: str, monkeypatch: pytest.MonkeyPatch,
-                                                            capsys: pytest.CaptureFixture) -> None:
-    if content is not None:
-        (tmp_path / "path.csv").write_text(content, encoding="utf-8")
-    before = sorted(p.name for p in tmp_path.iterdir())
-    options = args if "--out" in args else [*args, "--out", "timed.csv"]
-    monkeypatch.chdir(tmp_path)
-    try:
-        status = main(["plan", "path.csv", *options, "--plot", "profile.png"])
-    except SystemExit as exc:  # argparse's errors
-        status = exc.code
-    err = capsys.readouterr().err
-    assert status == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in err, err
-    assert message in lines[0]
-    assert sorted(p.name for p in tmp_path.iterdir()) == before
 
 
 @pytest.mark.parametrize("args", [["--margin", "-1"], ["--heading", "path"]])

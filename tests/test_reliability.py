@@ -1,11 +1,10 @@
-"""Reliability: a catalog of bad inputs (API and CLI), and a closed-loop fault matrix over every
-controller. A controller that crashes, or lies, under bad input is worse than none."""
+"""Reliability: a catalog of bad inputs to the API (the command line's is tests/test_cli_catalog.py), and a
+closed-loop fault matrix over every controller. A controller that crashes, or lies, under bad input is worse than
+none."""
 
 import math
 import os
 import stat
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -86,39 +85,6 @@ def test_codegen_output_under_a_file_is_refused(tmp_path):
     with pytest.raises(ValueError, match="cannot|not a directory|not writable"):
         codegen.generate(TrackingOCP(MODEL, horizon=5), blocker / "out")
     assert blocker.read_text() == "x"
-
-
-CLI_CATALOG = [
-    (["track", "--solver", "ipop"], "solver 'ipop'"),
-    (["track", "--controller", "lqr"], "invalid choice"),
-    (["track", "--horizon", "0"], "horizon '0'"),
-    (["track", "--dt", "0"], "dt '0'"),
-    (["track", "--duration", "nan"], "duration 'nan'"),
-    (["track", "--trajectory", "CSV"], "missing.csv"),
-    (["track", "--trajectory", "BADCOL"], "theta"),
-    (["track", "--params", "TOML"], "unknown key 'weight'"),
-    (["codegen", "--out", "EXISTING"], "exists"),
-]
-
-
-@pytest.mark.parametrize("args, message", CLI_CATALOG, ids=[" ".join(a) for a, _ in CLI_CATALOG])
-def test_cli_catalog(tmp_path, args, message):
-    existing = tmp_path / "existing"
-    existing.mkdir()
-    _csv(tmp_path, "t,x,y\n0,0,0\n1,1,1\n2,2,2\n3,3,3\n", "badcol.csv")
-    _csv(tmp_path, "weight = 3.0\n", "bad.toml")
-    subst = {"CSV": str(tmp_path / "missing.csv"), "BADCOL": str(tmp_path / "badcol.csv"),
-             "TOML": str(tmp_path / "bad.toml"), "EXISTING": str(existing)}
-    argv = [subst.get(a, a) for a in args]
-    out = tmp_path / "out.json"
-    if argv[0] == "track":
-        argv += ["--duration", "1", "--json", str(out)]
-    before = sorted(os.listdir(tmp_path))
-    r = subprocess.run([sys.executable, "-m", "mecanum_mpc.cli", *argv], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2, (r.stdout, r.stderr)
-    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert message in r.stderr
-    assert sorted(os.listdir(tmp_path)) == before and os.listdir(existing) == []
 
 
 # -- closed-loop fault matrix -------------------------------------------------------------------
