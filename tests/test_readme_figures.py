@@ -1,0 +1,269 @@
+"""Every figure the README states, pinned at the level it states it; each test names the README line it reads.
+
+The figures are read from the README itself, so a changed figure is checked as soon as it is written. Results are
+recomputed (the reference problem's closed loops, the scenarios of the MPC-vs-PI prose) and compared with
+independent values where there are some (the peers' RMSE in docs/reference_problem.md). Timings and sizes that
+depend on the machine or the encoder are not measured here: they must equal, at the README's rounding, the
+benchmarks/results/ file the README names. Figures pinned by other tests are listed in ELSEWHERE.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mecanum_mpc import NMPC, CascadedPI, MecanumModel, TrackingOCP, codegen, metrics, simulate, sweep, trajectory
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text(encoding="utf-8")
+RESULTS = ROOT / "benchmarks" / "results"
+RESULTS_SECTION = README.split("## Results on the reference problem", 1)[1].split("\n## ", 1)[0]
+
+#: README figures pinned by another test (figure: where).
+ELSEWHERE = {
+    "the step allocates no memory": "tests/test_codegen.py::test_memory_is_allocated_at_init_only",
+    "a pure spin returns √2/2 of the wheels' power": "tests/test_model.py::test_seed_mapping_breaks_power_balance_by_the_yaw_lever_arm",
+    "status 2 / 3 / 130, 10 million control steps, half the available memory, 2 s, a tenth":
+        "tests/test_cli_catalog.py, tests/test_cli.py, tests/test_limits.py",
+    "(+0.3 m, −0.3 m, +0.2 rad), --dt 0.05, --pi-dt 0.005, recorded every 0.05 s":
+        "test_the_defaults_of_a_run (here)",
+}
+
+
+def _search(pattern: str, text: str = README) -> re.Match:
+    found = re.search(pattern, text, re.S)
+    assert found, f"the README no longer says {pattern!r}: update the test with it"
+    return found
+
+
+def _at_level(actual: float, stated: str) -> bool:
+    """Whether ``actual`` rounds to the figure ``stated`` as it is written ("0.057847", "3e-8", "0.0585")."""
+    value = float(stated)
+    if "e" in stated.lower():  # mantissa digits: 3e-8 is 2.5e-8 .. 3.5e-8
+        mantissa = stated.lower().split("e")[0]
+        digits = len(mantissa.replace(".", "").lstrip("0")) - 1
+        exponent = math.floor(math.log10(abs(value)))
+        half = 0.5 * 10.0 ** (exponent - digits)
+    else:
+        decimals = len(stated.split(".")[1]) if "." in stated else 0
+        half = 0.5 * 10.0**-decimals
+    return abs(actual - value) <= half * (1 + 1e-9)
+
+
+# -- the reference problem's closed loops (README: "Results on the reference problem") -------------------------
+REF = trajectory.lemniscate()
+X0 = np.concatenate([REF.sample(0.0).pose + [0.3, -0.3, 0.2], np.zeros(3)])
+
+#: The rows of the README's results table: how each one runs.
+ROWS = {
+    "NMPC `ipopt`": "ipopt",
+    "NMPC `sqp` (PIQP)": "sqp",
+    "NMPC `fatrop`": "fatrop",
+    "NMPC `rti` (OSQP, Python)": "rti",
+    'NMPC `rti` with `qp_solver="daqp"` (the parity reference)': "rti-daqp",
+    "generated C (`codegen`), through Python": "codegen",
+    "generated C (`codegen`), its own clock": "codegen",
+    "cascaded PI+Sat at 200 Hz (baseline)": "pi",
+}
+
+
+def _table() -> list[list[str]]:
+    rows = [line.strip().strip("|").split("|") for line in RESULTS_SECTION.splitlines() if line.startswith("| ")]
+    return [[c.strip() for c in r] for r in rows[1:]]  # without the header row
+
+
+@pytest.fixture(scope="module")
+def reference_runs(tmp_path_factory):
+    """Each controller of the table on the reference problem: 400 steps of 0.05 s from the offset start."""
+    ocp = TrackingOCP(MecanumModel())
+    out = codegen.generate(ocp, tmp_path_factory.mktemp("codegen") / "solver")
+    codegen.build(out)
+    controllers = {
+        "ipopt": NMPC(ocp, solver="ipopt"),
+        "sqp": NMPC(ocp, solver="sqp"),
+        "fatrop": NMPC(ocp, solver="fatrop"),
+        "rti": NMPC(ocp, solver="rti"),
+        "rti-daqp": NMPC(ocp, solver="rti", qp_solver="daqp"),
+        "codegen": codegen.load(out),
+        "pi": CascadedPI(MecanumModel()),
+    }
+    return {name: simulate(c, REF, X0, duration=20.0, keep_predictions=False) for name, c in controllers.items()}
+
+
+def test_every_row_of_the_results_table_is_run_here():
+    labels = [row[0] for row in _table()]
+    assert labels and all(label in ROWS for label in labels), set(labels) - set(ROWS)
+
+
+def test_the_results_table_position_rmse(reference_runs):
+    # README: "lemniscate, start (0.3 m, −0.3 m, 0.2 rad) off it at rest, N = 20, dt = 0.05 s, 400 steps, nominal
+    # plant", the fixture's runs; the results table, column "position RMSE"
+    _search(r"lemniscate, start \(0\.3 m, −0\.3 m, 0\.2 rad\) off it at rest, N = 20,\s+dt = 0\.05 s, 400 steps, "
+            r"nominal plant")
+    assert all(r.t_u.size == 400 and r.trajectory == "lemniscate" for r in reference_runs.values() if r.control_dt == 0.05)
+    assert TrackingOCP(MecanumModel()).horizon == 20
+    for label, rmse, *_ in _table():
+        stated = rmse.removesuffix(" m")
+        actual = metrics.summarize(reference_runs[ROWS[label]])["rmse_position"]
+        assert _at_level(actual, stated), (label, actual, stated)
+        assert reference_runs[ROWS[label]].failures == 0, label
+    # independent: the peers measured on the same problem (docs/reference_problem.md) give 0.057847 m for IPOPT-based
+    # tools (do-mpc, rockit) and 0.057837 m for acados' SQP-RTI; the converged and the real-time backends agree
+    peers = (ROOT / "docs" / "reference_problem.md").read_text(encoding="utf-8")
+    assert "| do-mpc + IPOPT | 7.6 ms | 0.057847 m |" in peers
+    assert "0.057837 m |" in peers.split("acados SQP-RTI, HPIPM (SPEED_ABS)", 1)[1].splitlines()[0]
+    stated = {ROWS[label]: rmse for label, rmse, *_ in _table()}
+    assert stated["ipopt"] == stated["sqp"] == stated["fatrop"] == "0.057847 m"
+    assert stated["rti"] == stated["rti-daqp"] == stated["codegen"] == "0.057837 m"
+
+
+def test_the_python_example_prints_the_reference_figure(reference_runs):
+    # README, Python: print(metrics.summarize(res)["rmse_position"])  # 0.0578 m  (an rti NMPC, 20 s)
+    stated = _search(r'print\(metrics\.summarize\(res\)\["rmse_position"\]\)\s+# (\S+) m').group(1)
+    assert _at_level(metrics.summarize(reference_runs["rti"])["rmse_position"], stated)
+
+
+def test_the_generated_solver_equals_the_parity_reference_to_the_stated_level(reference_runs):
+    # README: "its inputs equal the Python `rti` backend's with `qp_solver="daqp"` to 1e-13"
+    stated = float(_search(r'backend.s with `qp_solver="daqp"` to (1e-\d+)').group(1))
+    du = np.abs(reference_runs["codegen"].u - reference_runs["rti-daqp"].u).max()
+    assert du <= stated, du
+
+
+def test_the_nominal_settled_errors(reference_runs):
+    # README: "the 200 Hz PI with the model's exact feed-forward lower still: 3e-8 m against 8e-6 m"
+    found = _search(r"lower still: (\S+) m\s+against (\S+) m")
+    pi, mpc = (metrics.summarize(reference_runs[c])["rmse_position_settled"] for c in ("pi", "rti"))
+    assert _at_level(pi, found.group(1)), pi
+    assert _at_level(mpc, found.group(2)), mpc
+
+
+# -- the MPC-vs-PI prose (README: "MPC vs PI over 5 trajectories x 7 conditions") --------------------------------
+def test_the_scenario_matrix_has_the_stated_size():
+    # README: "MPC vs PI over 5 trajectories × 7 conditions"
+    found = _search(r"MPC vs PI over (\d+) trajectories × (\d+) conditions")
+    assert (len(sweep.TRAJECTORIES), len(sweep.CONDITIONS)) == (int(found.group(1)), int(found.group(2)))
+
+
+WORDS = {"tenfold": 10, "twentyfold": 20, "thirtyfold": 30, "fiftyfold": 50, "hundredfold": 100}
+
+
+def test_the_disturbance_observer_figures():
+    # README: "`NMPC(..., disturbance_observer=0.5)`, cuts its offset on the lemniscate with the rigid-body plant
+    # twentyfold, to 5e-5 m, still above the PI's 1e-6 m"
+    found = _search(r"disturbance_observer=(\S+)\)`, cuts its offset on the\s+lemniscate with the rigid-body plant\s+"
+                    r"(\w+), to (\S+) m, still above the PI's (\S+) m")
+    settled = {
+        name: metrics.summarize(sweep.simulate_case(sweep.Case(controller=c, plant_variant="rigid_body",
+                                                               disturbance_observer=gain)))["rmse_position_settled"]
+        for name, c, gain in (("mpc", "mpc", None), ("obs", "mpc", float(found.group(1))), ("pi", "pi", None))
+    }
+    factor = WORDS[found.group(2)]
+    assert abs(settled["mpc"] / settled["obs"] / factor - 1) <= 0.1, settled  # "twentyfold": 18 to 22
+    assert _at_level(settled["obs"], found.group(3)) and _at_level(settled["pi"], found.group(4)), settled
+
+
+def test_the_effort_under_measurement_noise():
+    # README: "under measurement noise the PI spends about 9× the MPC's effort" (the median over the trajectories of
+    # the noise condition, benchmarks/results/mpc_vs_pi.md)
+    stated = int(_search(r"under measurement noise the PI spends about (\d+)× the MPC's effort").group(1))
+    cases = sweep.matrix(sweep.TRAJECTORIES, ["noise"], ["mpc", "pi"])
+    effort = [metrics.summarize(sweep.simulate_case(c))["effort"] for c in cases]
+    ratios = [pi / mpc for mpc, pi in zip(effort[::2], effort[1::2])]
+    assert round(float(np.median(ratios))) == stated, ratios
+
+
+# -- what is run by default (README: "Command line") -------------------------------------------------------------
+def test_the_defaults_of_a_run():
+    # README: "Every run starts at rest from the reference's first pose offset by (+0.3 m, −0.3 m, +0.2 rad) ...;
+    # each controller runs at its own rate (MPC `--dt 0.05`, PI `--pi-dt 0.005`); the state is recorded every
+    # 0.05 s"; Quick start: "the default trajectory (a lemniscate, 20 s, ...)"
+    assert "offset by (+0.3 m, −0.3 m, +0.2 rad)" in README and "(MPC `--dt 0.05`, PI `--pi-dt 0.005`)" in README
+    assert "the state is recorded\nevery 0.05 s" in README and "(a lemniscate, 20 s, from an offset start)" in README
+    res = sweep.simulate_case(sweep.Case(controller="pi", duration=0.1))
+    np.testing.assert_allclose(res.x[0], np.concatenate([REF.sample(0.0).pose + [0.3, -0.3, 0.2], np.zeros(3)]))
+    assert (res.trajectory, res.dt, res.control_dt) == ("lemniscate", 0.05, 0.005)
+    assert sweep.Case().mpc_dt == 0.05 and sweep.case_size(sweep.Case()).duration == 20.0
+
+
+# -- timings and sizes: the README's equal the results files' ----------------------------------------------------
+def _results_row(file: str, first_cells: str) -> list[str]:
+    for line in (RESULTS / file).read_text(encoding="utf-8").splitlines():
+        if line.startswith(first_cells):
+            return [c.strip() for c in line.strip().strip("|").split("|")]
+    raise AssertionError(f"benchmarks/results/{file} has no row {first_cells!r}")
+
+
+#: Where each row's time comes from: (file, the row's first cells, column, factor to ms).
+TIME_SOURCES = {
+    "ipopt": ("solve_time.md", "| ipopt |", 1, 1.0),
+    "sqp": ("solve_time.md", "| sqp (PIQP) |", 1, 1.0),
+    "fatrop": ("solve_time.md", "| fatrop |", 1, 1.0),
+    "rti": ("solve_time.md", "| rti (OSQP) |", 1, 1.0),
+    "rti-daqp": ("solve_time.md", "| rti (DAQP) |", 1, 1.0),
+    "codegen, through Python": ("codegen.md", "| 20 | mpc-codegen (daqp) |", 2, 1e-3),
+    "codegen, its own clock": ("codegen.md", "| 20 | daqp |", 2, 1e-3),
+    "pi": ("mpc_vs_pi.md", "| nominal | pi |", 11, 1.0),  # the first such row is the lemniscate's
+}
+
+
+def _stated_ms(cell: str) -> tuple[float, float]:
+    """A time cell as (low, high) ms: "5.4 ms", "≈ 0.08–0.12 ms", "20 µs"."""
+    unit = 1e-3 if cell.endswith("µs") else 1.0
+    numbers = [float(v) for v in re.findall(r"\d+(?:\.\d+)?", cell)]
+    return numbers[0] * unit, numbers[-1] * unit
+
+
+def test_the_results_table_times_are_the_results_files():
+    times = {}
+    for label, _, cell, *_ in _table():
+        key = ROWS[label] if ROWS[label] != "codegen" else f"codegen, {label.split('), ')[1]}"
+        file, first, column, factor = TIME_SOURCES[key]
+        recorded = float(_results_row(file, first)[column]) * factor
+        low, high = _stated_ms(cell)
+        if low == high:  # a single figure: the file's, as the README rounds it
+            assert _at_level(recorded, re.search(r"\d+(?:\.\d+)?", cell).group(0)), (label, recorded, cell)
+        else:  # a range (several runs): it holds the file's
+            assert low <= recorded <= high, (label, recorded, cell)
+        times[label] = (low, high)
+    # "vs IPOPT": IPOPT's time over the row's, within the rounding of both (15 %)
+    ipopt = times["NMPC `ipopt`"][0]
+    for label, _, _, _, ratio in _table():
+        if ratio == "—":
+            continue
+        stated = [float(v) for v in re.findall(r"\d+(?:\.\d+)?", ratio)]
+        low, high = times[label]
+        for value, time in zip(stated, (high, low) if len(stated) == 2 else (low,)):
+            assert abs(value / (ipopt / time) - 1) <= 0.15, (label, ratio, ipopt / time)
+
+
+def test_the_peer_timing_is_the_reference_problem_pages():
+    # README: "acados SQP-RTI with HPIPM takes 160–260 µs per step at the C level on this machine kind"
+    stated = _search(r"acados SQP-RTI with HPIPM takes\s+(\S+ µs) per step at the C level").group(1)
+    peers = (ROOT / "docs" / "reference_problem.md").read_text(encoding="utf-8")
+    assert f"| acados SQP-RTI, HPIPM (SPEED_ABS), shifted warm start | {stated} (C level) |" in peers
+
+
+def test_the_animation_sizes_are_the_results_files():
+    # README: "a 20 s run is about 1.3 MB as a GIF, 1.5 MB with compare's two robots"
+    found = _search(r"a (\d+) s run is about (\S+) MB as a GIF, (\S+) MB with compare's two robots")
+    table = (RESULTS / "animation.md").read_text(encoding="utf-8")
+    assert f"the default lemniscate run, {found.group(1)} s" in table
+    one, two = (float(_results_row("animation.md", f"| {name}")[2]) for name in ("track", "compare"))
+    assert _at_level(one, found.group(2)) and _at_level(two, found.group(3)), (one, two)
+
+
+def test_every_figure_of_the_results_prose_is_pinned():
+    # the numbers of the results section outside its table, each pinned by a test above or named in ELSEWHERE;
+    # a new figure fails here until it has a test
+    pinned = {"0.3", "0.2", "20", "0.05", "400", "1e-13", "5", "7", "200", "3e-8", "8e-6", "5e-5", "1e-6", "9",
+              "160", "260",
+              "2", "03"}  # "2-vCPU" (the machine), "notebook 03" (a name)
+    prose = "\n".join(line for line in RESULTS_SECTION.splitlines() if not line.startswith("|"))
+    prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)", "", prose)  # code spans and links name files, not figures
+    numbers = set(re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e-?\d+)?", prose))
+    assert numbers <= pinned, numbers - pinned
