@@ -222,31 +222,24 @@ def run_size(duration: float, dt: float, control_dt: float, horizon: int = 0, ke
 def memory_limit() -> int:
     """The bytes a run's record may take: :data:`MEMORY_SHARE` of the memory available now (``MemAvailable`` of
     /proc/meminfo, and no more than the process's address-space limit leaves), else :data:`DEFAULT_MEMORY_LIMIT`."""
-    available = None
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    available = int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
+    available = _proc_bytes("/proc/meminfo", "MemAvailable")
     soft, _ = resource.getrlimit(resource.RLIMIT_AS)
     if soft != resource.RLIM_INFINITY:
-        left = soft - _address_space()
+        left = soft - (_proc_bytes("/proc/self/status", "VmSize") or 0)
         available = left if available is None else min(available, left)
     return DEFAULT_MEMORY_LIMIT if available is None else max(0, int(MEMORY_SHARE * available))
 
 
-def _address_space() -> int:
-    """The process's virtual memory size now (VmSize of /proc/self/status), bytes; 0 when it cannot be read."""
+def _proc_bytes(path: str, field: str) -> int | None:
+    """A "field: N kB" line of a /proc file, in bytes; None when it cannot be read."""
     try:
-        with open("/proc/self/status", encoding="ascii") as fh:
+        with open(path, encoding="ascii") as fh:
             for line in fh:
-                if line.startswith("VmSize:"):
+                if line.startswith(field + ":"):
                     return int(line.split()[1]) * 1024
     except (OSError, ValueError, IndexError):
         pass
-    return 0
+    return None
 
 
 def _gib(nbytes: float) -> str:
