@@ -44,6 +44,7 @@ __all__ = [
     "build_reference",
     "run_case",
     "simulate_case",
+    "case_size",
     "run",
     "matrix",
     "monte_carlo",
@@ -111,7 +112,8 @@ class Case:
     horizon : int
         MPC horizon N.
     params : RobotParams
-        The robot the controller assumes.
+        The robot the controller assumes (a generated solver's run-time parameters are set to it) and, unless
+        ``plant_scale`` changes it, the plant.
     model_variant, plant_variant : {"seed", "rigid_body"}
     plant_scale : tuple of (field, factor)
         The plant's parameters are the controller's with these fields scaled (model mismatch).
@@ -262,6 +264,7 @@ def _cached_controller(
         from . import codegen
 
         compiled = codegen.load(solver.split(":", 1)[1])
+        compiled.set_params(params)  # the robot the case's controller assumes, as for the Python NMPC
         if estimator is None:
             return compiled
         from .control.nmpc import Adaptive
@@ -308,6 +311,17 @@ def _duration(case: Case, reference: Any) -> float:
     if case.trajectory.lower().endswith(".csv") and t_end is not None:
         return float(t_end)
     return 20.0
+
+
+def case_size(case: Case, keep_predictions: bool = False) -> Any:
+    """The :class:`~mecanum_mpc.sim.RunSize` of the case's record, known before anything is built or allocated
+    (check it with :func:`~mecanum_mpc.sim.check_run_size`)."""
+    from .sim import run_size
+
+    dt = case.mpc_dt if case.controller == "mpc" else case.pi_dt
+    horizon = case.horizon if case.controller == "mpc" else 0
+    duration = _duration(case, build_reference(case.trajectory))
+    return run_size(duration, case.record_dt, dt, horizon, keep_predictions)
 
 
 def simulate_case(
