@@ -335,8 +335,10 @@ def _cli_fails_cleanly(args, tmp_path, capsys, message):
     out = tmp_path / "robot.toml"
     status = main(["identify", *args, "--out", str(out), "--json", str(tmp_path / "fit.json"),
                    "--plot", str(tmp_path / "fit.png")])
-    err = capsys.readouterr().err
+    captured = capsys.readouterr()
+    err = captured.err
     assert status == 2, err
+    assert captured.out == ""  # nothing printed before the refusal
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in err and message in lines[0], err
     assert not out.exists() and not (tmp_path / "fit.json").exists() and not (tmp_path / "fit.png").exists()
