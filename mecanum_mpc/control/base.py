@@ -21,6 +21,7 @@ __all__ = [
     "ControlOutput",
     "StepInfo",
     "Feedforward",
+    "interval_inverse_dynamics",
     "DelayCompensation",
     "check_state",
     "clamp_torques",
@@ -127,7 +128,9 @@ class Feedforward:
 
     Both take the least-norm solution (the four torques have one direction, [1, 1, -1, -1] for the
     seed mapping, that moves nothing) and clip it to the torque limits. The measured state is
-    ignored: this is a feed-forward, and the simulator's test oracle.
+    ignored: this is a feed-forward, and the simulator's test oracle. :func:`interval_inverse_dynamics`
+    is the interval mode's inverse with the robot parameters (and a wrench) left free, as the NMPC's
+    input reference uses it.
 
     Parameters
     ----------
@@ -186,24 +189,48 @@ class Feedforward:
         return ControlOutput(u, info)
 
 
-def _least_norm_solve(x: Any, u: Any, v: Any) -> tuple[ca.Function, int]:
-    """(x, target) -> u solving v(x, u) = target with the least-norm u, by Gauss-Newton from u = 0.
+def interval_inverse_dynamics(
+    model: "MecanumModel", dt: float, substeps: int = 1, disturbance: bool = False
+) -> tuple[ca.Function, int]:
+    """The interval inverse dynamics as a function of the robot parameters: the least-norm, unclipped torques
+    that take the discretized model from a reference state to a target velocity over dt.
+
+    Returns ``(function, iterations)``: ``function(x_ref (6), target (3), p (8)[, d (3)]) -> u (4)`` solves
+    ``F(x_ref, u, p[, d])[3:6] = target`` (``F = model.discretize(dt, steps=substeps, parametric=True[,
+    disturbance=True])``, d a global-frame wrench) by ``iterations`` unrolled Gauss-Newton steps (see
+    :func:`_least_norm_solve`). It is the torque part of :class:`Feedforward` with p (and d) left free, so that
+    a problem built on it follows new parameters without a rebuild.
+    """
+    F = model.discretize(dt, steps=substeps, parametric=True, disturbance=disturbance)
+    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 4)
+    extra = [ca.SX.sym("p", model.n_params)] + ([ca.SX.sym("d", 3)] if disturbance else [])
+    return _least_norm_solve(x, u, F(x, u, *extra)[3:6], extra, ["p", "d"][: len(extra)])
+
+
+def _least_norm_solve(
+    x: Any, u: Any, v: Any, extra: list[Any] | None = None, extra_names: list[str] | None = None
+) -> tuple[ca.Function, int]:
+    """(x, target[, *extra]) -> u solving v(x, u) = target with the least-norm u, by Gauss-Newton from u = 0.
 
     Unrolled into one CasADi function (so it maps over many samples): one iteration when v is affine in u
-    with a Jacobian independent of x and u (the seed variant: exact), four otherwise (the rigid-body
-    variant's rotating-frame terms; converged to round-off). Starting at 0, every least-norm step stays in
-    the row space of the Jacobian, so the result is the least-norm solution.
+    with a Jacobian independent of x and u (the seed variant without a wrench: exact), four otherwise (the
+    rigid-body variant's rotating-frame terms, or a wrench turning with the heading; converged to round-off).
+    Starting at 0, every least-norm step stays in the row space of the Jacobian, so the result is the
+    least-norm solution. ``extra`` are further symbols v depends on (parameters), inputs after the target, named
+    ``extra_names``.
     """
+    extra = list(extra or [])
     target = ca.SX.sym("target", v.shape[0])
     jac_u = ca.jacobian(v, u)
     affine = not ca.depends_on(jac_u, ca.vertcat(x, u))
-    step = ca.Function("ff_step", [x, u], [v, jac_u])
+    step = ca.Function("ff_step", [x, u, *extra], [v, jac_u])
     iterations = 1 if affine else 4
     uk: Any = ca.SX.zeros(u.shape[0])
     for _ in range(iterations):
-        vk, jac = step(x, uk)
+        vk, jac = step(x, uk, *extra)
         uk = uk - jac.T @ ca.solve(jac @ jac.T, vk - target)
-    return ca.Function("feedforward", [x, target], [uk], ["x_ref", "target"], ["u"]), iterations
+    names = ["x_ref", "target", *(extra_names or [])]
+    return ca.Function("feedforward", [x, target, *extra], [uk], names, ["u"]), iterations
 
 
 class DelayCompensation:

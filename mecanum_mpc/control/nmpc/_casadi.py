@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 if TYPE_CHECKING:
     from typing_extensions import Buffer
@@ -46,6 +47,17 @@ def last_line(exc: BaseException) -> str:
 def constant(expr: Any) -> np.ndarray:
     """The numeric value of a constant SX expression, dense."""
     return np.array(ca.evalf(expr), dtype=float)
+
+
+def sparse_constant(expr: Any) -> sp.csc_matrix:
+    """The numeric value of a constant SX matrix as a scipy CSC matrix, without densifying it (the QP's
+    matrices grow with the horizon squared)."""
+    value = ca.evalf(expr)
+    spy = value.sparsity()
+    data = np.array(value.nonzeros(), dtype=float)
+    out = sp.csc_matrix((data, np.array(spy.row()), np.array(spy.colind())), shape=value.shape)
+    out.eliminate_zeros()
+    return out
 
 
 def jit_options(directory: str) -> dict[str, Any]:

@@ -76,7 +76,7 @@ class NLPBackend:
         if ex.d is not None:
             P = ca.vertcat(P, ex.d)
         self.d = np.zeros(3)
-        nlp = {"x": ex.z, "f": ex.f, "g": g, "p": P}
+        nlp = {"x": ex.z, "f": ex.cost(), "g": g, "p": P}
         self.ng = NX + layout.ng
         opts: dict[str, Any] = {"print_time": False}
         if jit:

@@ -3,14 +3,18 @@
 For a measured state ``x_hat`` at time t and the reference states ``r_k`` at ``t + k dt``
 (``Trajectory.window(t, dt, N + 1).state``: pose and robot-frame velocity)::
 
-    min   sum_{k=0}^{N-1} [ (x_k - r_k)' Q (x_k - r_k) + u_k' R u_k + (u_k - u_{k-1})' S (u_k - u_{k-1}) ]
+    min   sum_{k=0}^{N-1} [ (x_k - r_k)' Q (x_k - r_k) + (u_k - uff_k)' R (u_k - uff_k)
+                            + (u_k - u_{k-1})' S (u_k - u_{k-1}) ]
           + (x_N - r_N)' Qf (x_N - r_N) + sum_{k=1}^{N} [ rho1 1' s_k + rho2 s_k' s_k ]
     s.t.  x_0 = x_hat,   x_{k+1} = F(x_k, u_k, p)                      (RK4, ``MecanumModel.discretize``)
           -Tmax <= u_k <= Tmax                                        (hard)
           -wmax - s_k <= J(p) v_k <= wmax + s_k,  s_k >= 0,  k = 1..N   (soft; J the inverse kinematics)
 
 ``u_{-1}`` is the previously applied input, ``p`` the robot's parameter vector (``RobotParams.to_vector()``,
-``Tmax = p[6]``, ``wmax = p[7]``). The reference headings are re-anchored to the measured heading
+``Tmax = p[6]``, ``wmax = p[7]``). ``uff_k`` is the input reference: with ``input_reference="feedforward"`` (the
+default) the least-norm torques that take F from ``r_k`` to the velocity of ``r_{k+1}``
+(:func:`~mecanum_mpc.control.base.interval_inverse_dynamics`, a function of the window and of p), with
+``"zero"`` zero (the torque cost ``u_k' R u_k`` of the reference problem). The reference headings are re-anchored to the measured heading
 (:func:`anchor_reference`), so that the cost can use plain differences. docs/nmpc.md explains the rest.
 """
 
@@ -23,10 +27,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..._util import integer, nonnegative, positive
+from ..._util import Choice, integer, nonnegative, positive
 from ...model import MecanumModel
 
-__all__ = ["TrackingOCP", "anchor_reference", "DEFAULT_Q", "DEFAULT_R"]
+__all__ = ["TrackingOCP", "InputReference", "anchor_reference", "DEFAULT_Q", "DEFAULT_R"]
 
 NX = MecanumModel.nx
 NU = MecanumModel.nu
@@ -38,6 +42,13 @@ THETA = 2  # index of the heading in the state
 DEFAULT_Q: tuple[float, ...] = (100.0, 100.0, 50.0, 1.0, 1.0, 1.0)
 #: Default torque weight (times the identity).
 DEFAULT_R: float = 0.1
+
+
+class InputReference(Choice, option="input_reference"):
+    """What the torque cost weights: the distance to the reference's feed-forward torques, or the torques."""
+
+    FEEDFORWARD = "feedforward"
+    ZERO = "zero"
 
 
 def _weight(value: Any, n: int, name: str, *, definite: bool) -> np.ndarray:
@@ -97,6 +108,11 @@ class TrackingOCP:
         rho2, the quadratic weight of the slacks, (rad/s)^-2, > 0.
     substeps : int, default 1
         RK4 steps per interval.
+    input_reference : {"feedforward", "zero"}
+        uff_k of the torque cost ``(u_k - uff_k)' R (u_k - uff_k)``: the model's interval feed-forward of the
+        reference window (default; least-norm, unclipped, with the current parameters and, with a disturbance
+        observer, the estimated wrench), so that following the reference costs no torque penalty; or zero,
+        the torque cost ``u_k' R u_k`` (the reference problem's), which trades tracking error for torque.
 
     Attributes
     ----------
@@ -115,6 +131,7 @@ class TrackingOCP:
     slack_l1: float = 1e3
     slack_l2: float = 1e2
     substeps: int = 1
+    input_reference: InputReference | str = InputReference.FEEDFORWARD
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, MecanumModel):
@@ -137,6 +154,7 @@ class TrackingOCP:
         object.__setattr__(self, "soft_wheel_speed", bool(self.soft_wheel_speed))
         object.__setattr__(self, "slack_l1", nonnegative(self.slack_l1, "slack_l1"))
         object.__setattr__(self, "slack_l2", positive(self.slack_l2, "slack_l2"))
+        object.__setattr__(self, "input_reference", InputReference.parse(self.input_reference))
 
     @property
     def S(self) -> np.ndarray:
@@ -149,6 +167,11 @@ class TrackingOCP:
     def has_torque_rate(self) -> bool:
         """True when a torque-rate weight was given."""
         return self.torque_rate_weight is not None
+
+    @property
+    def has_input_reference(self) -> bool:
+        """True when the torque cost is the distance to the feed-forward torques (``input_reference="feedforward"``)."""
+        return InputReference.parse(self.input_reference) is InputReference.FEEDFORWARD
 
     def discretization(self) -> ca.Function:
         """F: (x (6), u (4), p (8)) -> x_next (6), ``substeps`` RK4 steps over dt."""
@@ -164,7 +187,8 @@ class TrackingOCP:
         if self.has_torque_rate:
             parts.append(weight("torque_rate_weight", self.S))
         parts += [f"soft_wheel_speed={self.soft_wheel_speed}", f"slack_l1={self.slack_l1}",
-                  f"slack_l2={self.slack_l2}", f"substeps={self.substeps}"]
+                  f"slack_l2={self.slack_l2}", f"substeps={self.substeps}",
+                  f"input_reference={InputReference.parse(self.input_reference).value!r}"]
         return f"TrackingOCP({', '.join(parts)})"
 
 

@@ -10,6 +10,7 @@ import casadi as ca
 import numpy as np
 
 from ... import kinematics
+from ..base import interval_inverse_dynamics
 from .ocp import NP, NU, NX, TrackingOCP
 
 
@@ -81,13 +82,19 @@ class Expressions:
         The symbols: variables (nz, :class:`Layout` order), reference (6 (N+1), stage-major), robot parameters
         (8), previously applied input (4), measured state (6).
     f : SX
-        The cost.
+        The cost, in z, ref, u_prev and the input reference's placeholder ``u_ff``.
     rows : SX
         The constraint rows (ng, :class:`Layout` order; without the initial-state constraint).
     F : Function
         The discretization, (x, u, p) -> x_next, or (x, u, p, d) -> x_next with a disturbance.
     d : SX or None
         The symbol (3) of a constant global-frame wrench [Fx N, Fy N, T N m] in every stage's prediction.
+    u_ff : SX or None
+        The placeholder (4 N, stage-major) of the input reference uff_k in ``f`` (None with
+        ``input_reference="zero"``).
+    feedforward : Function or None
+        The input reference's value: ``(ref, p[, d]) -> u_ff`` (4 N), the interval inverse dynamics of every
+        stage (:func:`input_reference`).
     """
 
     z: ca.SX
@@ -99,6 +106,35 @@ class Expressions:
     rows: ca.SX
     F: ca.Function
     d: ca.SX | None
+    u_ff: ca.SX | None = None
+    feedforward: ca.Function | None = None
+
+    def cost(self) -> ca.SX:
+        """The cost with the input reference's value in place of its placeholder (the problem's own cost)."""
+        if self.u_ff is None or self.feedforward is None:
+            return self.f
+        args = [self.ref, self.p] + ([self.d] if self.d is not None else [])
+        return ca.substitute(self.f, self.u_ff, self.feedforward(*args))
+
+
+def input_reference(ocp: TrackingOCP, disturbance: bool = False) -> ca.Function:
+    """``(ref (6 (N+1)), p (8)[, d (3)]) -> u_ff (4 N)``: the input reference of every stage, stage-major.
+
+    ``uff_k`` solves ``F(r_k, uff_k, p[, d])[3:6] = v(r_{k+1})`` with the least-norm, unclipped torques (the
+    interval inverse dynamics of the prediction model, :func:`~mecanum_mpc.control.base.interval_inverse_dynamics`):
+    the torques that keep the model on the reference's velocities. Unclipped, so that it is smooth in the
+    window, p and d (the torque limits are constraints of the problem anyway). One SX function of the whole
+    window: a step evaluates it once.
+    """
+    N = ocp.horizon
+    stage, _ = interval_inverse_dynamics(ocp.model, ocp.dt, ocp.substeps, disturbance)
+    mapped = stage.map("input_reference_stages", "serial", N, [2, 3] if disturbance else [2], [])
+    ref, p = ca.SX.sym("ref", NX * (N + 1)), ca.SX.sym("p", NP)
+    extra = [p] + ([ca.SX.sym("d", 3)] if disturbance else [])
+    R = ca.reshape(ref, NX, N + 1)
+    u = mapped(R[:, :N], R[3:6, 1:], *extra)
+    names = ["ref", "p"] + (["d"] if disturbance else [])
+    return ca.Function("input_reference", [ref, *extra], [ca.reshape(u, NU * N, 1)], names, ["u_ff"])
 
 
 def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> Expressions:
@@ -117,6 +153,7 @@ def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> 
     x_hat = ca.SX.sym("x_hat", NX)
     Q, R, Qf = ca.DM(ocp.Q), ca.DM(ocp.R), ca.DM(ocp.Qf)
     S = ca.DM(ocp.S)
+    u_ff = ca.SX.sym("u_ff", NU * N) if ocp.has_input_reference else None
 
     def X(k: int) -> Any:
         return z[layout.x[k].tolist()]
@@ -134,7 +171,8 @@ def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> 
     f: Any = 0
     for k in range(N):
         e = X(k) - r(k)
-        f += ca.bilin(Q, e, e) + ca.bilin(R, U(k), U(k))
+        du_ff = U(k) if u_ff is None else U(k) - u_ff[NU * k : NU * (k + 1)]
+        f += ca.bilin(Q, e, e) + ca.bilin(R, du_ff, du_ff)
         if ocp.has_torque_rate:
             du = U(k) - (u_prev if k == 0 else U(k - 1))
             f += ca.bilin(S, du, du)
@@ -156,7 +194,11 @@ def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> 
         wheel = ca.vertcat(w - Sl(k), w + Sl(k)) if layout.soft else w
         for i in range(layout.n_wheel):
             g[layout.wheel[k - 1, i]] = wheel[i]
-    return Expressions(z=z, ref=ref, p=p, u_prev=u_prev, x_hat=x_hat, f=f, rows=ca.vertcat(*g), F=F, d=d)
+    feedforward = input_reference(ocp, disturbance) if u_ff is not None else None
+    return Expressions(
+        z=z, ref=ref, p=p, u_prev=u_prev, x_hat=x_hat, f=f, rows=ca.vertcat(*g), F=F, d=d, u_ff=u_ff,
+        feedforward=feedforward,
+    )
 
 
 def bounds(layout: Layout, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

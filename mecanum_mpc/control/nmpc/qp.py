@@ -30,6 +30,10 @@ _OSQP_DEFAULTS: dict[str, Any] = {
     # update and no more ADMM iterations here
     "scaling": 3,
 }
+# OSQP's relative tolerance scales with |q|, which the absolute variables make |Q r| (the reference's positions, a
+# few metres): at 1e-6 it leaves a settled error of about 1e-6 m. The torque cost u'Ru settles near 1e-5 m anyway;
+# with the input reference the model allows 3e-7 m, which 1e-7 reaches
+_OSQP_EPS_REL_INPUT_REFERENCE = 1e-7
 # the tightest residuals HPIPM reaches here (its complementarity stalls near 1e-8 with the 1e8 it puts for infinite
 # bounds); the torques then agree with DAQP's exact active-set solution to ~1e-8
 _HPIPM_DEFAULTS: dict[str, Any] = {
@@ -54,9 +58,13 @@ class OSQPRoute:
         The linearized rows (in the iteration's placeholders for the stage Jacobians).
     settings : mapping
         OSQP settings over the defaults above.
+    input_reference : bool
+        The problem has an input reference: the default relative tolerance is 1e-7 instead of 1e-6.
     """
 
-    def __init__(self, layout: Layout, H: sp.csc_matrix, A_rows: Any, settings: Mapping[str, Any]) -> None:
+    def __init__(
+        self, layout: Layout, H: sp.csc_matrix, A_rows: Any, settings: Mapping[str, Any], input_reference: bool
+    ) -> None:
         self.layout = layout
         nz, ng = layout.nz, layout.ng
         bounded = [layout.x[0], layout.u.ravel()]
@@ -90,6 +98,8 @@ class OSQPRoute:
         # set up with unit values so that no entry of the pattern is dropped as an explicit zero
         A0 = sp.csc_matrix((np.ones(spA.nnz()), np.array(spA.row()), np.array(spA.colind())), shape=(self.m, nz))
         opts = dict(_OSQP_DEFAULTS)
+        if input_reference:
+            opts["eps_rel"] = _OSQP_EPS_REL_INPUT_REFERENCE
         opts.update(settings)
         self._setup = (sp.triu(H, format="csc"), A0, opts)
         self._new_osqp()

@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from ._casadi import bind, constant
+from ._casadi import bind, constant, sparse_constant
 from .ocp import NP, NU, NX, THETA, TrackingOCP
 from .problem import Expressions, Layout, Outcome, bounds
 from .qp import ConicRoute, OSQPRoute
@@ -106,10 +106,11 @@ class RTIBackend:
         self._setup_cost(ocp, ex)
         self.z_bar = np.zeros(layout.nz)
         self.q_prep = np.zeros(layout.nz)
+        self.q_window = np.zeros(layout.nz)  # q without the input reference's term
 
         self.qp: OSQPRoute | ConicRoute
         if qp_solver == "osqp":
-            self.qp = OSQPRoute(layout, self.H, A_rows, qp_options)
+            self.qp = OSQPRoute(layout, self.H, A_rows, qp_options, ocp.has_input_reference)
         else:
             self.qp = ConicRoute(layout, self.H, A_rows, qp_solver, qp_options)
         self._template, self._positions, self._coefficients = self._scatter_map(self.qp.matrix)
@@ -136,14 +137,24 @@ class RTIBackend:
         )
 
     def _setup_cost(self, ocp: TrackingOCP, ex: Expressions) -> None:
-        """The QP's cost ``1/2 z' H z + q' z`` with ``q = q0 + G_ref ref + G_u u_prev``."""
+        """The QP's cost ``1/2 z' H z + q' z`` with ``q = q0 + G_ref ref + G_u u_prev + G_ff u_ff``, u_ff the
+        input reference (one call of ``ex.feedforward`` per preparation, bound to ``self.u_ff``)."""
         f, z, ref = ex.f, ex.z, ex.ref
-        self.H = sp.csc_matrix(constant(ca.hessian(f, z)[0]))
+        self.H = sparse_constant(ca.hessian(f, z)[0])
         grad0 = ca.substitute(ca.gradient(f, z), z, ca.DM.zeros(self.layout.nz))
-        zeros = [ca.DM.zeros(ref.shape[0]), ca.DM.zeros(NU)]
-        self.q0 = constant(ca.substitute([grad0], [ref, ex.u_prev], zeros)[0]).ravel()
-        self.G_ref = sp.csr_matrix(constant(ca.jacobian(grad0, ref)))
-        self.G_u = sp.csr_matrix(constant(ca.jacobian(grad0, ex.u_prev))) if ocp.has_torque_rate else None
+        symbols, zeros = [ref, ex.u_prev], [ca.DM.zeros(ref.shape[0]), ca.DM.zeros(NU)]
+        if ex.u_ff is not None:
+            symbols, zeros = symbols + [ex.u_ff], zeros + [ca.DM.zeros(ex.u_ff.shape[0])]
+        self.q0 = constant(ca.substitute([grad0], symbols, zeros)[0]).ravel()
+        self.G_ref = sparse_constant(ca.jacobian(grad0, ref)).tocsr()
+        self.G_u = sparse_constant(ca.jacobian(grad0, ex.u_prev)).tocsr() if ocp.has_torque_rate else None
+        self.G_ff = None if ex.u_ff is None else sparse_constant(ca.jacobian(grad0, ex.u_ff)).tocsr()
+        self.window = np.zeros(ref.shape[0])
+        self.u_ff = np.zeros(0 if ex.u_ff is None else ex.u_ff.shape[0])
+        self._feedforward = None
+        if ex.feedforward is not None:
+            args = [self.window, self.p] + ([self.d] if self.has_disturbance else [])
+            self._feedforward = bind(ex.feedforward, args, [self.u_ff])
         theta_ones = np.zeros(ref.shape[0])
         theta_ones[THETA::NX] = 1.0
         self.dq_theta = self.G_ref @ theta_ones  # q changes by 2 pi m dq_theta when the reference turns by 2 pi m
@@ -190,6 +201,14 @@ class RTIBackend:
         E = self.E.reshape(self.N, 3, NX)  # stage k: E_k column-major
         self.a += np.einsum("kji,j->ki", E, delta).ravel()
         self.qp.set_gap(self.a)
+        if self._feedforward is not None:  # the input reference at the new wrench, exactly
+            self._set_input_reference()
+
+    def _set_input_reference(self) -> None:
+        """u_ff of the window, p and d, and the linear cost with it."""
+        assert self._feedforward is not None and self.G_ff is not None
+        self._feedforward[1]()
+        self.q_prep = self.q_window + self.G_ff @ self.u_ff
 
     def _linearize(self) -> None:
         lay = self.layout
@@ -212,6 +231,10 @@ class RTIBackend:
         if self.G_u is not None:
             q += self.G_u @ u_prev
         self.q_prep = q
+        if self._feedforward is not None:
+            self.q_window = q
+            self.window[:] = window.ravel()
+            self._set_input_reference()
 
     def turn_guess(self, turns: float) -> None:
         """Move the guess's headings by ``turns`` (whole turns, rad) and linearize again."""
