@@ -167,8 +167,8 @@ class NLPBackend:
 
     def prepare(self, z_guess: np.ndarray, warm: bool, window: np.ndarray, u_prev: np.ndarray) -> None:
         """The guess, the shifted multipliers (``warm``) or zeros, and the previous input (the window comes with
-        :meth:`solve`, anchored)."""
-        self.z_guess = z_guess
+        :meth:`solve`, anchored). The guess is copied: the caller's array stays the caller's."""
+        self.z_guess = np.array(z_guess, dtype=float)
         if warm:
             self.lam_x_guess = self.lam_x[self.var_shift]
             self.lam_g_guess = self.lam_g[self.row_shift]
@@ -218,5 +218,4 @@ class NLPBackend:
 
     def turn_guess(self, turns: float) -> None:
         """Move the guess's headings by ``turns`` (whole turns, rad)."""
-        self.z_guess = self.z_guess.copy()
         self.z_guess[self.layout.x[:, THETA]] += turns
