@@ -34,13 +34,19 @@ def ocp(model):
 
 
 @pytest.fixture(scope="module")
+def reference_ocp(model):
+    """The reference problem: its torque cost is u'Ru (no input reference)."""
+    return TrackingOCP(model, input_reference="zero")
+
+
+@pytest.fixture(scope="module")
 def lemniscate():
     return trajectory.lemniscate()
 
 
 @pytest.fixture(scope="module")
-def ipopt_run(ocp, lemniscate):
-    ctrl = NMPC(ocp, "ipopt")
+def ipopt_run(reference_ocp, lemniscate):
+    ctrl = NMPC(reference_ocp, "ipopt")
     return simulate(ctrl, lemniscate, X0, duration=DURATION)
 
 
@@ -58,13 +64,14 @@ def test_reference_problem_with_ipopt(ipopt_run):
     assert s["failures"] == 0 and s["fallbacks"] == 0 and s["clamps"] == 0
     assert s["max_abs_torque"] <= TMAX
     assert np.max(np.abs(ipopt_run.wheel_speeds)) <= WMAX + 1e-3
-    assert s["rmse_position_settled"] <= 1e-4
+    # the torque cost's offset: measured 8.2e-6 m (the input reference removes it, tests/test_input_reference.py)
+    assert 1e-6 <= s["rmse_position_settled"] <= 1e-4
 
 
-def test_reference_problem_records_predictions(ipopt_run, ocp):
+def test_reference_problem_records_predictions(ipopt_run, reference_ocp):
     info = ipopt_run.info[7]
     assert info.success and not info.fallback
-    assert info.x_pred.shape == (ocp.horizon + 1, 6)
+    assert info.x_pred.shape == (reference_ocp.horizon + 1, 6)
     # the prediction starts at the measured state (the nominal plant: no noise)
     np.testing.assert_allclose(info.x_pred[0], ipopt_run.x[7], atol=1e-9)
 
@@ -79,8 +86,8 @@ def test_reference_problem_records_predictions(ipopt_run, ocp):
     ],
     ids=["sqp", "fatrop", "rti-osqp", "rti-hpipm"],
 )
-def test_every_backend_gives_the_same_closed_loop(ocp, lemniscate, ipopt_run, solver, kwargs):
-    res = simulate(NMPC(ocp, solver, **kwargs), lemniscate, X0, duration=DURATION)
+def test_every_backend_gives_the_same_closed_loop(reference_ocp, lemniscate, ipopt_run, solver, kwargs):
+    res = simulate(NMPC(reference_ocp, solver, **kwargs), lemniscate, X0, duration=DURATION)
     s = metrics.summarize(res)
     reference = metrics.position_rmse(ipopt_run)
     assert s["failures"] == 0
@@ -90,8 +97,8 @@ def test_every_backend_gives_the_same_closed_loop(ocp, lemniscate, ipopt_run, so
 
 
 @pytest.mark.slow
-def test_rti_with_daqp_gives_the_same_closed_loop(ocp, lemniscate, ipopt_run):
-    res = simulate(NMPC(ocp, "rti", qp_solver="daqp"), lemniscate, X0, duration=DURATION)
+def test_rti_with_daqp_gives_the_same_closed_loop(reference_ocp, lemniscate, ipopt_run):
+    res = simulate(NMPC(reference_ocp, "rti", qp_solver="daqp"), lemniscate, X0, duration=DURATION)
     reference = metrics.position_rmse(ipopt_run)
     assert res.failures == 0
     assert abs(metrics.position_rmse(res) - reference) <= 0.01 * reference
