@@ -210,9 +210,9 @@ class ConicRoute:
             for i in range(n_aug):
                 parts[int(extra_rows[i])] = sN[i] - sigma[i]
         self.matrix = ca.jacobian(ca.vertcat(*parts), zh)
-        Hh = np.zeros((nzh, nzh))
-        Hh[np.ix_(self.z_pos, self.z_pos)] = H.toarray()
-        Hh_csc = sp.csc_matrix(Hh)
+        Hc = H.tocoo()
+        Hh_csc = sp.csc_matrix((Hc.data, (self.z_pos[Hc.row], self.z_pos[Hc.col])), shape=(nzh, nzh))
+        Hh_csc.sum_duplicates()
         Hh_csc.sort_indices()
         sparsity = ca.Sparsity(nzh, nzh, Hh_csc.indptr.tolist(), Hh_csc.indices.tolist())
         self.Hh = ca.DM(sparsity, Hh_csc.data)

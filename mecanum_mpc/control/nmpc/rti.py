@@ -168,7 +168,7 @@ class RTIBackend:
         M = ca.jacobian(nzv, AB)
         if ca.depends_on(M, ca.vertcat(AB, p)):
             raise RuntimeError("the constraint matrix is not linear in the stage Jacobians")
-        Mv = sp.csc_matrix(constant(M))
+        Mv = sparse_constant(M)
         counts = np.diff(Mv.indptr)
         if not np.all(counts == 1):
             raise RuntimeError("a stage Jacobian entry does not appear exactly once in the constraint matrix")
