@@ -3,10 +3,13 @@ NLP backends (:mod:`.nlp`), the real-time iteration and its QP routes (:mod:`.rt
 observer (:mod:`.observer`) and the controller (:mod:`.controller`). docs/nmpc.md explains how they fit."""
 
 from .controller import NMPC, Plan, QPSolverName, SolverName
-from .ocp import DEFAULT_Q, DEFAULT_R, TrackingOCP, anchor_reference
+from .observer import DEFAULT_OBSERVER_GAIN
+from .ocp import DEFAULT_Q, DEFAULT_R, InputReference, TrackingOCP, anchor_reference
 
 __all__ = [
     "TrackingOCP",
+    "InputReference",
+    "DEFAULT_OBSERVER_GAIN",
     "NMPC",
     "SolverName",
     "QPSolverName",

@@ -10,12 +10,30 @@ from ._casadi import bind
 from .ocp import NP, NU, NX
 
 
+#: The observer gain the benchmarks, the command line and the configuration files use when one is asked for.
+DEFAULT_OBSERVER_GAIN = 0.5
+
+
+def observer_correction(F: ca.Function) -> ca.Function:
+    """``(x (6), u (4), p (8), d (3), v (3)) -> delta (3)``: the wrench change that explains a measured velocity.
+
+    ``delta = G^-1 (v - F_v(x, u, p, d))`` with F_v the velocity rows of the discretization F (with a wrench) and
+    ``G = dF_v/dd`` at (x, u, p, d), a (3, 3) matrix that is invertible for positive parameters (the wrench
+    reaches the velocities through the mass and the inertia). One function, so that the Python observer and
+    the generated C solver compute the same update.
+    """
+    xs, us, ps, ds, vs = (ca.SX.sym(n, k) for n, k in (("x", NX), ("u", NU), ("p", NP), ("d", 3), ("v", 3)))
+    v_next = F(xs, us, ps, ds)[3:6]
+    delta = ca.solve(ca.jacobian(v_next, ds), vs - v_next)
+    return ca.Function("observer_correction", [xs, us, ps, ds, vs], [delta], ["x", "u", "p", "d", "v"], ["delta"])
+
+
 class DisturbanceObserver:
     """The estimate ``d_hat`` (3, [Fx N, Fy N, T N m], global frame) of a constant wrench on the robot.
 
     With the previous step's measurement x' and applied input u', ``v_pred = F_v(x', u', p, d_hat)`` (F_v the
     velocity rows of F) and ``G = dF_v/dd`` there (3, 3), an update moves the estimate by
-    ``g * argmin_delta |G delta - (v_hat - v_pred)|^2``. Built once: a step only evaluates.
+    ``g G^-1 (v_hat - v_pred)`` (:func:`observer_correction`). Built once: a step only evaluates.
 
     Parameters
     ----------
@@ -35,17 +53,9 @@ class DisturbanceObserver:
         self._u = np.zeros(NU)
         self._valid = False  # a previous successful step to predict from
         self._v = np.zeros(3)
-        self._G = np.zeros(9)
-        xs, us, ps, ds = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("d", 3)
-        v_next = F(xs, us, ps, ds)[3:6]
-        predict = ca.Function(
-            "disturbance_observer",
-            [xs, us, ps, ds],
-            [v_next, ca.densify(ca.jacobian(v_next, ds))],
-            ["x", "u", "p", "d"],
-            ["v_next", "G"],
-        )
-        self._predict = bind(predict, [self._x, self._u, p, self.estimate], [self._v, self._G])
+        self._delta = np.zeros(3)
+        correction = observer_correction(F)
+        self._correct = bind(correction, [self._x, self._u, p, self.estimate, self._v], [self._delta])
 
     def reset(self) -> None:
         """``d_hat = 0``, and no previous step."""
@@ -57,12 +67,11 @@ class DisturbanceObserver:
         from (no previous successful step) or the correction is not finite."""
         if not self._valid:
             return False
-        self._predict[1]()
-        G = self._G.reshape(3, 3, order="F")
-        delta = np.linalg.lstsq(G, x_hat[3:6] - self._v, rcond=None)[0]
-        if not np.all(np.isfinite(delta)):
+        self._v[:] = x_hat[3:6]
+        self._correct[1]()
+        if not np.all(np.isfinite(self._delta)):
             return False
-        self.estimate += self.gain * delta
+        self.estimate += self.gain * self._delta
         return True
 
     def record(self, success: bool, x_hat: np.ndarray, u: np.ndarray) -> None:
