@@ -29,6 +29,8 @@ N = 20
 DT = 0.05
 X0 = np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
 PARITY_U = 1e-6  # N m: the acceptance bound; both sides solve the QP exactly (active set), so far below it
+PARITY_LOOP = 1e-9  # N m: a closed loop against the Python rti backend with DAQP (measured: 1e-13 to 3e-13)
+OBSERVER_GAIN = 0.5
 STRICT = ("-Werror", "-Wextra", "-Wno-unused-parameter")
 
 
@@ -54,6 +56,11 @@ def built(tmp_path_factory: pytest.TempPathFactory, ocp: TrackingOCP) -> Path:
 @pytest.fixture(scope="module")
 def python_rti(ocp: TrackingOCP) -> NMPC:
     return NMPC(ocp, solver="rti", qp_solver="daqp")
+
+
+@pytest.fixture(scope="module")
+def built_observer(tmp_path_factory: pytest.TempPathFactory, ocp: TrackingOCP) -> Path:
+    return _build(tmp_path_factory, "observer", ocp, disturbance_observer=OBSERVER_GAIN)
 
 
 @pytest.fixture(scope="module")
@@ -229,15 +236,65 @@ def test_load_is_a_controller(built: Path, ocp: TrackingOCP) -> None:
 
 
 def test_closed_loop_parity_with_python_rti(reference_runs: dict[str, Any]) -> None:
+    # the default problem: the torque cost weights u - u_ff, u_ff computed inside the C step
     rc, rp = reference_runs["compiled"], reference_runs["python"]
     assert rc.failures == 0 and rp.failures == 0
-    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=PARITY_U)
-    np.testing.assert_allclose(rc.x, rp.x, rtol=0, atol=1e-6)
-    rmse = metrics.summarize(rc)["rmse_position"]
-    assert abs(rmse / 0.05785 - 1) < 0.01  # docs/reference_problem.md: every converged solver gives 0.05785 m
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=PARITY_LOOP)
+    np.testing.assert_allclose(rc.x, rp.x, rtol=0, atol=1e-9)
     pred = np.array([i.x_pred for i in rc.info])
     pred_py = np.array([i.x_pred for i in rp.info])
-    np.testing.assert_allclose(pred, pred_py, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(pred, pred_py, rtol=0, atol=1e-9)
+    assert metrics.position_rmse(rc, 5.0) <= 5e-7  # the input reference at work (measured 2.6e-7 m)
+
+
+def test_reference_problem_compiled(tmp_path_factory: pytest.TempPathFactory) -> None:
+    ocp = TrackingOCP(MecanumModel(), horizon=N, dt=DT, input_reference="zero")
+    compiled = codegen.load(_build(tmp_path_factory, "reference_problem", ocp))
+    assert compiled.ocp.input_reference == "zero"
+    ref = trajectory.lemniscate()
+    rc = simulate(compiled, ref, X0)
+    rp = simulate(NMPC(ocp, solver="rti", qp_solver="daqp"), ref, X0)
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=PARITY_LOOP)
+    rmse = metrics.summarize(rc)["rmse_position"]
+    assert abs(rmse / 0.05785 - 1) < 0.01  # docs/reference_problem.md: every converged solver gives 0.05785 m
+    assert metrics.position_rmse(rc, 5.0) >= 5e-6  # the torque cost's offset (measured 8.4e-6 m)
+
+
+def test_observer_closed_loop_parity_with_python_rti(built_observer: Path, built: Path) -> None:
+    # a plant 30 % heavier and 20 % less inertial: the estimate moves every step, the C step corrects the
+    # affine terms of the linearization at the previous estimate by E_k (d_new - d_old) as Python does
+    compiled = codegen.load(built_observer)
+    assert compiled.disturbance_observer == OBSERVER_GAIN
+    model = compiled.model
+    plant = MecanumModel(model.params.replace(mass=13.0, inertia=0.32))
+    py = NMPC(compiled.ocp, solver="rti", qp_solver="daqp", disturbance_observer=OBSERVER_GAIN)
+    estimates: dict[str, list[np.ndarray]] = {"c": [], "py": []}
+
+    def record(name: str, ctrl: Any) -> Any:
+        def measurement(t: float, x: np.ndarray) -> np.ndarray:
+            estimates[name].append(ctrl.disturbance_estimate)
+            return x
+        return measurement
+
+    ref = trajectory.lemniscate()
+    rc = simulate(compiled, ref, X0, duration=10.0, plant=plant, measurement=record("c", compiled))
+    rp = simulate(py, ref, X0, duration=10.0, plant=plant, measurement=record("py", py))
+    assert rc.failures == 0
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=PARITY_LOOP)
+    np.testing.assert_allclose(estimates["c"], estimates["py"], rtol=0, atol=1e-9)
+    assert np.max(np.abs(estimates["c"][-1])) > 0.1  # the observer did work (a wrench of order 0.5 N)
+    without = simulate(codegen.load(built), ref, X0, duration=10.0, plant=plant)  # the same problem, no observer
+    assert metrics.position_rmse(rc, 5.0) * 5 <= metrics.position_rmse(without, 5.0)
+
+
+def test_observer_estimates_a_constant_wrench_and_resets(built_observer: Path) -> None:
+    compiled = codegen.load(built_observer)
+    wrench = np.array([3.0, -2.0, 0.2])
+    res = simulate(compiled, trajectory.lemniscate(), X0, duration=10.0, disturbance=lambda t: wrench)
+    assert res.failures == 0
+    np.testing.assert_allclose(compiled.disturbance_estimate, wrench, atol=1e-6)
+    compiled.reset(X0)
+    np.testing.assert_array_equal(compiled.disturbance_estimate, np.zeros(3))
 
 
 def test_example_binary_matches_the_python_closed_loop(built: Path, tmp_path: Path,
@@ -301,6 +358,11 @@ def _oracle_first_step(model: MecanumModel, x0: np.ndarray, x_hat: np.ndarray, r
         g[iX(k)] = -2 * W @ ref[k]
     for k in range(N):
         H[iU(k), iU(k)] = 2 * 0.1 * np.eye(4)
+        # the input reference: the least-norm torques that take F from r_k to r_{k+1}'s velocity (F's velocity
+        # rows are affine in u for the seed model: one least-squares solve)
+        fr, _, Br = (np.asarray(v) for v in lin(ref[k], np.zeros(4)))
+        u_ff = np.linalg.lstsq(Br[3:6], ref[k + 1, 3:6] - fr.ravel()[3:6], rcond=None)[0]
+        g[iU(k)] = -2 * 0.1 * u_ff
     for k in range(1, N + 1):
         H[iS(k), iS(k)] = 2 * 1e2 * np.eye(4)
         g[iS(k)] = 1e3
@@ -333,9 +395,15 @@ def test_first_step_matches_an_independent_qp(built: Path) -> None:
     compiled = codegen.load(built)
     model = compiled.model
     rng = np.random.default_rng(7)
-    for i in range(6):
-        x0, ref = random_case(rng, i)
-        x_hat = x0 + rng.normal(0, 0.05, 6)  # x_0 = x_hat differs from the linearization point
+    lemniscate = trajectory.lemniscate()
+    saturated = 0
+    for i in range(10):
+        if i < 6:
+            x0, ref = random_case(rng, i)
+        else:  # near a reference the robot can follow: no bound active, the input reference decides
+            ref = lemniscate.window(3.0 * i, DT, N + 1).state
+            x0 = ref[0] + rng.normal(0, 0.01, 6)
+        x_hat = x0 + rng.normal(0, 0.05 if i < 6 else 0.002, 6)  # x_0 = x_hat is not the linearization point
         x_hat[2] = x0[2]
         ref[:, 2] = np.unwrap(ref[:, 2])
         ref[:, 2] += 2 * np.pi * np.round((x_hat[2] - ref[0, 2]) / (2 * np.pi))  # the spec's re-anchoring
@@ -343,6 +411,8 @@ def test_first_step_matches_an_independent_qp(built: Path) -> None:
         u = compiled.step(0.0, x_hat, FixedWindow(ref)).u
         np.testing.assert_allclose(u, _oracle_first_step(model, x0, x_hat, ref), rtol=0, atol=1e-6)
         np.testing.assert_allclose(compiled.anchored_reference(), ref, rtol=0, atol=1e-12)
+        saturated += int(np.max(np.abs(u)) >= 0.5 - 1e-9)
+    assert saturated < 10  # some first inputs are inside the limits
 
 
 def test_bad_measurement_falls_back_like_python(built: Path, python_rti: NMPC) -> None:
@@ -486,9 +556,11 @@ int main(void) {
 """
 
 
-def test_memory_is_allocated_at_init_only(tmp_path: Path, built: Path) -> None:
+@pytest.mark.parametrize("which", ["built", "built_observer"])
+def test_memory_is_allocated_at_init_only(tmp_path: Path, which: str, request: pytest.FixtureRequest) -> None:
     """A harness that counts every heap call (interposing malloc & co.) runs 400 steps with set_params, a NaN
-    measurement, a reset and a slack-needing state: no heap call after mmpc_create."""
+    measurement, a reset and a slack-needing state: no heap call after mmpc_create (with the observer too)."""
+    built = request.getfixturevalue(which)
     src = tmp_path / "count.c"
     src.write_text(MALLOC_HARNESS)
     paths = codegen.casadi_paths()

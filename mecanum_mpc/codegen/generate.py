@@ -18,8 +18,10 @@ import casadi as ca
 import numpy as np
 
 from .. import kinematics
-from .._util import integer, nonnegative, positive
+from .._util import integer, nonnegative, positive, real
 from .._version import __version__
+from ..control.nmpc.observer import observer_correction
+from ..control.nmpc.problem import input_reference
 from ..model import MecanumModel
 from ..params import NUMERIC_FIELDS
 from .layout import (
@@ -76,7 +78,7 @@ _API = (
     "mmpc_create", "mmpc_free", "mmpc_reset", "mmpc_set_params", "mmpc_get_params", "mmpc_step",
     "mmpc_get_prediction", "mmpc_get_inputs", "mmpc_get_reference", "mmpc_get_info",
     "mmpc_last_status", "mmpc_last_iterations", "mmpc_last_solve_time", "mmpc_status_string",
-    "mmpc_horizon", "mmpc_dt", "mmpc_info_size", "mmpc_memory_bytes",
+    "mmpc_horizon", "mmpc_dt", "mmpc_info_size", "mmpc_memory_bytes", "mmpc_get_disturbance",
 )
 
 
@@ -87,6 +89,7 @@ def generate(
     overwrite: bool = False,
     qp_solver: str = "daqp",
     qp_options: Mapping[str, Any] | None = None,
+    disturbance_observer: float | None = None,
 ) -> Path:
     """Write the C solver of the real-time iteration of ``ocp`` into ``out_dir``.
 
@@ -106,6 +109,9 @@ def generate(
         Keys of :data:`DEFAULT_QP_OPTIONS`: for "hpipm" ``mode`` ("speed_abs", "speed", "balance",
         "robust"), ``iter_max``, ``mu0``, ``tol_stat``, ``tol_eq``, ``tol_ineq``, ``tol_comp``; for "daqp"
         ``daqp_primal_tol``, ``daqp_iter_limit``.
+    disturbance_observer : float in (0, 1], optional
+        The gain of the disturbance observer (offset-free MPC, as ``NMPC(..., disturbance_observer=g)``): the
+        C step estimates a constant wrench from each measurement and predicts with it. None (default): none.
 
     Returns
     -------
@@ -121,10 +127,12 @@ def generate(
     name = QPRoute.parse(qp_solver)
     route = ROUTES[name]
     data = _ocp_data(ocp)
+    data["observer_gain"] = None if disturbance_observer is None else real(
+        disturbance_observer, "disturbance_observer", low=0.0, high=1.0, low_open=True)
     opts = _qp_options(qp_options)
     paths = casadi_paths(name)
     # everything is built before touching the disk: a failure leaves nothing behind
-    functions = _casadi_functions(ocp.model, data)
+    functions = _casadi_functions(ocp, data)
     manifest = _manifest(ocp.model, data, opts, paths, name)
     root = str(paths["root"])
     values = {
@@ -175,6 +183,7 @@ def _ocp_data(ocp: "TrackingOCP") -> dict[str, Any]:
         "soft_wheel_speed": bool(ocp.soft_wheel_speed),
         "slack_l1": nonnegative(ocp.slack_l1, "ocp.slack_l1"),
         "slack_l2": positive(ocp.slack_l2, "ocp.slack_l2"),
+        "input_reference": bool(getattr(ocp, "has_input_reference", False)),
     }
     for name, shape in (("Q", (NX, NX)), ("R", (NU, NU)), ("Qf", (NX, NX)), ("S", (NU, NU))):
         if data[name].shape != shape or not np.all(np.isfinite(data[name])):
@@ -197,23 +206,42 @@ def _qp_options(qp_options: Mapping[str, Any] | None) -> dict[str, Any]:
     return opts
 
 
-def _casadi_functions(model: MecanumModel, data: dict[str, Any]) -> list[ca.Function]:
-    """mmpc_lin (x_next, A = dF/dx, B = dF/du of the RK4 step), mmpc_wheel_jac (J(p)), mmpc_plant (the example's)."""
-    F = model.discretize(data["dt"], steps=data["substeps"], parametric=True)
-    x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", NP)
-    xn = F(x, u, p)
-    lin = ca.Function(
-        "mmpc_lin",
-        [x, u, p],
-        [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, u))],
-        ["x", "u", "p"],
-        ["x_next", "A", "B"],
-    )
+def _casadi_functions(ocp: "TrackingOCP", data: dict[str, Any]) -> list[ca.Function]:
+    """The model functions of the C step (mmpc_model.c).
+
+    mmpc_lin: x_next, A = dF/dx, B = dF/du of the RK4 step (and E = dF/dd with an observer, the step then taking
+    the wrench d); mmpc_wheel_jac: J(p); mmpc_plant: the example's plant; with the input reference mmpc_uff,
+    (ref, p[, d]) -> u_ff, the Python backends' own function; with an observer mmpc_observer, the Python
+    observer's correction ``(x', u', p, d, v) -> delta``.
+    """
+    model: MecanumModel = ocp.model
+    observer = data["observer_gain"] is not None
+    F = model.discretize(data["dt"], steps=data["substeps"], parametric=True, disturbance=observer)
+    x, u, p, d = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("d", 3)
+    ins, names = ([x, u, p, d], ["x", "u", "p", "d"]) if observer else ([x, u, p], ["x", "u", "p"])
+    xn = F(*ins)
+    outs = [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, u))]
+    if observer:
+        outs.append(ca.densify(ca.jacobian(xn, d)))
+    lin = ca.Function("mmpc_lin", ins, outs, names, ["x_next", "A", "B", "E"][: len(outs)])
     J = ca.densify(kinematics.inverse_kinematics_matrix(model.symbolic_params(p)))
     wheel = ca.Function("mmpc_wheel_jac", [p], [J], ["p"], ["J"])
     plant_F = model.discretize(data["dt"], steps=PLANT_SUBSTEPS, parametric=True)
     plant = ca.Function("mmpc_plant", [x, u, p], [plant_F(x, u, p)], ["x", "u", "p"], ["x_next"])
-    return [lin, wheel, plant]
+    functions = [lin, wheel, plant]
+    if data["input_reference"]:
+        functions.append(_renamed(input_reference(ocp, observer), "mmpc_uff"))
+    if observer:
+        functions.append(_renamed(observer_correction(F), "mmpc_observer"))
+    return functions
+
+
+def _renamed(f: ca.Function, name: str) -> ca.Function:
+    """The SX function f under another name (its expressions, not a call of it)."""
+    ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    outs = f(*ins)
+    outs = list(outs) if isinstance(outs, (list, tuple)) else [outs]
+    return ca.Function(name, ins, outs, f.name_in(), f.name_out())
 
 
 # -- the output folder --------------------------------------------------------------------------------------
@@ -269,6 +297,9 @@ def _config_values(data: dict[str, Any], p: np.ndarray, opts: dict[str, Any], qp
         "NP": NP,
         "NZ": NX + NU if data["torque_rate"] else NX,
         "SOFT": int(data["soft_wheel_speed"]),
+        "INPUT_REFERENCE": int(data["input_reference"]),
+        "OBSERVER": int(data["observer_gain"] is not None),
+        "OBSERVER_GAIN": _c_double(data["observer_gain"] or 0.0),
         "TORQUE_RATE": int(data["torque_rate"]),
         "SLACK_L1": _c_double(data["slack_l1"]),
         "SLACK_L2": _c_double(data["slack_l2"]),
@@ -351,6 +382,11 @@ def _manifest(
     formulation = route.formulation
     if data["torque_rate"]:
         formulation += "; state augmented with u_{k-1} for the torque-rate weight"
+    if data["input_reference"]:
+        formulation += "; torque cost (u_k - u_ff,k)' R (u_k - u_ff,k), u_ff from the window by mmpc_uff"
+    if data["observer_gain"] is not None:
+        formulation += ("; disturbance observer: linearized at the previous wrench estimate, affine terms moved by "
+                        "E_k (d_new - d_old)")
     libs, flags = link_flags(route, str(paths["root"]))
     return {
         "generator": f"mecanum_mpc.codegen {__version__}",
@@ -366,6 +402,8 @@ def _manifest(
             "slack_l2": data["slack_l2"],
         },
         "soft_wheel_speed": data["soft_wheel_speed"],
+        "input_reference": "feedforward" if data["input_reference"] else "zero",
+        "disturbance_observer": data["observer_gain"],
         "limits": {"torque_max": model.params.torque_max, "wheel_speed_max": model.params.wheel_speed_max},
         "params": {name: getattr(model.params, name) for name in NUMERIC_FIELDS},
         "param_order": list(NUMERIC_FIELDS),

@@ -68,6 +68,7 @@ def _bind(lib: ctypes.CDLL) -> None:
         "mmpc_np": (i, []),
         "mmpc_info_size": (sz, []),
         "mmpc_memory_bytes": (sz, [vp]),
+        "mmpc_get_disturbance": (None, [vp, vp]),
     }
     for name, (restype, argtypes) in signatures.items():
         fn = getattr(lib, name)
@@ -99,6 +100,8 @@ class CompiledNMPC:
         The parameters in use (:meth:`set_params` changes them).
     ocp : TrackingOCP
         The problem, rebuilt from the manifest.
+    disturbance_observer : float or None
+        The gain of the generated disturbance observer (None: none).
     manifest : dict
     library_path : Path
     """
@@ -130,6 +133,7 @@ class CompiledNMPC:
             raise ValueError(f"the model rebuilt from {str(out_dir)!r}'s manifest has another fingerprint")
         self.horizon = N
         self.dt = float(manifest["dt"])
+        self.disturbance_observer: float | None = manifest.get("disturbance_observer")
         handle = lib.mmpc_create()
         if not handle:
             raise MemoryError("mmpc_create failed: out of memory")
@@ -224,7 +228,16 @@ class CompiledNMPC:
             slack_l1=w["slack_l1"],
             slack_l2=w["slack_l2"],
             substeps=self.manifest["substeps"],
+            input_reference=self.manifest.get("input_reference", "zero"),
         )
+
+    @property
+    def disturbance_estimate(self) -> np.ndarray:
+        """The observer's wrench estimate, shape (3,), [Fx N, Fy N, T N m] in the global frame (zeros without an
+        observer)."""
+        d = np.zeros(3)
+        self._lib.mmpc_get_disturbance(self._check(), d.ctypes.data)
+        return d
 
     def _check(self) -> ctypes.c_void_p:
         if not self._finalizer.alive:
@@ -273,7 +286,8 @@ class CompiledNMPC:
         self._finalizer()
 
     def __repr__(self) -> str:
-        return f"CompiledNMPC({str(self.out_dir)!r}, horizon={self.horizon}, dt={self.dt})"
+        observer = "" if self.disturbance_observer is None else f", disturbance_observer={self.disturbance_observer!r}"
+        return f"CompiledNMPC({str(self.out_dir)!r}, horizon={self.horizon}, dt={self.dt}{observer})"
 
 
 def load(out_dir: str | os.PathLike[str]) -> CompiledNMPC:

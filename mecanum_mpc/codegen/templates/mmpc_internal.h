@@ -2,7 +2,7 @@
  *
  * The solver struct, sized at generation time by mmpc_config.h, and the route interface: the one QP route
  * compiled into this folder (mmpc_qp_daqp.c or mmpc_qp_hpipm.c) defines struct mmpc_route, its workspace, and
- * the mmpc_route_* functions below. The common part builds the stage-wise QP every step (Az, Bz, bz, qz, z0);
+ * the mmpc_route_* functions below. The common part builds the stage-wise QP every step (Az, Bz, bz, qz, rz, z0);
  * the route solves it and writes the plan back (xbar, ubar, slack).
  */
 #ifndef MMPC_INTERNAL_H
@@ -42,7 +42,16 @@ struct mmpc_solver {
     double ref[(NH + 1) * NX];
     double Az[NH * NZ * NZ], Bz[NH * NZ * NU], bz[NH * NZ];
     double qz[(NH + 1) * NZ]; /* state gradients, -2 W r_k */
+    double rz[NH * NU];       /* input gradients, -2 R u_ff,k (zeros without an input reference) */
+    double u_ff[NH * NU];     /* the step's input reference (zeros without one) */
     double z0[NZ];            /* [x_hat; u_prev] */
+#if MMPC_OBSERVER
+    /* disturbance observer: the wrench estimate, dF/dd of every stage at the guess, the previous step */
+    double d[3];
+    double E[NH * NX * 3];
+    double obs_x[NX], obs_u[NU]; /* the last successful step's measurement and applied input */
+    int obs_valid;               /* 1: there is one to predict from */
+#endif
     mmpc_info last;
     mmpc_route *route; /* the QP route's workspace */
 };
@@ -72,7 +81,7 @@ void mmpc_route_set_params(mmpc_route *q, mmpc_solver *s);
 void mmpc_route_new_guess(mmpc_route *q);
 /* The step failed (no solve, or a failed one): forget everything carried over from the previous solution. */
 void mmpc_route_step_failed(mmpc_route *q);
-/* Solve the step's QP (s->Az, Bz, bz, qz, z0 and the weights). On MMPC_SUCCESS the plan is in s->xbar (x_0 =
+/* Solve the step's QP (s->Az, Bz, bz, qz, rz, z0 and the weights). On MMPC_SUCCESS the plan is in s->xbar (x_0 =
  * x_hat), s->ubar and s->slack; info gets qp_status, iterations, qp_soft, max_slack, qp_res. Returns an mmpc
  * status. */
 int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info *info);

@@ -148,12 +148,12 @@ static int riccati(mmpc_route *q, const mmpc_solver *s)
         gemm_acc(NZ, NU, NZ, P, B, PB);
         memcpy(Pb, p, sizeof(Pb));
         gemm_acc(NZ, 1, NZ, P, b, Pb);
-        /* Huu = Rz + B' P B, Hux = Sz + B' P A, gu = B' Pb */
+        /* Huu = Rz + B' P B, Hux = Sz + B' P A, gu = rz + B' Pb (rz: the input reference's gradient) */
         memcpy(Huu, s->Rz, sizeof(Huu));
         gemm_acc(NU, NU, NZ, Bt, PB, Huu);
         memcpy(Hux, s->Sz, sizeof(Hux));
         gemm_acc(NU, NZ, NZ, Bt, PA, Hux);
-        memset(gu, 0, sizeof(gu));
+        memcpy(gu, s->rz + k * NU, sizeof(gu));
         gemm_acc(NU, 1, NZ, Bt, Pb, gu);
         for (j = 0; j < NU; j++) /* symmetrize */
             for (i = j + 1; i < NU; i++)

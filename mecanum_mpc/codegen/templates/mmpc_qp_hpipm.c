@@ -153,7 +153,7 @@ void mmpc_route_set_params(mmpc_route *q, mmpc_solver *s)
 #endif
 }
 
-/* Load the step's dynamics and gradients (x_0 eliminated: b_0 <- Az_0 z_0 + bz_0, r_0 <- Sz z_0). */
+/* Load the step's dynamics and gradients (x_0 eliminated: b_0 <- Az_0 z_0 + bz_0, r_0 <- rz_0 + Sz z_0). */
 static void hp_load(mmpc_route *q, mmpc_solver *s)
 {
     double r0[NU];
@@ -176,8 +176,10 @@ static void hp_load(mmpc_route *q, mmpc_solver *s)
     }
     for (k = 1; k <= NH; k++)
         d_ocp_qp_set_q(k, s->qz + k * NZ, &q->qp);
+    for (k = 1; k < NH; k++)
+        d_ocp_qp_set_r(k, s->rz + k * NU, &q->qp);
     for (i = 0; i < NU; i++) {
-        double v = 0.0;
+        double v = s->rz[i];
         for (j = 0; j < NZ; j++)
             v += s->Sz[i + NU * j] * s->z0[j];
         r0[i] = v;

@@ -8,13 +8,15 @@
  *
  * The QP of every step is the one of the Python "rti" backend:
  *
- *   min  sum_{k<N} (x_k - r_k)' Q (x_k - r_k) + u_k' R u_k + (u_k - u_{k-1})' S (u_k - u_{k-1})
+ *   min  sum_{k<N} (x_k - r_k)' Q (x_k - r_k) + (u_k - uff_k)' R (u_k - uff_k) + (u_k - u_{k-1})' S (u_k - u_{k-1})
  *        + (x_N - r_N)' Qf (x_N - r_N) + sum_{k=1..N} rho1 1's_k + rho2 s_k's_k
  *   s.t. x_0 = x_hat,  x_{k+1} = a_k + A_k x_k + B_k u_k  (F linearized at the shifted guess),
  *        -Tmax <= u_k <= Tmax,  -wmax - s_k <= J(p) v_k <= wmax + s_k,  s_k >= 0  (k = 1..N)
  *
- * with u_{-1} the previously applied input. A torque-rate weight S != 0 augments the state with the
- * previous input, z_k = [x_k; u_{k-1}], so that the route sees a stage-wise QP.
+ * with u_{-1} the previously applied input and uff_k the input reference (MMPC_INPUT_REFERENCE: the model's
+ * feed-forward of the window, mmpc_uff; else 0). A torque-rate weight S != 0 augments the state with the
+ * previous input, z_k = [x_k; u_{k-1}], so that the route sees a stage-wise QP. With the disturbance observer
+ * (MMPC_OBSERVER) F carries the wrench estimate d, updated from each measurement before the QP is built.
  *
  * Memory: mmpc_create() allocates everything (the solver struct and the route's workspace); mmpc_step(),
  * mmpc_reset() and mmpc_set_params() allocate nothing.
@@ -32,8 +34,10 @@
 #define MMPC_TWO_PI 6.28318530717958647692
 
 /* ---------------------------------------------------------------------------------------------- */
-/* x_next, A = dF/dx, B = dF/du of the discretized model at (x, u, p) (CasADi-generated). */
-static void linearize(const double *x, const double *u, const double *p, double *xn, double *A, double *B)
+/* x_next, A = dF/dx, B = dF/du (and, with the observer, E = dF/dd, NULL: not wanted) of the discretized model at
+ * (x, u, p) and the wrench estimate d (CasADi-generated). */
+static void linearize(const mmpc_solver *s, const double *x, const double *u, double *xn, double *A, double *B,
+                      double *E)
 {
     const double *arg[mmpc_lin_SZ_ARG + 1];
     double *res[mmpc_lin_SZ_RES + 1];
@@ -41,10 +45,16 @@ static void linearize(const double *x, const double *u, const double *p, double 
     double w[mmpc_lin_SZ_W + 1];
     arg[0] = x;
     arg[1] = u;
-    arg[2] = p;
+    arg[2] = s->p;
     res[0] = xn;
     res[1] = A;
     res[2] = B;
+#if MMPC_OBSERVER
+    arg[3] = s->d;
+    res[3] = E;
+#else
+    (void)E;
+#endif
     mmpc_lin(arg, res, iw, w, 0);
 }
 
@@ -138,6 +148,10 @@ int mmpc_reset(mmpc_solver *s, const double x0[NX])
     mmpc_reset_guess(s, x0);
     memset(s->u_prev, 0, sizeof(s->u_prev));
     memset(&s->last, 0, sizeof(s->last));
+#if MMPC_OBSERVER
+    memset(s->d, 0, sizeof(s->d));
+    s->obs_valid = 0;
+#endif
     return MMPC_SUCCESS;
 }
 
@@ -172,7 +186,7 @@ static void make_guess(mmpc_solver *s)
         memcpy(s->xbar, s->xs + NX, NH * NX * sizeof(double));
         memcpy(s->ubar, s->us + NU, (NH - 1) * NU * sizeof(double));
         memcpy(s->ubar + (NH - 1) * NU, s->us + (NH - 1) * NU, NU * sizeof(double));
-        linearize(s->xs + NH * NX, s->us + (NH - 1) * NU, s->p, s->xbar + NH * NX, A, B);
+        linearize(s, s->xs + NH * NX, s->us + (NH - 1) * NU, s->xbar + NH * NX, A, B, NULL);
     } else {
         memcpy(s->xbar, s->xs, sizeof(s->xbar));
         memcpy(s->ubar, s->us, sizeof(s->ubar));
@@ -207,12 +221,76 @@ static void turn_guess(mmpc_solver *s, double theta_hat)
             s->xbar[k * NX + 2] += turns;
 }
 
-/* Linearize at the guess and build the stage-wise QP data: Az, Bz, bz, qz, z0. */
-static void prepare_qp(mmpc_solver *s, const double *x_hat)
+#if MMPC_INPUT_REFERENCE
+/* The input reference of the (anchored) window, u_ff = mmpc_uff(ref, p[, d]) (CasADi-generated: the least-norm
+ * torques that take the model from r_k to the velocity of r_{k+1}), and its gradients rz_k = -2 R u_ff,k. */
+static void input_reference(mmpc_solver *s, const double *d)
+{
+    const double *arg[mmpc_uff_SZ_ARG + 1];
+    double *res[mmpc_uff_SZ_RES + 1];
+    casadi_int iw[mmpc_uff_SZ_IW + 1];
+    double w[mmpc_uff_SZ_W + 1];
+    int k, i, j;
+    arg[0] = s->ref;
+    arg[1] = s->p;
+#if MMPC_OBSERVER
+    arg[2] = d;
+#else
+    (void)d;
+#endif
+    res[0] = s->u_ff;
+    mmpc_uff(arg, res, iw, w, 0);
+    for (k = 0; k < NH; k++)
+        for (i = 0; i < NU; i++) {
+            double v = 0.0;
+            for (j = 0; j < NU; j++)
+                v += s->R[i + NU * j] * s->u_ff[k * NU + j];
+            s->rz[k * NU + i] = -2.0 * v;
+        }
+}
+#endif
+
+#if MMPC_OBSERVER
+/* The observer's update from the measurement x_hat (finite) into d_new: d + g delta with delta =
+ * mmpc_observer(x', u', p, d, v_hat) (CasADi-generated, the Python observer's correction), x', u' the last
+ * successful step's measurement and applied input. d_new = d when there is none or delta is not finite. */
+static void observer_update(const mmpc_solver *s, const double *x_hat, double *d_new)
+{
+    const double *arg[mmpc_observer_SZ_ARG + 1];
+    double *res[mmpc_observer_SZ_RES + 1];
+    casadi_int iw[mmpc_observer_SZ_IW + 1];
+    double w[mmpc_observer_SZ_W + 1], delta[3];
+    int i;
+    memcpy(d_new, s->d, sizeof(s->d));
+    if (!s->obs_valid)
+        return;
+    arg[0] = s->obs_x;
+    arg[1] = s->obs_u;
+    arg[2] = s->p;
+    arg[3] = s->d;
+    arg[4] = x_hat + 3;
+    res[0] = delta;
+    mmpc_observer(arg, res, iw, w, 0);
+    if (!mmpc_all_finite(delta, 3))
+        return;
+    for (i = 0; i < 3; i++)
+        d_new[i] = s->d[i] + MMPC_OBSERVER_GAIN * delta[i];
+}
+#endif
+
+/* Linearize at the guess and build the stage-wise QP data: Az, Bz, bz, qz, rz, z0. With the observer the
+ * linearization is at the previous estimate s->d and the affine terms move by E_k (d_new - s->d), as the Python
+ * backend does between its preparation and its feedback. */
+static void prepare_qp(mmpc_solver *s, const double *x_hat, const double *d_new)
 {
     int k, i, j;
-    for (k = 0; k < NH; k++)
-        linearize(s->xbar + k * NX, s->ubar + k * NU, s->p, s->f + k * NX, s->A + k * NX * NX, s->B + k * NX * NU);
+    for (k = 0; k < NH; k++) {
+        double *E = NULL;
+#if MMPC_OBSERVER
+        E = s->E + k * NX * 3;
+#endif
+        linearize(s, s->xbar + k * NX, s->ubar + k * NU, s->f + k * NX, s->A + k * NX * NX, s->B + k * NX * NU, E);
+    }
     for (k = 0; k < NH; k++) {
         const double *A = s->A + k * NX * NX, *B = s->B + k * NX * NU, *xb = s->xbar + k * NX, *ub = s->ubar + k * NU;
         double *Az = s->Az + k * NZ * NZ, *Bz = s->Bz + k * NZ * NU, *bz = s->bz + k * NZ;
@@ -238,6 +316,21 @@ static void prepare_qp(mmpc_solver *s, const double *x_hat)
                 v -= B[i + NX * j] * ub[j];
             bz[i] = v;
         }
+#if MMPC_OBSERVER
+        {
+            const double *E = s->E + k * NX * 3;
+            double dd[3];
+            for (j = 0; j < 3; j++)
+                dd[j] = d_new[j] - s->d[j];
+            if (dd[0] != 0.0 || dd[1] != 0.0 || dd[2] != 0.0)
+                for (i = 0; i < NX; i++) {
+                    double v = 0.0;
+                    for (j = 0; j < 3; j++)
+                        v += E[i + NX * j] * dd[j];
+                    bz[i] += v;
+                }
+        }
+#endif
     }
     /* gradients -2 W r_k on the state part (stage 0's is irrelevant: x_0 is fixed) */
     for (k = 0; k <= NH; k++) {
@@ -251,6 +344,10 @@ static void prepare_qp(mmpc_solver *s, const double *x_hat)
             q[i] = -2.0 * v;
         }
     }
+#if MMPC_INPUT_REFERENCE
+    input_reference(s, d_new);
+#endif
+    (void)d_new;
     memset(s->z0, 0, sizeof(s->z0));
     memcpy(s->z0, x_hat, NX * sizeof(double));
 #if MMPC_TORQUE_RATE
@@ -271,7 +368,7 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
 {
     mmpc_info info;
     double t0 = now_s(), t1 = t0, t2 = t0;
-    double tmax;
+    double tmax, d_new[3] = {0.0, 0.0, 0.0};
     int status, i, shifted;
     if (s == NULL || x_hat == NULL || ref == NULL || u_out == NULL) {
         if (u_out != NULL)
@@ -284,6 +381,12 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
     info.first_step = !shifted;
 
     make_guess(s);
+#if MMPC_OBSERVER
+    if (mmpc_all_finite(x_hat, NX))
+        observer_update(s, x_hat, d_new);
+    else
+        memcpy(d_new, s->d, sizeof(d_new));
+#endif
     if (!mmpc_all_finite(x_hat, NX)) {
         status = MMPC_BAD_MEASUREMENT;
     } else if (!mmpc_all_finite(ref, (NH + 1) * NX)) {
@@ -291,7 +394,7 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
     } else {
         anchor_reference(s, ref, x_hat[2]);
         turn_guess(s, x_hat[2]);
-        prepare_qp(s, x_hat);
+        prepare_qp(s, x_hat, d_new);
         t1 = now_s();
         status = mmpc_route_solve(s->route, s, x_hat, &info);
         t2 = now_s();
@@ -345,6 +448,16 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
         u_out[i] = c;
         s->u_prev[i] = c;
     }
+#if MMPC_OBSERVER
+    /* the new estimate from now on (the fallback's guess above still used the old one, as in Python); the next
+     * update predicts from this step only when it succeeded */
+    memcpy(s->d, d_new, sizeof(s->d));
+    s->obs_valid = status == MMPC_SUCCESS;
+    if (s->obs_valid) {
+        memcpy(s->obs_x, x_hat, sizeof(s->obs_x));
+        memcpy(s->obs_u, u_out, sizeof(s->obs_u));
+    }
+#endif
     info.status = status;
     info.lin_time_s = t1 - t0;
     info.qp_time_s = t2 - t1;
@@ -371,6 +484,16 @@ void mmpc_get_inputs(const mmpc_solver *s, double u_pred[NH * NU])
 void mmpc_get_reference(const mmpc_solver *s, double ref[(NH + 1) * NX])
 {
     memcpy(ref, s->ref, sizeof(s->ref));
+}
+
+void mmpc_get_disturbance(const mmpc_solver *s, double d[3])
+{
+#if MMPC_OBSERVER
+    memcpy(d, s->d, sizeof(s->d));
+#else
+    (void)s;
+    d[0] = d[1] = d[2] = 0.0;
+#endif
 }
 
 void mmpc_get_info(const mmpc_solver *s, mmpc_info *info)

@@ -62,7 +62,8 @@ mmpc_solver *mmpc_create(void);
 void mmpc_free(mmpc_solver *s);
 
 /* Start a new run from state x0 (6): the next step linearizes at x0 repeated with zero torques,
- * the previous input (for the torque-rate weight) becomes 0 and the plan is forgotten.
+ * the previous input (for the torque-rate weight) becomes 0, the plan is forgotten and the disturbance
+ * observer's estimate (MMPC_OBSERVER) is 0.
  * Returns MMPC_SUCCESS, or MMPC_BAD_ARGUMENT (NULL or non-finite x0; nothing changes). */
 int mmpc_reset(mmpc_solver *s, const double x0[MMPC_NX]);
 
@@ -74,7 +75,9 @@ void mmpc_get_params(const mmpc_solver *s, double p[MMPC_NP]);
 
 /* One real-time iteration at measurement x_hat (6) with reference states ref ((MMPC_N + 1) x 6,
  * stage k at time t + k MMPC_DT; headings may be wrapped: the window is re-anchored to x_hat's
- * heading and unwrapped). Writes the torques to apply to u_out (4, always finite, within
+ * heading and unwrapped). With MMPC_INPUT_REFERENCE the torque cost weights u_k - u_ff,k, u_ff the
+ * model's feed-forward of the window (computed inside the step); with MMPC_OBSERVER the wrench estimate
+ * is first updated from x_hat. Writes the torques to apply to u_out (4, always finite, within
  * +-torque_max) and, if info is not NULL, what happened. Returns the status (MMPC_SUCCESS = 0). */
 int mmpc_step(mmpc_solver *s, const double x_hat[MMPC_NX], const double ref[(MMPC_N + 1) * MMPC_NX],
               double u_out[MMPC_NU], mmpc_info *info);
@@ -85,6 +88,9 @@ void mmpc_get_prediction(const mmpc_solver *s, double x_pred[(MMPC_N + 1) * MMPC
 void mmpc_get_inputs(const mmpc_solver *s, double u_pred[MMPC_N * MMPC_NU]);
 /* The reference window of the last step after re-anchoring and unwrapping ((MMPC_N + 1) x 6). */
 void mmpc_get_reference(const mmpc_solver *s, double ref[(MMPC_N + 1) * MMPC_NX]);
+
+/* The disturbance observer's wrench estimate d (3: Fx N, Fy N, T N m, global frame); zeros without one. */
+void mmpc_get_disturbance(const mmpc_solver *s, double d[3]);
 
 /* The last step's record (a copy). */
 void mmpc_get_info(const mmpc_solver *s, mmpc_info *info);
