@@ -57,7 +57,9 @@ NX, NU, NP = MecanumModel.nx, MecanumModel.nu, MecanumModel.n_params
 #: HPIPM's modes, by name, with their enum value in ``hpipm_common.h``.
 HPIPM_MODES: dict[str, int] = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
 #: Default QP settings (``qp_options`` of :func:`generate`): HPIPM's (the "hpipm" route) and DAQP's (the
-#: "daqp" route: ``daqp_primal_tol``, the constraint violation it accepts, ``daqp_iter_limit``).
+#: "daqp" route: ``daqp_primal_tol``, the constraint violation it accepts, ``daqp_iter_limit``, and the sizes of
+#: its least-distance problem, ``daqp_max_rows`` candidate rows of which ``daqp_max_soft_rows`` slacked wheel
+#: rows; None: :func:`ldp_rows`).
 DEFAULT_QP_OPTIONS: dict[str, Any] = {
     "mode": "speed",
     "iter_max": 50,
@@ -68,8 +70,11 @@ DEFAULT_QP_OPTIONS: dict[str, Any] = {
     "tol_comp": 1e-8,
     "daqp_primal_tol": 1e-9,
     "daqp_iter_limit": 1000,
+    "daqp_max_rows": None,
+    "daqp_max_soft_rows": None,
 }
 _INTEGER_OPTIONS = ("iter_max", "daqp_iter_limit")
+_SIZE_OPTIONS = ("daqp_max_rows", "daqp_max_soft_rows")
 _POSITIVE_OPTIONS = ("mu0", "tol_stat", "tol_eq", "tol_ineq", "tol_comp", "daqp_primal_tol")
 #: Control steps of the plant's RK4 integrator per control interval in ``example_main.c``.
 PLANT_SUBSTEPS = 10
@@ -108,7 +113,7 @@ def generate(
     qp_options : mapping, optional
         Keys of :data:`DEFAULT_QP_OPTIONS`: for "hpipm" ``mode`` ("speed_abs", "speed", "balance",
         "robust"), ``iter_max``, ``mu0``, ``tol_stat``, ``tol_eq``, ``tol_ineq``, ``tol_comp``; for "daqp"
-        ``daqp_primal_tol``, ``daqp_iter_limit``.
+        ``daqp_primal_tol``, ``daqp_iter_limit``, ``daqp_max_rows``, ``daqp_max_soft_rows`` (:func:`ldp_rows`).
     disturbance_observer : float in (0, 1], optional
         The gain of the disturbance observer (offset-free MPC, as ``NMPC(..., disturbance_observer=g)``): the
         C step estimates a constant wrench from each measurement and predicts with it. None (default): none.
@@ -129,7 +134,7 @@ def generate(
     data = _ocp_data(ocp)
     data["observer_gain"] = None if disturbance_observer is None else real(
         disturbance_observer, "disturbance_observer", low=0.0, high=1.0, low_open=True)
-    opts = _qp_options(qp_options)
+    opts = _qp_options(qp_options, data["horizon"])
     paths = casadi_paths(name)
     # everything is built before touching the disk: a failure leaves nothing behind
     functions = _casadi_functions(ocp, data)
@@ -191,7 +196,23 @@ def _ocp_data(ocp: "TrackingOCP") -> dict[str, Any]:
     return data
 
 
-def _qp_options(qp_options: Mapping[str, Any] | None) -> dict[str, Any]:
+def ldp_rows(horizon: int) -> tuple[int, int]:
+    """The default sizes of the "daqp" route's least-distance problem for a horizon N: ``(rows, soft_rows)``.
+
+    Of the 8 N inequality rows (4 N torque, 4 N wheel-speed) the LDP holds at most ``rows`` candidates at a time,
+    half of them but at least 160 (all of them up to N = 20), of which at most ``soft_rows`` (a quarter of
+    ``rows``, at least 80) slacked wheel rows. The start-up transient of the reference problem needs up to 46 %
+    of the rows as candidates and 27 % active at every N measured (20, 100, 200); beyond the bound the route drops
+    the inactive candidates, and a step whose active rows do not fit fails (status ``qp_rows_exhausted``,
+    fallback). The route's memory grows with ``rows * 4 N``: the bound keeps it at a quarter of all rows' at
+    large N.
+    """
+    total = 8 * horizon
+    rows = min(total, max(160, total // 2))
+    return rows, min(4 * horizon, max(80, rows // 4))
+
+
+def _qp_options(qp_options: Mapping[str, Any] | None, horizon: int) -> dict[str, Any]:
     opts = dict(DEFAULT_QP_OPTIONS)
     for key, value in (qp_options or {}).items():
         if key not in DEFAULT_QP_OPTIONS:
@@ -203,6 +224,9 @@ def _qp_options(qp_options: Mapping[str, Any] | None) -> dict[str, Any]:
         opts[key] = integer(opts[key], f"qp_options {key}", minimum=1)
     for key in _POSITIVE_OPTIONS:
         opts[key] = positive(opts[key], f"qp_options {key}")
+    defaults = ldp_rows(horizon)
+    for key, default in zip(_SIZE_OPTIONS, defaults):
+        opts[key] = default if opts[key] is None else integer(opts[key], f"qp_options {key}", minimum=1)
     return opts
 
 
@@ -312,6 +336,8 @@ def _config_values(data: dict[str, Any], p: np.ndarray, opts: dict[str, Any], qp
         "QP_SOLVER": qp_solver.value,
         "DAQP_PRIMAL_TOL": _c_double(opts["daqp_primal_tol"]),
         "DAQP_ITER_LIMIT": opts["daqp_iter_limit"],
+        "DAQP_MAX_ROWS": opts["daqp_max_rows"],
+        "DAQP_MAX_SOFT_ROWS": opts["daqp_max_soft_rows"],
         "HPIPM_MODE": HPIPM_MODES[opts["mode"]],
         "HPIPM_MODE_NAME": opts["mode"],
         "HPIPM_ITER_MAX": opts["iter_max"],

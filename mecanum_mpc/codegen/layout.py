@@ -115,6 +115,7 @@ STATUS_TEXT: dict[int, str] = {
     7: "bad_argument",
     8: "qp_failed",
     9: "qp_infeasible",
+    10: "qp_rows_exhausted",
 }
 
 

@@ -28,11 +28,16 @@
 
 #define NY (NU * NH)              /* LDP variables (hard wheel rows) */
 #define MROWS (NU * NH + NW * NH) /* every (two-sided) inequality row: torques, wheel speeds */
-#define NV_MAX (NY + NW * NH)     /* LDP variables with a slack per wheel row */
-#define MDQ_MAX (NW * NH + NU * NH + 2 * NW * NH) /* DAQP rows: slack bounds, torques, wheel rows (2 each) */
+/* the candidate rows the LDP holds at most, and how many of them may be slacked wheel rows (mmpc_config.h):
+ * the memory of the route grows with their product with NY, not with MROWS * NY */
+#define MCAND (MMPC_QP_MAX_ROWS < MROWS ? MMPC_QP_MAX_ROWS : MROWS)
+#define MSIG (MMPC_QP_MAX_SOFT_ROWS < NW * NH ? MMPC_QP_MAX_SOFT_ROWS : NW * NH)
+#define NV_MAX (NY + MSIG)           /* LDP variables with a slack per (slacked) wheel row */
+#define MDQ_MAX (MCAND + 2 * MSIG)   /* DAQP rows: the candidates, and a slack bound and a second side per slack */
 #define ROW_U 0
 #define ROW_W 1
-#define DAQP_MAX_ROUNDS (MROWS + 1) /* each round adds a row: this bound is never the limit */
+#define DAQP_MAX_ROUNDS (4 * MROWS + 1) /* each round adds a row and raises the optimum: never the limit */
+#define NO_ROOM (-100)               /* ldp_solve: a violated row found no room among the candidates */
 #define MMPC_INF 1e30
 
 struct mmpc_route {
@@ -46,23 +51,23 @@ struct mmpc_route {
     double zsol[(NH + 1) * NZ];  /* the constrained solution */
     double usol[NH * NU];
     /* the candidate rows, in the variables y: row-major, with their bounds and warm-start sides */
-    double rowy[MROWS * NY];
-    double cup[MROWS], clo[MROWS];
-    int act[MROWS]; /* +1 upper, -1 lower side active, 0 inactive */
+    double rowy[MCAND * NY];
+    double cup[MCAND], clo[MCAND];
+    int act[MCAND]; /* +1 upper, -1 lower side active, 0 inactive */
     int ncand, nwheel;
-    int cand_type[MROWS], cand_stage[MROWS], cand_idx[MROWS], cand_sigma[MROWS];
+    int cand_type[MCAND], cand_stage[MCAND], cand_idx[MCAND], cand_sigma[MCAND];
     int cand_of_u[NH * NU], cand_of_w[(NH + 1) * NW];
     /* the LDP handed to DAQP (hard: the candidate rows; soft: slack bounds, then rows with slack columns) */
     double Adq[MDQ_MAX * NV_MAX];
     double bup[MDQ_MAX], blo[MDQ_MAX];
     int sense[MDQ_MAX];
-    int row_of_cand[MROWS];
+    int row_of_cand[MCAND];
     double v[NV_MAX + 1], lam[MDQ_MAX + 1], y[NY];
     int ny_eff; /* LDP variables y that DAQP sees (the stages up to the last candidate row's) */
     int soft_hint; /* the previous step needed slacks: start with them */
     /* the previous step's active rows, for the warm start */
     int warm_n;
-    int warm_type[MROWS], warm_stage[MROWS], warm_idx[MROWS], warm_lower[MROWS];
+    int warm_type[MCAND], warm_stage[MCAND], warm_idx[MCAND], warm_lower[MCAND];
     DAQPProblem dq;
     DAQPWorkspace dw;
     DAQPResult dr;
@@ -283,7 +288,7 @@ static double wheel_speed(const mmpc_solver *s, const double *z, int i)
     return s->J[i] * z[3] + s->J[i + NW] * z[4] + s->J[i + 2 * NW] * z[5];
 }
 
-/* Add a candidate row (no-op if present). Returns its index. */
+/* Add a candidate row (no-op if present; the caller makes room). Returns its index. */
 static int add_candidate(mmpc_route *q, const mmpc_solver *s, int type, int stage, int idx)
 {
     int *slot = (type == ROW_U) ? &q->cand_of_u[stage * NU + idx] : &q->cand_of_w[stage * NW + idx];
@@ -313,25 +318,70 @@ static int add_candidate(mmpc_route *q, const mmpc_solver *s, int type, int stag
     return c;
 }
 
-/* Add every row the trajectory (u, z) violates by more than a rounding tolerance. Returns how many. */
-static int add_violated(mmpc_route *q, const mmpc_solver *s, const double *u, const double *z)
+/* Make room: drop the candidates outside DAQP's last working set. Their multipliers are 0 and the last
+ * solution satisfies them, so the LDP's optimum stays where it is; a violated row added afterwards still raises
+ * it strictly, so the rounds cannot cycle. */
+static void drop_inactive(mmpc_route *q)
 {
-    const double tmax = s->p[6], wmax = s->p[7];
-    const double tol_u = 1e-9 * (1.0 + tmax), tol_w = 1e-9 * (1.0 + wmax);
-    int k, i, added = 0;
+    int c, k = 0, w = 0;
+    for (c = 0; c < q->ncand; c++) {
+        int *slot = q->cand_type[c] == ROW_U ? &q->cand_of_u[q->cand_stage[c] * NU + q->cand_idx[c]]
+                                              : &q->cand_of_w[q->cand_stage[c] * NW + q->cand_idx[c]];
+        if (!q->act[c]) {
+            *slot = -1;
+            continue;
+        }
+        if (k != c) {
+            memcpy(q->rowy + (size_t)k * NY, q->rowy + (size_t)c * NY, NY * sizeof(double));
+            q->cup[k] = q->cup[c];
+            q->clo[k] = q->clo[c];
+            q->act[k] = q->act[c];
+            q->cand_type[k] = q->cand_type[c];
+            q->cand_stage[k] = q->cand_stage[c];
+            q->cand_idx[k] = q->cand_idx[c];
+        }
+        q->cand_sigma[k] = q->cand_type[k] == ROW_W ? w++ : -1;
+        *slot = k++;
+    }
+    q->ncand = k;
+    q->nwheel = w;
+}
+
+static int violates(const mmpc_route *q, const mmpc_solver *s, const double *u, const double *z, int type, int k,
+                    int i)
+{
+    if (type == ROW_U)
+        return q->cand_of_u[k * NU + i] < 0 && fabs(u[k * NU + i]) > s->p[6] + 1e-9 * (1.0 + s->p[6]);
+    return q->cand_of_w[k * NW + i] < 0 && fabs(wheel_speed(s, z + k * NZ, i)) > s->p[7] + 1e-9 * (1.0 + s->p[7]);
+}
+
+/* Add the rows the trajectory (u, z) violates by more than a rounding tolerance, as many as the candidates
+ * have room for (MCAND rows, MSIG wheel rows when soft), dropping the inactive ones first if needed. Returns
+ * how many were added, or NO_ROOM when violated rows remain and none fits. */
+static int add_violated(mmpc_route *q, const mmpc_solver *s, const double *u, const double *z, int soft)
+{
+    int k, i, type, need = 0, need_w = 0, added = 0;
     for (k = 0; k < NH; k++)
         for (i = 0; i < NU; i++)
-            if (q->cand_of_u[k * NU + i] < 0 && fabs(u[k * NU + i]) > tmax + tol_u) {
-                add_candidate(q, s, ROW_U, k, i);
-                added++;
-            }
+            need += violates(q, s, u, z, ROW_U, k, i);
     for (k = 1; k <= NH; k++)
         for (i = 0; i < NW; i++)
-            if (q->cand_of_w[k * NW + i] < 0 && fabs(wheel_speed(s, z + k * NZ, i)) > wmax + tol_w) {
-                add_candidate(q, s, ROW_W, k, i);
-                added++;
+            need_w += violates(q, s, u, z, ROW_W, k, i);
+    if (need + need_w == 0)
+        return 0;
+    if (q->ncand + need + need_w > MCAND || (soft && q->nwheel + need_w > MSIG))
+        drop_inactive(q);
+    for (type = ROW_U; type <= ROW_W; type++)
+        for (k = type == ROW_U ? 0 : 1; k < (type == ROW_U ? NH : NH + 1); k++)
+            for (i = 0; i < (type == ROW_U ? NU : NW); i++) {
+                if (q->ncand == MCAND || (type == ROW_W && soft && q->nwheel == MSIG))
+                    break;
+                if (violates(q, s, u, z, type, k, i)) {
+                    add_candidate(q, s, type, k, i);
+                    added++;
+                }
             }
-    return added;
+    return added > 0 ? added : NO_ROOM;
 }
 
 static int daqp_setup(mmpc_route *q)
@@ -467,9 +517,14 @@ static int daqp_round(mmpc_route *q, int soft, int *iters)
  * exit flag (> 0: optimal), or 0 when the rounds ran out. */
 static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
 {
-    int round, flag = 1;
+    int round, flag = 1, added;
     memcpy(q->usol, q->uu, sizeof(q->usol));
     memcpy(q->zsol, q->zu, sizeof(q->zsol));
+    if (soft && q->nwheel > MSIG) {
+        drop_inactive(q); /* the hard solve's candidates: keep its active rows only */
+        if (q->nwheel > MSIG)
+            return NO_ROOM;
+    }
     for (round = 0; round < DAQP_MAX_ROUNDS; round++) {
         if (q->ncand == 0)
             return 1; /* the unconstrained optimum is feasible */
@@ -479,8 +534,11 @@ static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
         memset(q->y, 0, sizeof(q->y));
         memcpy(q->y, q->v + (soft ? q->nwheel : 0), (size_t)q->ny_eff * sizeof(double));
         ldp_primal(q, s, q->y);
-        if (add_violated(q, s, q->usol, q->zsol) == 0)
+        added = add_violated(q, s, q->usol, q->zsol, soft);
+        if (added == 0)
             return flag;
+        if (added == NO_ROOM)
+            return NO_ROOM;
     }
     return 0;
 }
@@ -502,6 +560,7 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         q->cand_of_u[i] = -1;
     for (i = 0; i < (NH + 1) * NW; i++)
         q->cand_of_w[i] = -1;
+    soft = MMPC_SOFT && q->soft_hint;
     for (i = 0; i < q->warm_n; i++) {
         int st = q->warm_stage[i] - 1, c;
         if (q->warm_type[i] == ROW_U ? st < 0 : st < 1)
@@ -509,10 +568,7 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         c = add_candidate(q, s, q->warm_type[i], st, q->warm_idx[i]);
         q->act[c] = q->warm_lower[i] ? -1 : 1;
     }
-    add_violated(q, s, q->uu, q->zu);
-
-    soft = MMPC_SOFT && q->soft_hint;
-    flag = ldp_solve(q, s, soft, &iters);
+    flag = add_violated(q, s, q->uu, q->zu, soft) == NO_ROOM ? NO_ROOM : ldp_solve(q, s, soft, &iters);
     if (MMPC_SOFT && !soft) {
         /* exact penalty: with hard rows feasible and every wheel-row multiplier <= rho1 the slacks are 0 */
         if (flag == -1)
@@ -535,6 +591,8 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         q->soft_hint = 0;
         if (flag == -1)
             return MMPC_QP_INFEASIBLE;
+        if (flag == NO_ROOM)
+            return MMPC_QP_ROWS;
         return flag == -4 ? MMPC_QP_MAX_ITER : MMPC_QP_OTHER;
     }
     if (!mmpc_all_finite(q->usol, NH * NU) || !mmpc_all_finite(q->zsol, (NH + 1) * NZ))

@@ -529,6 +529,7 @@ const char *mmpc_status_string(int status)
     case MMPC_BAD_ARGUMENT: return "bad_argument";
     case MMPC_QP_OTHER: return "qp_failed";
     case MMPC_QP_INFEASIBLE: return "qp_infeasible";
+    case MMPC_QP_ROWS: return "qp_rows_exhausted";
     default: return "unknown";
     }
 }

@@ -32,7 +32,8 @@ enum mmpc_status {
     MMPC_BAD_REFERENCE = 6,     /* ref has a non-finite entry: fallback applied, no solve */
     MMPC_BAD_ARGUMENT = 7,      /* a NULL pointer, or a parameter vector that is not positive and finite */
     MMPC_QP_OTHER = 8,          /* any other QP solver failure: fallback applied */
-    MMPC_QP_INFEASIBLE = 9      /* the QP has no solution (hard wheel-speed limits): fallback applied */
+    MMPC_QP_INFEASIBLE = 9,     /* the QP has no solution (hard wheel-speed limits): fallback applied */
+    MMPC_QP_ROWS = 10           /* "daqp": the active rows do not fit the LDP's bound (MMPC_QP_MAX_ROWS): fallback */
 };
 
 /* What one control step did. */

@@ -1,0 +1,104 @@
+"""The generated solver at high rates and long horizons: parity with the Python rti backend at N = 100 and 200, the
+bound on the rows of the "daqp" route's least-distance problem (exact while the active rows fit, a safe fallback
+when they do not) and the memory that bound saves.
+
+Oracles: the Python rti backend with OSQP polished to 1e-10 (an exact solution of the same QP: DAQP through
+casadi is dense and too slow at these sizes) or with DAQP (N = 20), and the unbounded build's own memory.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mecanum_mpc import MecanumModel, codegen, simulate, trajectory
+from mecanum_mpc.codegen.generate import ldp_rows
+from mecanum_mpc.control.nmpc import NMPC, TrackingOCP
+
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
+                                reason="needs a C compiler")
+
+X0 = np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
+POLISHED = {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000}
+
+
+def _build(tmp_path_factory: pytest.TempPathFactory, ocp: TrackingOCP, **kw: Any) -> Any:
+    out = tmp_path_factory.mktemp("rates") / "solver"
+    codegen.generate(ocp, out, **kw)
+    codegen.build(out)
+    return codegen.load(out)
+
+
+@pytest.mark.parametrize(
+    "horizon, dt, duration",
+    [(100, 0.01, 0.5), pytest.param(200, 0.005, 0.2, marks=pytest.mark.slow)],
+    ids=["N100-100Hz", "N200-200Hz"],
+)
+def test_long_horizons_at_high_rates_match_python(tmp_path_factory: pytest.TempPathFactory, horizon: int,
+                                                  dt: float, duration: float) -> None:
+    ocp = TrackingOCP(MecanumModel(), horizon=horizon, dt=dt)
+    compiled = _build(tmp_path_factory, ocp)
+    assert compiled.dt == dt and compiled.horizon == horizon
+    ref = trajectory.lemniscate()
+    # the start-up transient: a third to a half of the rows active, the hardest steps of the run
+    rc = simulate(compiled, ref, X0, duration=duration, dt=dt)
+    rp = simulate(NMPC(ocp, "rti", osqp_settings=POLISHED), ref, X0, duration=duration, dt=dt)
+    assert rc.failures == 0 and rp.failures == 0
+    # measured: 1.4e-9 N m at N = 100, 1.0e-9 at N = 200 (the polished OSQP's accuracy)
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-8)
+
+
+def test_default_ldp_bound() -> None:
+    assert ldp_rows(20) == (160, 80)  # every row: the reference problem's solver is unchanged
+    assert ldp_rows(100) == (400, 100)
+    assert ldp_rows(200) == (800, 200)
+
+
+@pytest.fixture(scope="module")
+def reference_ocp() -> TrackingOCP:
+    return TrackingOCP(MecanumModel())
+
+
+@pytest.mark.parametrize("rows, soft, x0", [(45, 80, X0), (160, 8, np.array([1.0, 0.0, 0.0, 2.4, 0.0, 0.0]))],
+                         ids=["few-rows", "few-slacked-rows-fast-start"])
+def test_a_tight_bound_drops_inactive_rows_and_stays_exact(tmp_path_factory: pytest.TempPathFactory,
+                                                           reference_ocp: TrackingOCP, rows: int, soft: int,
+                                                           x0: np.ndarray) -> None:
+    # the start-up transient needs 79 candidate rows, 43 of them active (N = 20); a start at 2.4 m/s, 48 rad/s on
+    # every wheel against a limit of 40, needs slacks
+    compiled = _build(tmp_path_factory, reference_ocp,
+                      qp_options={"daqp_max_rows": rows, "daqp_max_soft_rows": soft})
+    ref = trajectory.lemniscate()
+    rc = simulate(compiled, ref, x0, duration=4.0)
+    rp = simulate(NMPC(reference_ocp, "rti", qp_solver="daqp"), ref, x0, duration=4.0)
+    assert rc.failures == 0
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured 1e-13, 7e-11 with slacks
+
+
+def test_a_bound_below_the_active_rows_fails_safely(tmp_path_factory: pytest.TempPathFactory,
+                                                    reference_ocp: TrackingOCP) -> None:
+    compiled = _build(tmp_path_factory, reference_ocp, qp_options={"daqp_max_rows": 30})
+    res = simulate(compiled, trajectory.lemniscate(), X0, duration=1.0)
+    statuses = {info.status for info in res.info}
+    assert statuses == {"qp_rows_exhausted"}
+    assert res.failures == len(res.info)
+    assert all(info.fallback for info in res.info)
+    assert np.all(np.isfinite(res.u)) and np.max(np.abs(res.u)) <= 0.5
+
+
+def test_the_bound_saves_memory_at_long_horizons(tmp_path_factory: pytest.TempPathFactory) -> None:
+    ocp = TrackingOCP(MecanumModel(), horizon=100, dt=0.01)
+    bounded = _build(tmp_path_factory, ocp).memory_bytes
+    every_row = _build(tmp_path_factory, ocp, qp_options={"daqp_max_rows": 800, "daqp_max_soft_rows": 400})
+    # measured: 7.1 MiB against 24.8 MiB
+    assert bounded * 3 <= every_row.memory_bytes
+
+
+def test_bad_ldp_bounds_are_refused(tmp_path: Path, reference_ocp: TrackingOCP) -> None:
+    with pytest.raises(ValueError, match="daqp_max_rows"):
+        codegen.generate(reference_ocp, tmp_path / "s", qp_options={"daqp_max_rows": 0})
+    assert not (tmp_path / "s").exists()
