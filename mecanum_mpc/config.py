@@ -185,10 +185,12 @@ class ControllerConfig:
         fields.update(ocp_options=Options.of(ocp), mpc_options=Options.of(solver), pi_options=Options.of(pi))
         return fields
 
-    def generated_conflicts(self, generated: TrackingOCP, **overrides: Any) -> list[str]:
-        """What this configuration asks of the MPC that a generated solver of the problem ``generated`` cannot
-        give: the [ocp] keys (with ``overrides``) whose values differ from the generated problem's, [solver] options
-        away from their defaults, an observer. Empty when the generated solver runs this configuration."""
+    def generated_conflicts(self, generated: TrackingOCP, observer: float | None = None,
+                            **overrides: Any) -> list[str]:
+        """What this configuration asks of the MPC that a generated solver of the problem ``generated`` (with the
+        observer gain ``observer``) cannot give: the [ocp] keys (with ``overrides``) whose values differ from the
+        generated problem's, [solver] options away from their defaults, another observer. Empty when the
+        generated solver runs this configuration."""
         conflicts = []
         wanted = self.tracking_ocp(generated.model, **overrides)
         for key in OCP_KEYS:
@@ -201,8 +203,8 @@ class ControllerConfig:
             default = _NMPC_PARAMETERS["solver" if key == "name" else key].default
             if key != "name" and _plain(value) != _plain(default):
                 conflicts.append(f"[solver] {key} = {value!r}")
-        if self.observer:
-            conflicts.append(f"[observer] gain = {self.observer['gain']!r}")
+        if self.observer and self.observer["gain"] != observer:
+            conflicts.append(f"[observer] gain = {self.observer['gain']!r} (the generated solver has {observer!r})")
         return conflicts
 
     def tracking_ocp(self, model: MecanumModel, **overrides: Any) -> TrackingOCP:
@@ -437,7 +439,8 @@ def default_toml() -> str:
         _entry(lines, key, doc, default)
     lines += tables
     lines += ["", "[observer]",
-              "# gain (float in (0, 1]): the disturbance observer's gain (offset-free MPC; the Python NMPC only).",
+              "# gain (float in (0, 1]): the disturbance observer's gain (offset-free MPC; a generated solver's is the",
+              "# one it was generated with, codegen --config takes it from here).",
               "# gain =    (default: none)", "", "[pi]"]
     docs = _parameter_docs(CascadedPI)
     for name, parameter in _PI_PARAMETERS.items():

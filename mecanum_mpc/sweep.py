@@ -133,7 +133,8 @@ class Case:
         Free text carried into the results (e.g. the condition's name).
     disturbance_observer : float in (0, 1] or None
         The NMPC's disturbance-observer gain (offset-free MPC, see :class:`~mecanum_mpc.control.nmpc.NMPC`);
-        None: none. Applies to the Python NMPC only.
+        None: none. A generated solver's ``horizon``, ``mpc_dt`` and observer are the ones it was generated with:
+        the case must state them (checked when the solver is loaded).
     ocp_options : Options
         Further :class:`~mecanum_mpc.control.nmpc.TrackingOCP` keywords (weights, slacks, substeps; not
         ``horizon``, ``dt``). Python NMPC only.
@@ -185,7 +186,7 @@ class Case:
             if not isinstance(value, Options):
                 object.__setattr__(self, name, Options.of(value))
         if self.solver.startswith("codegen:"):
-            for name in ("disturbance_observer", "ocp_options", "mpc_options"):
+            for name in ("ocp_options", "mpc_options"):
                 if getattr(self, name):
                     raise ValueError(f"{name} is an option of the Python NMPC: a generated solver's problem and "
                                      "solver are fixed when it is generated")
@@ -251,7 +252,14 @@ def _cached_controller(
     if solver.startswith("codegen:"):
         from . import codegen
 
-        return codegen.load(solver.split(":", 1)[1])
+        compiled = codegen.load(solver.split(":", 1)[1])
+        given = (compiled.horizon, compiled.dt, compiled.disturbance_observer)
+        if given[0] != horizon or not math.isclose(given[1], dt, rel_tol=1e-12) or given[2] != disturbance_observer:
+            raise ValueError(
+                f"{solver} was generated for horizon={given[0]}, dt={given[1]:g} s, disturbance_observer={given[2]}; "
+                f"the case asks for horizon={horizon}, dt={dt:g} s, disturbance_observer={disturbance_observer}"
+            )
+        return compiled
     from .control.nmpc import NMPC, TrackingOCP
 
     ocp = TrackingOCP(model, horizon=horizon, dt=dt, **ocp_options.to_dict())

@@ -102,3 +102,18 @@ def test_bad_ldp_bounds_are_refused(tmp_path: Path, reference_ocp: TrackingOCP) 
     with pytest.raises(ValueError, match="daqp_max_rows"):
         codegen.generate(reference_ocp, tmp_path / "s", qp_options={"daqp_max_rows": 0})
     assert not (tmp_path / "s").exists()
+
+
+def test_a_case_must_state_the_generated_solvers_period_horizon_and_observer(
+        tmp_path_factory: pytest.TempPathFactory, reference_ocp: TrackingOCP) -> None:
+    from mecanum_mpc.sweep import Case, build_controller
+
+    out = tmp_path_factory.mktemp("case") / "solver"
+    codegen.generate(reference_ocp, out, disturbance_observer=0.5)
+    codegen.build(out)
+    solver = f"codegen:{out}"
+    assert build_controller(Case(solver=solver, disturbance_observer=0.5)).dt == 0.05
+    for wrong in ({"mpc_dt": 0.01}, {"horizon": 50}, {"disturbance_observer": None}):
+        fields = {"disturbance_observer": 0.5, **wrong}
+        with pytest.raises(ValueError, match=r"generated for horizon=20, dt=0.05 s, disturbance_observer=0.5"):
+            build_controller(Case(solver=solver, **fields))

@@ -36,7 +36,9 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"solver {s!r} is not one of: {', '.join(SOLVERS)}, codegen:DIR")
     rows = {}
     for s in solvers:
-        case = Case(controller="mpc", solver=s, horizon=args.horizon, duration=args.steps * 0.05)
+        # the reference problem's torque cost u'Ru; a generated solver runs the problem it was generated for
+        reference = {} if s.startswith("codegen:") else {"ocp_options": {"input_reference": "zero"}}
+        case = Case(controller="mpc", solver=s, horizon=args.horizon, duration=args.steps * 0.05, **reference)
         with progress_bar(args, s) as bar:
             rows[s] = metrics.summarize(simulate_case(case, progress=bar))
     base = rows.get("ipopt", {}).get("solve_time_ms", {}).get("median")

@@ -17,12 +17,15 @@ def add_parser(sub: Any) -> None:
     cg.add_argument("--out", type=Path, required=True,
                     help="output directory (created, with missing parents; an existing one needs --overwrite)")
     cg.add_argument("--horizon", type=horizon, default=None,
-                    help="MPC horizon N, intervals (default 20; overrides the config's [ocp] horizon)")
+                    help="MPC horizon N, intervals (default 20; overrides the config's [ocp] horizon; up to 200 "
+                    "for the high rates)")
     cg.add_argument("--dt", type=positive_float("dt"), default=None,
-                    help="interval and control period, s (default 0.05; overrides the config's [ocp] dt)")
+                    help="interval and control period, s (default 0.05; overrides the config's [ocp] dt; e.g. "
+                    "0.01 or 0.005 with a longer horizon for 100-200 Hz)")
     cg.add_argument("--params", type=Path, default=None, help="robot parameters, TOML")
     cg.add_argument("--config", type=Path, default=None,
-                    help="controller configuration, TOML: its [ocp] section is the generated problem")
+                    help="controller configuration, TOML: its [ocp] section is the generated problem, its [observer] "
+                    "gain the generated disturbance observer's")
     cg.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
     cg.add_argument("--build", action="store_true", help="compile the library and the example")
     cg.set_defaults(handler=run)
@@ -47,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     for directory in created:
         directory.mkdir()
     try:
-        out = codegen.generate(ocp, args.out, overwrite=args.overwrite)
+        out = codegen.generate(ocp, args.out, overwrite=args.overwrite,
+                               disturbance_observer=config.observer.get("gain"))
     except BaseException:
         for directory in reversed(created):  # nothing half-made remains
             directory.rmdir()

@@ -119,30 +119,53 @@ def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) ->
     fields = config.case_fields() if config is not None else {}
     flags = {"horizon": args.horizon, "mpc_dt": args.dt, "solver": args.solver, "pi_dt": args.pi_dt}
     fields.update({k: v for k, v in flags.items() if v is not None})
+    common = dict(trajectory=args.trajectory, duration=args.duration, params=params, plant_variant=args.plant,
+                  x0=args.x0)
+    generated = str(fields.get("solver", "")).startswith("codegen:")
+    if generated:
+        compiled = _generated_problem(fields["solver"], args)
+        fields = _for_generated(fields, config if "mpc" in controllers else None, common, compiled)
     defaults = Case()
     periods = [fields.get("mpc_dt", defaults.mpc_dt) if c == "mpc" else fields.get("pi_dt", defaults.pi_dt)
                for c in controllers]
-    common = dict(trajectory=args.trajectory, duration=args.duration, params=params, plant_variant=args.plant,
-                  x0=args.x0, record_dt=_record_dt(periods))
-    if str(fields.get("solver", "")).startswith("codegen:"):
-        fields = _for_generated(fields, config if "mpc" in controllers else None, common)
-    return [Case(controller=c, **common, **fields) for c in controllers]
+    return [Case(controller=c, **common, record_dt=_record_dt(periods), **fields) for c in controllers]
 
 
-def _for_generated(fields: dict[str, Any], config: Any, common: dict[str, Any]) -> dict[str, Any]:
-    """The case fields for a generated solver: its problem is fixed, so the configuration must agree with it."""
+def _generated_problem(solver: str, args: argparse.Namespace) -> dict[str, Any]:
+    """The Case fields a generated solver fixes (from its manifest): horizon, period, observer. A --horizon or
+    --dt that differs from the compiled one is a usage error naming both."""
+    from ..codegen.layout import read_manifest
+
+    try:
+        manifest = read_manifest(Path(solver.split(":", 1)[1]))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    compiled = {"horizon": int(manifest["horizon"]), "mpc_dt": float(manifest["dt"]),
+                "disturbance_observer": manifest.get("disturbance_observer")}
+    for flag, key, value in (("--horizon", "horizon", args.horizon), ("--dt", "mpc_dt", args.dt)):
+        if value is not None and not math.isclose(value, compiled[key], rel_tol=1e-12):
+            raise UsageError(f"{flag} {value:g} differs from the generated solver's {compiled[key]:g} ({solver} runs "
+                             f"at the horizon and period it was generated for; leave {flag} out or regenerate)")
+    return compiled
+
+
+def _for_generated(fields: dict[str, Any], config: Any, common: dict[str, Any],
+                   compiled: dict[str, Any]) -> dict[str, Any]:
+    """The case fields for a generated solver: its problem is fixed (``compiled``: its horizon, period and
+    observer), so the configuration must agree with it."""
     from ..config import checked_controller
     from ..sweep import Case, Options
 
     if config is not None:
-        solver = checked_controller(Case(controller="mpc", solver=fields["solver"], **common))
+        solver = checked_controller(Case(controller="mpc", solver=fields["solver"], **common, **compiled))
         generated = getattr(solver, "ocp")  # the generated problem, rebuilt from the solver's manifest
         overrides = {k: fields[f] for k, f in (("horizon", "horizon"), ("dt", "mpc_dt")) if f in fields}
-        conflicts = config.generated_conflicts(generated, **overrides)
+        conflicts = config.generated_conflicts(generated, observer=compiled["disturbance_observer"], **overrides)
         if conflicts:
             raise UsageError(f"{config.source}: --solver {fields['solver']} runs the problem it was generated for; "
                              f"the configuration differs: {'; '.join(conflicts)}")
-    return {**fields, "ocp_options": Options(), "mpc_options": Options(), "disturbance_observer": None}
+    # the compiled solver runs at its own period, with its own horizon and observer
+    return {**fields, **compiled, "ocp_options": Options(), "mpc_options": Options()}
 
 
 def log_paths(path: Path | None, controllers: Sequence[str]) -> dict[str, Path]:

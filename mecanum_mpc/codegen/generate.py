@@ -20,8 +20,8 @@ import numpy as np
 from .. import kinematics
 from .._util import integer, nonnegative, positive, real
 from .._version import __version__
+from ..control.base import interval_inverse_dynamics
 from ..control.nmpc.observer import observer_correction
-from ..control.nmpc.problem import input_reference
 from ..model import MecanumModel
 from ..params import NUMERIC_FIELDS
 from .layout import (
@@ -235,7 +235,8 @@ def _casadi_functions(ocp: "TrackingOCP", data: dict[str, Any]) -> list[ca.Funct
 
     mmpc_lin: x_next, A = dF/dx, B = dF/du of the RK4 step (and E = dF/dd with an observer, the step then taking
     the wrench d); mmpc_wheel_jac: J(p); mmpc_plant: the example's plant; with the input reference mmpc_uff,
-    (ref, p[, d]) -> u_ff, the Python backends' own function; with an observer mmpc_observer, the Python
+    (r_k, v(r_{k+1}), p[, d]) -> u_ff,k, the stage function the Python backends map over the window (the C step
+    loops over the stages: the code stays the size of one stage); with an observer mmpc_observer, the Python
     observer's correction ``(x', u', p, d, v) -> delta``.
     """
     model: MecanumModel = ocp.model
@@ -254,7 +255,8 @@ def _casadi_functions(ocp: "TrackingOCP", data: dict[str, Any]) -> list[ca.Funct
     plant = ca.Function("mmpc_plant", [x, u, p], [plant_F(x, u, p)], ["x", "u", "p"], ["x_next"])
     functions = [lin, wheel, plant]
     if data["input_reference"]:
-        functions.append(_renamed(input_reference(ocp, observer), "mmpc_uff"))
+        stage, _ = interval_inverse_dynamics(model, data["dt"], data["substeps"], observer)
+        functions.append(_renamed(stage, "mmpc_uff"))
     if observer:
         functions.append(_renamed(observer_correction(F), "mmpc_observer"))
     return functions

@@ -14,7 +14,7 @@
  *        -Tmax <= u_k <= Tmax,  -wmax - s_k <= J(p) v_k <= wmax + s_k,  s_k >= 0  (k = 1..N)
  *
  * with u_{-1} the previously applied input and uff_k the input reference (MMPC_INPUT_REFERENCE: the model's
- * feed-forward of the window, mmpc_uff; else 0). A torque-rate weight S != 0 augments the state with the
+ * feed-forward of the window, mmpc_uff stage by stage; else 0). A torque-rate weight S != 0 augments the state with the
  * previous input, z_k = [x_k; u_{k-1}], so that the route sees a stage-wise QP. With the disturbance observer
  * (MMPC_OBSERVER) F carries the wrench estimate d, updated from each measurement before the QP is built.
  *
@@ -222,8 +222,9 @@ static void turn_guess(mmpc_solver *s, double theta_hat)
 }
 
 #if MMPC_INPUT_REFERENCE
-/* The input reference of the (anchored) window, u_ff = mmpc_uff(ref, p[, d]) (CasADi-generated: the least-norm
- * torques that take the model from r_k to the velocity of r_{k+1}), and its gradients rz_k = -2 R u_ff,k. */
+/* The input reference of the (anchored) window, u_ff,k = mmpc_uff(r_k, v(r_{k+1}), p[, d]) (CasADi-generated:
+ * the least-norm torques that take the model from r_k to the velocity of r_{k+1}), and its gradients
+ * rz_k = -2 R u_ff,k. */
 static void input_reference(mmpc_solver *s, const double *d)
 {
     const double *arg[mmpc_uff_SZ_ARG + 1];
@@ -231,15 +232,18 @@ static void input_reference(mmpc_solver *s, const double *d)
     casadi_int iw[mmpc_uff_SZ_IW + 1];
     double w[mmpc_uff_SZ_W + 1];
     int k, i, j;
-    arg[0] = s->ref;
-    arg[1] = s->p;
+    arg[2] = s->p;
 #if MMPC_OBSERVER
-    arg[2] = d;
+    arg[3] = d;
 #else
     (void)d;
 #endif
-    res[0] = s->u_ff;
-    mmpc_uff(arg, res, iw, w, 0);
+    for (k = 0; k < NH; k++) {
+        arg[0] = s->ref + k * NX;
+        arg[1] = s->ref + (k + 1) * NX + 3;
+        res[0] = s->u_ff + k * NU;
+        mmpc_uff(arg, res, iw, w, 0);
+    }
     for (k = 0; k < NH; k++)
         for (i = 0; i < NU; i++) {
             double v = 0.0;
