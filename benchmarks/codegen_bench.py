@@ -1,22 +1,28 @@
 """Timing of the generated C solver: C-level (its example main), through Python (``codegen.load``), next to the
-Python "rti" and "ipopt" backends, on the reference problem, in one run.
+Python "rti" and "ipopt" backends, on the reference problem, in one run; and the high rates.
 
-For every horizon N (default 10, 20, 40, 80) this script generates and builds the C solver (both QP routes,
-"daqp" and "hpipm") into a temporary directory, runs ``example_main`` (closed loop against an RK4 plant with 10
-substeps, the reference lemniscate, x0 = [0.3, -0.3, 0.2, 0, 0, 0], 400 steps, repeated ``--repeats`` times;
-its own CLOCK_MONOTONIC timer per step), then runs the same closed loop through ``mecanum_mpc.simulate`` with the
-loaded library and with the Python backends. "Through Python" is the wall time of ``controller.step`` (the
-reference window sampled with ``Trajectory.window``, the ctypes call, the info record), measured the same way
-for every controller.
+For every horizon N (default 10, 20, 40, 80) this script generates and builds the C solver of the reference
+problem (dt = 0.05 s, ``input_reference="zero"``; both QP routes, "daqp" and "hpipm") into a temporary
+directory, runs ``example_main`` (closed loop against an RK4 plant with 10 substeps, the reference lemniscate,
+x0 = [0.3, -0.3, 0.2, 0, 0, 0], 400 steps, repeated ``--repeats`` times; its own CLOCK_MONOTONIC timer per
+step), then runs the same closed loop through ``mecanum_mpc.simulate`` with the loaded library and with the
+Python backends. "Through Python" is the wall time of ``controller.step`` (the reference window sampled with
+``Trajectory.window``, the ctypes call, the info record), measured the same way for every controller.
+
+The high rates (default N = 100 at dt = 0.01 s and N = 200 at dt = 0.005 s, a 1 s horizon each) are the
+default problem (input reference), "daqp" route: C-level over 20 s, through Python over ``--high-seconds``
+next to the Python "rti" backend, and the memory the solver allocates.
 
 Writes ``benchmarks/results/codegen.md`` next to this script and prints the table and the CPU. Usage::
 
-    python benchmarks/codegen_bench.py [--horizons 10,20,40,80] [--repeats 5] [--steps 400] [--no-ipopt]
+    python benchmarks/codegen_bench.py [--horizons 10,20,40,80] [--high-rates 100:0.01,200:0.005]
+                                       [--repeats 5] [--steps 400] [--no-ipopt]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import subprocess
 import sys
@@ -34,6 +40,7 @@ from mecanum_mpc.control.nmpc import NMPC, TrackingOCP
 X0 = [0.3, -0.3, 0.2, 0.0, 0.0, 0.0]
 REFERENCE_RMSE = 0.05785  # docs/reference_problem.md, every converged solver
 RESULTS = Path(__file__).resolve().parent / "results"
+LOAD = os.getloadavg()  # the shared machine's load when the run started
 
 
 
@@ -83,7 +90,7 @@ class Timed:
         return out
 
 
-def closed_loops(controllers: dict[str, Any], steps: int, repeats: int) -> dict[str, dict[str, Any]]:
+def closed_loops(controllers: dict[str, Any], steps: int, repeats: int, dt: float = 0.05) -> dict[str, dict[str, Any]]:
     """The reference closed loop of every controller, ``repeats`` rounds, the controllers taking turns in each
     round (so that a change of the shared machine's load hits them alike); the statistics pool every step."""
     walls: dict[str, list[float]] = {name: [] for name in controllers}
@@ -92,7 +99,7 @@ def closed_loops(controllers: dict[str, Any], steps: int, repeats: int) -> dict[
     for _ in range(repeats):
         for name, controller in controllers.items():
             timed = Timed(controller)
-            res = simulate(timed, trajectory.lemniscate(), X0, duration=steps * 0.05, keep_predictions=False)
+            res = simulate(timed, trajectory.lemniscate(), X0, duration=steps * dt, dt=dt, keep_predictions=False)
             walls[name] += timed.walls
             own[name].append(res.info.solve_time_s)
             first.setdefault(name, res)
@@ -116,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--py-repeats", type=int, default=2, help="closed-loop runs through Python per controller")
     parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--no-ipopt", action="store_true", help="skip the IPOPT backend")
+    parser.add_argument("--high-rates", default="100:0.01,200:0.005", help="N:dt pairs of the high-rate rows")
+    parser.add_argument("--high-seconds", type=float, default=5.0, help="simulated time through Python, high rates")
     parser.add_argument("--out", type=Path, default=RESULTS / "codegen.md")
     args = parser.parse_args(argv)
     horizons = [int(h) for h in args.horizons.split(",") if h.strip()]
@@ -125,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="mmpc_bench_") as tmp:
         for N in horizons:
-            ocp = TrackingOCP(MecanumModel(), horizon=N, dt=0.05)
+            ocp = TrackingOCP(MecanumModel(), horizon=N, dt=0.05, input_reference="zero")
             row: dict[str, Any] = {"N": N}
             for route in ("daqp", "hpipm"):
                 out = Path(tmp) / f"N{N}_{route}"
@@ -155,8 +164,10 @@ def main(argv: list[str] | None = None) -> int:
             if "ipopt" in row:
                 row["parity_vs_ipopt_m"] = float(np.max(np.abs(cp["x"][:, :2] - row["ipopt"]["x"][:, :2])))
             rows.append(row)
+        high = [high_rate(int(n), float(dt), Path(tmp), args) for n, dt in
+                (pair.split(":") for pair in args.high_rates.split(",") if pair.strip())]
 
-    text = render(rows, cpu, args)
+    text = render(rows, cpu, args) + render_high(high, args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text, encoding="utf-8")
     print()
@@ -165,14 +176,63 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def high_rate(N: int, dt: float, tmp: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """One high-rate row: the default problem at (N, dt), "daqp" route, C level over 20 s and through Python."""
+    ocp = TrackingOCP(MecanumModel(), horizon=N, dt=dt)
+    out = tmp / f"high_N{N}"
+    codegen.generate(ocp, out)
+    built = codegen.build(out)
+    steps = int(round(20.0 / dt))
+    c = run_example(built.example, steps, max(1, args.repeats // 2))
+    compiled = codegen.load(out)
+    row: dict[str, Any] = {"N": N, "dt": dt, "build_s": built.build_time_s, "c": c,
+                           "memory_bytes": compiled.memory_bytes}
+    py_steps = int(round(args.high_seconds / dt))
+    row.update(closed_loops({"compiled_py": compiled, "rti": NMPC(ocp, solver="rti")}, py_steps, 1, dt))
+    compiled.close()
+    print(f"N={N:3d} dt={dt}: C median {c['median_us']:8.1f} us, p99 {c['p99_us']:8.1f}, max {c['max_us']:8.1f}; "
+          f"through Python {row['compiled_py']['wall_us']['median']:8.1f} us (python rti "
+          f"{row['rti']['wall_us']['median']:8.1f}); memory {row['memory_bytes'] / 2**20:.1f} MiB", flush=True)
+    return row
+
+
+def render_high(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
+    if not rows:
+        return ""
+    lines = [
+        "",
+        "## High rates: a 1 s horizon at 100 and 200 Hz",
+        "",
+        "The default problem (`TrackingOCP(model, horizon=N, dt=dt)`: input reference), \"daqp\" route. C level: "
+        f"`example_main` over 20 s ({max(1, args.repeats // 2)} closed loops); through Python: `simulate` over "
+        f"{args.high_seconds:g} s, next to the Python rti backend (OSQP). *first*: the cold first step of the "
+        "start-up transient (a third of the rows active); memory: `mmpc_memory_bytes` (everything `mmpc_create` "
+        "allocates, DAQP's workspace included).",
+        "",
+        "| N | dt s | C median us | C p95 | C p99 | C max | first | through Python median us | python rti median us "
+        "| memory MiB | build s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        c = r["c"]
+        lines.append(
+            f"| {r['N']} | {r['dt']} | {c['median_us']:.1f} | {c['p95_us']:.1f} | {c['p99_us']:.1f} | "
+            f"{c['max_us']:.1f} | {c['first_step_us']:.1f} | {r['compiled_py']['wall_us']['median']:.1f} | "
+            f"{r['rti']['wall_us']['median']:.1f} | {r['memory_bytes'] / 2**20:.1f} | {r['build_s']:.1f} |"
+        )
+    lines.append("")
+    return "\n".join(lines)
+
+
 def render(rows: list[dict[str, Any]], cpu: str, args: argparse.Namespace) -> str:
     lines = [
         "# Generated C solver (real-time iteration): timing",
         "",
-        f"Written by `benchmarks/codegen_bench.py` in one run on: **{cpu}** (2 vCPU VM shared with other jobs: "
+        f"Written by `benchmarks/codegen_bench.py` in one run on: **{cpu}**, load average "
+        f"{', '.join(f'{v:.2f}' for v in LOAD)} at the start (2 vCPU VM shared with other jobs: "
         "compare ratios within the table, not absolute times across runs).",
-        f"Reference problem (docs/reference_problem.md): lemniscate, x0 = {X0}, dt = 0.05 s, {args.steps} steps, "
-        "plant = nominal model, RK4 with 10 substeps.",
+        f"Reference problem (docs/reference_problem.md; `input_reference='zero'`, the torque cost u'Ru): lemniscate, "
+        f"x0 = {X0}, dt = 0.05 s, {args.steps} steps, plant = nominal model, RK4 with 10 substeps.",
         "",
         "- **C-level**: `example_main` (no Python), the step's own CLOCK_MONOTONIC time (shift, linearization, QP, "
         f"update), {args.repeats} closed loops; *first* = the cold first step after `mmpc_create` + `mmpc_reset`.",

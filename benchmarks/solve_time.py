@@ -1,7 +1,8 @@
 """Solve time of every NMPC backend on the reference problem, in one process, as a Markdown table.
 
 The reference problem (``docs/reference_problem.md``): the lemniscate, x0 = [0.3, -0.3, 0.2, 0, 0, 0],
-N = 20, dt = 0.05 s, 400 steps, nominal plant with 10 RK4 substeps. Per backend: the per-step solve time
+N = 20, dt = 0.05 s, the torque cost u'Ru (``input_reference="zero"``), 400 steps, nominal plant with 10 RK4
+substeps. Per backend: the per-step solve time
 (preparation + feedback, as ``StepInfo.solve_time_s``) median / p95 / p99 / max, the feedback alone for the RTI,
 position RMSE, failures, and the ratio of IPOPT's median to the backend's. A second table surveys the QP solvers
 of CasADi's ``sqpmethod`` on the first steps of the same problem.
@@ -126,7 +127,7 @@ def main() -> None:
 
     cpu = cpu_model()
     print(f"CPU: {cpu}; load average {os.getloadavg()[0]:.2f}")
-    ocp = TrackingOCP(MecanumModel())
+    ocp = TrackingOCP(MecanumModel(), input_reference="zero")  # the reference problem: the torque cost u'Ru
     backends: list[tuple[str, dict[str, Any]]] = [
         ("ipopt", {"solver": "ipopt"}),
         ("sqp (PIQP)", {"solver": "sqp"}),
