@@ -117,3 +117,17 @@ def test_a_case_must_state_the_generated_solvers_period_horizon_and_observer(
         fields = {"disturbance_observer": 0.5, **wrong}
         with pytest.raises(ValueError, match=r"generated for horizon=20, dt=0.05 s, disturbance_observer=0.5"):
             build_controller(Case(solver=solver, **fields))
+
+
+def test_the_fast_generated_mpc_settles_lower_than_the_pi(tmp_path_factory: pytest.TempPathFactory) -> None:
+    # 100 Hz, N = 50, the input reference: what the 20 Hz zero-order hold leaves (2.6e-7 m) shrinks below the
+    # 200 Hz PI's settled error (measured: 1.1e-8 m against 3.3e-8 m)
+    from mecanum_mpc import CascadedPI, metrics
+
+    model = MecanumModel()
+    compiled = _build(tmp_path_factory, TrackingOCP(model, horizon=50, dt=0.01))
+    ref = trajectory.lemniscate()
+    fast = simulate(compiled, ref, X0, duration=20.0)
+    pi = simulate(CascadedPI(model), ref, X0, duration=20.0)
+    assert fast.failures == 0
+    assert metrics.position_rmse(fast, 5.0) < metrics.position_rmse(pi, 5.0)

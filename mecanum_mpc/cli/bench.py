@@ -27,7 +27,7 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run every backend on the reference problem and print the solve-time table."""
     from .. import metrics
-    from ..sweep import Case, simulate_case
+    from ..sweep import Case, Options, simulate_case
 
     check_output(args.json, "json")
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
@@ -37,8 +37,9 @@ def run(args: argparse.Namespace) -> int:
     rows = {}
     for s in solvers:
         # the reference problem's torque cost u'Ru; a generated solver runs the problem it was generated for
-        reference = {} if s.startswith("codegen:") else {"ocp_options": {"input_reference": "zero"}}
-        case = Case(controller="mpc", solver=s, horizon=args.horizon, duration=args.steps * 0.05, **reference)
+        reference = Options() if s.startswith("codegen:") else Options.of({"input_reference": "zero"})
+        case = Case(controller="mpc", solver=s, horizon=args.horizon, duration=args.steps * 0.05,
+                    ocp_options=reference)
         with progress_bar(args, s) as bar:
             rows[s] = metrics.summarize(simulate_case(case, progress=bar))
     base = rows.get("ipopt", {}).get("solve_time_ms", {}).get("median")

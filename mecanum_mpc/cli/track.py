@@ -140,13 +140,12 @@ def _generated_problem(solver: str, args: argparse.Namespace) -> dict[str, Any]:
         manifest = read_manifest(Path(solver.split(":", 1)[1]))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    compiled = {"horizon": int(manifest["horizon"]), "mpc_dt": float(manifest["dt"]),
-                "disturbance_observer": manifest.get("disturbance_observer")}
-    for flag, key, value in (("--horizon", "horizon", args.horizon), ("--dt", "mpc_dt", args.dt)):
-        if value is not None and not math.isclose(value, compiled[key], rel_tol=1e-12):
-            raise UsageError(f"{flag} {value:g} differs from the generated solver's {compiled[key]:g} ({solver} runs "
-                             f"at the horizon and period it was generated for; leave {flag} out or regenerate)")
-    return compiled
+    horizon, dt = int(manifest["horizon"]), float(manifest["dt"])
+    for flag, value, own in (("--horizon", args.horizon, horizon), ("--dt", args.dt, dt)):
+        if value is not None and not math.isclose(value, own, rel_tol=1e-12):
+            raise UsageError(f"{flag} {value:g} differs from the generated solver's {own:g} ({solver} runs at the "
+                             f"horizon and period it was generated for; leave {flag} out or regenerate)")
+    return {"horizon": horizon, "mpc_dt": dt, "disturbance_observer": manifest.get("disturbance_observer")}
 
 
 def _for_generated(fields: dict[str, Any], config: Any, common: dict[str, Any],

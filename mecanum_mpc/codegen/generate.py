@@ -265,8 +265,7 @@ def _casadi_functions(ocp: "TrackingOCP", data: dict[str, Any]) -> list[ca.Funct
 def _renamed(f: ca.Function, name: str) -> ca.Function:
     """The SX function f under another name (its expressions, not a call of it)."""
     ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
-    outs = f(*ins)
-    outs = list(outs) if isinstance(outs, (list, tuple)) else [outs]
+    outs = f.call(ins)  # a list, one expression an output
     return ca.Function(name, ins, outs, f.name_in(), f.name_out())
 
 

@@ -8,7 +8,6 @@ from typing import Any, cast
 
 import casadi as ca
 import numpy as np
-import scipy.sparse as sp
 
 from ._casadi import bind, constant, sparse_constant
 from .ocp import NP, NU, NX, THETA, TrackingOCP
