@@ -1,10 +1,22 @@
-"""MPC vs PI over the scenario matrix: 5 trajectories x 6 conditions, both controllers at their natural
-rates (MPC 20 Hz, PI 200 Hz) on the same plant with the same limits.
+"""MPC vs PI over the scenario matrix: 5 trajectories x 7 conditions, four controllers on the same plant with the
+same limits.
 
-Writes benchmarks/results/mpc_vs_pi.md (every metric of the JSON contract, and where each controller
-wins), benchmarks/results/mpc_vs_pi.json, and figures of a few scenarios.
+- ``mpc``: the NMPC at 20 Hz (N = 20, dt = 0.05 s, a 1 s preview) with the input reference (the default problem);
+- ``mpc+obs``: the same with its disturbance observer (offset-free, gain ``DEFAULT_OBSERVER_GAIN``);
+- ``mpc-fast``: the generated solver at 100 Hz (``FAST_N``, ``FAST_DT``), offset-free (gain ``FAST_GAIN``, the same
+  time constant as the 20 Hz observer's);
+- ``pi``: the cascaded PI+Sat baseline at 200 Hz.
 
-    python benchmarks/compare_mpc_pi.py [--workers 2] [--duration 20] [--solver rti]
+By default the 20 Hz rows run on the generated solver too (``--solver codegen``: the rti backend's algorithm in C,
+equal to the Python rti backend with DAQP to rounding, and about 30x faster through Python); ``--solver rti``
+runs them on the Python backend. Every run lasts ``--duration`` (23 s): the finite references (square, s_curve)
+end at 20 s and hold their last pose, so both controllers face the stop the reference makes (the MPC previews it
+and slows before it, the PI overshoots after it); the settled window is t >= 5 s to the end of the run.
+
+Writes benchmarks/results/mpc_vs_pi.md (every metric of the JSON contract, where each controller wins, the
+matrix's own wall time), benchmarks/results/mpc_vs_pi.json, and figures of a few scenarios.
+
+    python benchmarks/compare_mpc_pi.py [--workers 2] [--duration 23] [--solver codegen|rti]
 """
 
 from __future__ import annotations
@@ -13,15 +25,27 @@ import argparse
 import dataclasses
 import datetime
 import json
+import os
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import casadi
-import numpy as np
 
-from mecanum_mpc import __version__, plotting, sweep
+from mecanum_mpc import MecanumModel, __version__, codegen, plotting, sweep
 from mecanum_mpc._util import cpu_model
+from mecanum_mpc.control.nmpc import DEFAULT_OBSERVER_GAIN, TrackingOCP
 
 RESULTS = Path(__file__).resolve().parent / "results"
+# 100 Hz with a 0.5 s preview: a 1 s one tracks the fast lemniscate closer (1.9e-2 against 2.5e-2 m), but a loop
+# that diverges (an observer under an uncompensated delay) then costs minutes of solver time a run
+FAST_N, FAST_DT = 50, 0.01
+# the observer's gain is per step: its time constant is -dt / ln(1 - g) and its noise gain grows as g / dt. The
+# fast MPC keeps the 20 Hz default's time constant (72 ms): 0.13 at 100 Hz (0.5 there loses stability under
+# measurement noise on the fast lemniscate and under any uncompensated delay)
+FAST_GAIN = round(1.0 - (1.0 - DEFAULT_OBSERVER_GAIN) ** (FAST_DT / 0.05), 2)
+CONTROLLERS = ("mpc", "mpc+obs", "mpc-fast", "pi")
 COLUMNS = (
     ("rmse_position", "RMSE [m]", "{:.4f}"),
     ("rmse_position_settled", "settled RMSE [m]", "{:.2e}"),
@@ -38,7 +62,6 @@ COLUMNS = (
 )
 
 
-
 def get(row: dict, key: str):
     for part in key.split("."):
         row = row.get(part) if isinstance(row, dict) else None
@@ -46,122 +69,143 @@ def get(row: dict, key: str):
 
 
 def fmt(value, spec: str) -> str:
-    if value is None:
-        return "n/a"
-    return spec.format(value)
+    return "n/a" if value is None else spec.format(value)
+
+
+def generated(folder: Path, horizon: int, dt: float, gain: float | None) -> str:
+    """A generated solver of the default problem at (horizon, dt) with an observer of ``gain``: its solver name."""
+    out = folder / f"N{horizon}_dt{dt:g}_g{gain}"
+    codegen.generate(TrackingOCP(MecanumModel(), horizon=horizon, dt=dt), out, disturbance_observer=gain)
+    codegen.build(out)
+    return f"codegen:{out}"
+
+
+def matrix(folder: Path, solver: str, duration: float) -> list[sweep.Case]:
+    """Every trajectory x condition for the four controllers, labelled by ``name``."""
+    slow = {g: generated(folder, 20, 0.05, g) if solver == "codegen" else solver for g in (None, DEFAULT_OBSERVER_GAIN)}
+    fast = generated(folder, FAST_N, FAST_DT, FAST_GAIN)
+    cases = sweep.matrix(duration=duration, controllers=("mpc", "pi"))
+    out = []
+    for c in cases:
+        if c.controller == "pi":
+            out.append(c)
+            continue
+        out.append(dataclasses.replace(c, solver=slow[None]))
+        out.append(dataclasses.replace(c, solver=slow[DEFAULT_OBSERVER_GAIN], disturbance_observer=DEFAULT_OBSERVER_GAIN))
+        out.append(dataclasses.replace(c, solver=fast, horizon=FAST_N, mpc_dt=FAST_DT, disturbance_observer=FAST_GAIN))
+    return out
+
+
+def name(case: sweep.Case) -> str:
+    """The controller's row name in the tables."""
+    if case.controller == "pi":
+        return "pi"
+    if case.mpc_dt == FAST_DT:
+        return "mpc-fast"
+    return "mpc+obs" if case.disturbance_observer else "mpc"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--duration", type=float, default=20.0)
-    ap.add_argument("--solver", default="rti")
+    ap.add_argument("--duration", type=float, default=23.0)
+    ap.add_argument("--solver", default="codegen", help="the 20 Hz rows: codegen (default) or a Python backend")
     args = ap.parse_args()
-
     RESULTS.mkdir(parents=True, exist_ok=True)
-    cases = sweep.matrix(duration=args.duration, solver=args.solver)
-    # the offset-free MPC (disturbance observer, gain 0.5) as a third controller on every scenario
-    cases += [dataclasses.replace(c, disturbance_observer=0.5) for c in cases if c.controller == "mpc"]
-    print(f"{len(cases)} runs on {args.workers} workers; CPU: {cpu_model()}")
-    from concurrent.futures import ProcessPoolExecutor
+    load = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
+        cases = matrix(Path(tmp), args.solver, args.duration)
+        print(f"{len(cases)} runs on {args.workers} workers; CPU: {cpu_model()}; load {load[0]:.2f}", flush=True)
+        start = time.perf_counter()
+        with ProcessPoolExecutor(args.workers) as pool:
+            rows = sweep.run(cases, executor=pool)
+        wall = time.perf_counter() - start
+        for case, row in zip(cases, rows):
+            row["name"] = name(case)
+        (RESULTS / "mpc_vs_pi.json").write_text(json.dumps(
+            {"wall_time_s": wall, "workers": args.workers, "load_average": load, "rows": rows}, indent=1, default=str))
+        text = report(rows, args, wall, load)
+        (RESULTS / "mpc_vs_pi.md").write_text(text)
+        print(text[: text.index("## lemniscate")], flush=True)
+        for traj, cond in (("lemniscate", "nominal"), ("fast_lemniscate", "nominal"), ("square", "force_pulse"),
+                           ("lemniscate", "mass+30%_inertia-20%")):
+            runs = {name(c): sweep.simulate_case(c) for c in cases
+                    if c.trajectory == traj and c.label == cond and name(c) in ("mpc", "mpc-fast", "pi")}
+            path = RESULTS / f"mpc_vs_pi_{traj}_{cond.replace('%', '').replace('+', '_')}.png"
+            plotting.save_figure(plotting.comparison_figure(runs), path, dpi=70)
 
-    with ProcessPoolExecutor(args.workers) as pool:
-        rows = sweep.run(cases, executor=pool, progress=True)
-    (RESULTS / "mpc_vs_pi.json").write_text(json.dumps(rows, indent=1, default=str))
 
-    # one table per trajectory, one row per (condition, controller)
+def report(rows: list[dict], args: argparse.Namespace, wall: float, load: tuple[float, ...]) -> str:
+    by_key = {(r["trajectory"], r["label"], r["name"]): r for r in rows}
+    scenarios = [(t, c) for t in sweep.TRAJECTORIES for c in sweep.CONDITIONS]
+    settled = {k: by_key[k]["rmse_position_settled"] for k in by_key}
     lines = [
         "# MPC vs PI: the scenario matrix",
         "",
         f"mecanum_mpc {__version__}, casadi {casadi.__version__}, {datetime.date.today()}, CPU: {cpu_model()}, "
-        f"{args.workers} worker processes (solve times are per control step, measured inside the run).",
-        f"MPC: NMPC backend `{args.solver}`, N = 20, dt = 0.05 s (20 Hz); `mpc+obs`: the same with its disturbance "
-        "observer (offset-free MPC, gain 0.5). PI: CascadedPI with default gains at "
-        "200 Hz. Same plant, same limits (|T| <= 0.5 N m, |w| <= 40 rad/s), same start (reference start + "
-        f"(0.3 m, -0.3 m, 0.2 rad)), {args.duration:g} s.",
+        f"{args.workers} worker processes, load average {load[0]:.2f} at the start. The matrix ({len(rows)} runs) "
+        f"took **{wall:.1f} s** of wall time (solve times are per control step, measured inside the run).",
+        "",
+        f"- `mpc`: the NMPC at 20 Hz, N = 20, dt = 0.05 s, with the input reference (the default problem); "
+        f"`mpc+obs`: the same with its disturbance observer (gain {DEFAULT_OBSERVER_GAIN}). Both on "
+        + ("the generated solver (the rti backend's algorithm in C, equal to the Python rti backend with DAQP to "
+           "rounding)." if args.solver == "codegen" else f"the Python `{args.solver}` backend."),
+        f"- `mpc-fast`: the generated solver at {1 / FAST_DT:.0f} Hz, N = {FAST_N}, dt = {FAST_DT} s (a "
+        f"{FAST_N * FAST_DT:g} s preview), with the input reference and the disturbance observer (gain {FAST_GAIN}: "
+        "the gain is per step, the observer's time constant -dt / ln(1 - g); this one keeps the 20 Hz default's, "
+        "72 ms, and with it the same noise gain, which grows as g / dt).",
+        "- `pi`: CascadedPI with default gains at 200 Hz.",
+        "- Same plant, same limits (|T| <= 0.5 N m, |w| <= 40 rad/s), same start (reference start + (0.3 m, -0.3 m, "
+        f"0.2 rad)), {args.duration:g} s. The finite references (square, s_curve) end at 20 s and hold their last "
+        "pose: every run goes on past the end, so both controllers face the stop (the MPC's preview sees it and "
+        "slows before it, the PI, which sees no future, overshoots after it). Settled: t >= 5 s to the end.",
         "",
         "Conditions: " + "; ".join(f"`{k}`: {v or 'nominal plant'}" for k, v in sweep.CONDITIONS.items()) + ".",
         "The controllers always use the nominal seed model; the conditions change only the plant, the "
         "measurement or the actuation.",
         "",
+        "## Where each controller wins",
+        "",
     ]
-    def name(r: dict) -> str:
-        return "mpc+obs" if r["controller"] == "mpc" and r.get("disturbance_observer") else r["controller"]
-
-    by_key = {(r["trajectory"], r["label"], name(r)): r for r in rows}
-    wins = {"mpc": 0, "pi": 0}
-    settled_wins = {"mpc": 0, "pi": 0}
+    for ctrl in ("mpc", "mpc+obs", "mpc-fast"):
+        wins = sum(1 for t, c in scenarios if settled[t, c, ctrl] < settled[t, c, "pi"])
+        within = sum(1 for t, c in scenarios if settled[t, c, ctrl] <= 2 * settled[t, c, "pi"])
+        lines.append(f"- `{ctrl}` settles lower than the PI in {wins} of {len(scenarios)} scenarios, within 2x of it "
+                     f"in {within}.")
+    best = {}
+    for t, c in scenarios:
+        best[t, c] = min(CONTROLLERS, key=lambda k: settled[t, c, k])
+    lines.append("- Lowest settled RMSE, by condition (trajectories: " + ", ".join(sweep.TRAJECTORIES) + "):")
+    for cond in sweep.CONDITIONS:
+        lines.append(f"  - `{cond}`: " + ", ".join(f"{t} {best[t, cond]}" for t in sweep.TRAJECTORIES))
+    lines += ["", "Settled RMSE [m] (t >= 5 s), all scenarios:", "",
+              "| trajectory | condition | " + " | ".join(CONTROLLERS) + " |", "|---|---|" + "---|" * len(CONTROLLERS)]
+    for t, c in scenarios:
+        lines.append(f"| {t} | {c} | " + " | ".join(
+            ("**" if best[t, c] == k else "") + fmt(settled[t, c, k], "{:.2e}") + ("**" if best[t, c] == k else "")
+            for k in CONTROLLERS) + " |")
     notes = []
+    for t, c in scenarios:
+        for ctrl in CONTROLLERS:
+            r = by_key[t, c, ctrl]
+            if r["wheel_speed_violation"] and r["wheel_speed_violation"] > 1e-3:
+                notes.append(f"{ctrl} exceeds the wheel-speed limit by {r['wheel_speed_violation']:.2f} rad/s on "
+                             f"{t} / {c}")
+            if r["failures"]:
+                notes.append(f"{ctrl}: {r['failures']} failed steps on {t} / {c}")
+    lines += ["", "Wheel-speed limit and failures (the MPC's limit is soft; a plant mismatch or a disturbance can "
+              "push it over; the PI only saturates torques):", ""]
+    lines += [f"- {n}" for n in notes] if notes else ["- No failures and no wheel-speed violations above 1e-3 rad/s."]
+    lines.append("")
     for traj in sweep.TRAJECTORIES:
         lines += [f"## {traj}", "", "| condition | ctrl | " + " | ".join(c[1] for c in COLUMNS) + " |",
                   "|---|---|" + "---|" * len(COLUMNS)]
         for cond in sweep.CONDITIONS:
-            for ctrl in ("mpc", "mpc+obs", "pi"):
-                r = by_key[(traj, cond, ctrl)]
+            for ctrl in CONTROLLERS:
+                r = by_key[traj, cond, ctrl]
                 lines.append(f"| {cond} | {ctrl} | " + " | ".join(fmt(get(r, k), s) for k, _, s in COLUMNS) + " |")
-            m, p = by_key[(traj, cond, "mpc")], by_key[(traj, cond, "pi")]
-            wins["mpc" if m["rmse_position"] < p["rmse_position"] else "pi"] += 1
-            if m["rmse_position_settled"] is not None and p["rmse_position_settled"] is not None:
-                settled_wins["mpc" if m["rmse_position_settled"] < p["rmse_position_settled"] else "pi"] += 1
-            if p["wheel_speed_violation"] and p["wheel_speed_violation"] > 1e-3:
-                notes.append(f"PI exceeds the wheel-speed limit by {p['wheel_speed_violation']:.2f} rad/s on {traj} / {cond}")
-            if m["wheel_speed_violation"] and m["wheel_speed_violation"] > 1e-3:
-                notes.append(f"MPC exceeds the wheel-speed limit by {m['wheel_speed_violation']:.2f} rad/s on {traj} / {cond} (soft limit, plant mismatch or disturbance)")
-            if m["failures"] or p["failures"]:
-                notes.append(f"failures on {traj} / {cond}: MPC {m['failures']}, PI {p['failures']}")
         lines.append("")
-
-    n = len(sweep.TRAJECTORIES) * len(sweep.CONDITIONS)
-    ratio = [by_key[(t, c, "pi")]["rmse_position_settled"] / max(by_key[(t, c, "mpc")]["rmse_position_settled"], 1e-12)
-             for t in sweep.TRAJECTORIES for c in sweep.CONDITIONS
-             if by_key[(t, c, "mpc")]["rmse_position_settled"] is not None]
-    effort_ratio = [by_key[(t, c, "pi")]["effort"] / by_key[(t, c, "mpc")]["effort"]
-                    for t in sweep.TRAJECTORIES for c in sweep.CONDITIONS]
-    obs_pairs = [(by_key[(t, c, "mpc+obs")]["rmse_position_settled"], by_key[(t, c, "mpc")]["rmse_position_settled"],
-                  by_key[(t, c, "pi")]["rmse_position_settled"]) for t in sweep.TRAJECTORIES for c in sweep.CONDITIONS]
-    obs_wins = sum(1 for o, _, p_ in obs_pairs if o is not None and p_ is not None and o < p_)
-    obs_ratio = [o / max(m_, 1e-15) for o, m_, _ in obs_pairs if o is not None and m_ is not None]
-    per_condition = []
-    for cond in sweep.CONDITIONS:
-        settled = [(by_key[(t, cond, "mpc")]["rmse_position_settled"], by_key[(t, cond, "pi")]["rmse_position_settled"])
-                   for t in sweep.TRAJECTORIES]
-        mpc_better = sum(1 for m_, p_ in settled if m_ is not None and p_ is not None and m_ < p_)
-        effort = np.median([by_key[(t, cond, "pi")]["effort"] / by_key[(t, cond, "mpc")]["effort"] for t in sweep.TRAJECTORIES])
-        per_condition.append(f"  - `{cond}`: MPC settles lower on {mpc_better} of {len(settled)} trajectories; "
-                             f"median effort ratio PI/MPC {effort:.2g}")
-    summary = [
-        "## Where each controller wins",
-        "",
-        f"- Whole-run position RMSE (transient included): MPC lower in {wins['mpc']} of {n} scenarios, PI in {wins['pi']}.",
-        f"- Settled position RMSE (t >= 5 s): MPC lower in {settled_wins['mpc']}, PI in {settled_wins['pi']}; "
-        f"median ratio PI/MPC {np.median(ratio):.3g} (range {min(ratio):.3g} to {max(ratio):.3g}).",
-        f"- Effort (sum T^2 dt): median ratio PI/MPC {np.median(effort_ratio):.3g}.",
-        f"- With its disturbance observer (`mpc+obs`, gain 0.5) the MPC settles lower than the PI in {obs_wins} of {n} "
-        f"scenarios (median settled RMSE ratio mpc+obs/mpc {np.median(obs_ratio):.3g}).",
-        "- By condition (settled RMSE, t >= 5 s):",
-        *per_condition,
-        "- In words: on a nominal plant both settle to micrometres on smooth paths (the 200 Hz PI with the model's "
-        "exact feed-forward lower still); the MPC's preview wins at sharp corners and on paths beyond the wheel-speed "
-        "limit; the PI's integral action wins under model mismatch and force pulses (the MPC has no integral action "
-        "or disturbance observer); under measurement noise the PI's fast wheel loops spend several times the MPC's "
-        "effort; neither compensates an actuation delay.",
-        "- The MPC plans with the torque and wheel-speed limits; the PI only saturates torques and scales its "
-        "velocity command to the wheel-speed limit, so on paths that ask for more than the limit it is the PI "
-        "that exceeds it in transients.",
-        "- The MPC costs a solve per step (see the solve-time columns); the PI costs microseconds.",
-        "",
-    ] + ([f"- {n_}" for n_ in notes] if notes else ["- No failures and no wheel-speed violations above 1e-3 rad/s."]) + [""]
-    text = "\n".join(lines[:8] + summary + lines[8:])
-    (RESULTS / "mpc_vs_pi.md").write_text(text)
-
-    # figures of three scenarios
-    for traj, cond in (("lemniscate", "nominal"), ("fast_lemniscate", "nominal"), ("square", "force_pulse")):
-        runs = {}
-        for ctrl in ("mpc", "pi"):
-            case = next(c for c in cases if c.trajectory == traj and c.label == cond and c.controller == ctrl)
-            runs[ctrl] = sweep.simulate_case(case)
-        plotting.save_figure(plotting.comparison_figure(runs), RESULTS / f"mpc_vs_pi_{traj}_{cond}.png", dpi=80)
-    print(text[: text.index("## lemniscate")])
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -54,8 +54,20 @@ def test_long_horizons_at_high_rates_match_python(tmp_path_factory: pytest.TempP
 
 def test_default_ldp_bound() -> None:
     assert ldp_rows(20) == (160, 80)  # every row: the reference problem's solver is unchanged
-    assert ldp_rows(100) == (400, 100)
-    assert ldp_rows(200) == (800, 200)
+    assert ldp_rows(100) == (800, 200)
+    assert ldp_rows(200) == (1600, 400)
+
+
+def test_a_start_above_the_wheel_speed_limit_at_a_long_horizon(tmp_path_factory: pytest.TempPathFactory) -> None:
+    # 2.4 m/s: 48 rad/s on every wheel against a limit of 40; at N = 100 the LDP needs more than half of the rows
+    # and slacks (with half of the candidate rows every step failed, qp_rows_exhausted); the default bound holds
+    ocp = TrackingOCP(MecanumModel(), horizon=100, dt=0.01)
+    compiled = _build(tmp_path_factory, ocp)
+    x0 = np.array([1.0, 0.0, 0.0, 2.4, 0.0, 0.0])
+    res = simulate(compiled, trajectory.lemniscate(), x0, duration=0.3, dt=0.01)
+    assert np.max(np.abs(res.wheel_speeds[0])) > 45.0
+    assert res.failures == 0
+    assert np.max(np.abs(res.wheel_speeds[-1])) <= 40.0 + 1e-6  # braked to the limit
 
 
 @pytest.fixture(scope="module")
@@ -93,9 +105,11 @@ def test_a_bound_below_the_active_rows_fails_safely(tmp_path_factory: pytest.Tem
 def test_the_bound_saves_memory_at_long_horizons(tmp_path_factory: pytest.TempPathFactory) -> None:
     ocp = TrackingOCP(MecanumModel(), horizon=100, dt=0.01)
     bounded = _build(tmp_path_factory, ocp).memory_bytes
-    every_row = _build(tmp_path_factory, ocp, qp_options={"daqp_max_rows": 800, "daqp_max_soft_rows": 400})
-    # measured: 7.1 MiB against 24.8 MiB
-    assert bounded * 3 <= every_row.memory_bytes
+    every_row = _build(tmp_path_factory, ocp, qp_options={"daqp_max_soft_rows": 400})
+    half_rows = _build(tmp_path_factory, ocp, qp_options={"daqp_max_rows": 400, "daqp_max_soft_rows": 100})
+    # measured: 15.5 MiB by default, 24.8 MiB with every wheel row slacked, 7.1 MiB with half the rows
+    assert bounded * 1.4 <= every_row.memory_bytes
+    assert half_rows.memory_bytes * 2 <= bounded
 
 
 def test_bad_ldp_bounds_are_refused(tmp_path: Path, reference_ocp: TrackingOCP) -> None:

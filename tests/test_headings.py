@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mecanum_mpc import MecanumModel, metrics, simulate, trajectory
-from mecanum_mpc.control.nmpc import NMPC, TrackingOCP
+from mecanum_mpc.control.nmpc import NMPC, TrackingOCP, anchor_reference
 from mecanum_mpc.trajectory import ReferenceSample
 
 DT = 0.05
@@ -113,3 +113,27 @@ def test_one_rti_step_per_sample_follows_the_turns_too(circle):
     assert turned.failures == 0
     np.testing.assert_allclose(turned.u, plain.u, atol=1e-4)
     assert np.all(iterations(turned) <= 2 * iterations(plain) + 25)
+
+
+def test_anchor_reference_unwraps_and_anchors():
+    th = metrics.wrap_angle(np.linspace(3.0, 9.0, 13))
+    window = np.zeros((13, 6))
+    window[:, 2] = th
+    out = anchor_reference(window, theta=3.0 + 4 * math.pi)
+    np.testing.assert_allclose(out[:, 2], np.linspace(3.0, 9.0, 13) + 4 * math.pi, atol=1e-12)
+
+
+@pytest.mark.parametrize("turned", [False, True], ids=["unwrapped", "wrapped-reference-and-measurement"])
+def test_spinning_reference_is_tracked_without_a_turn_jump(circle, turned):
+    # three full turns in 15 s on a circle with the tangent heading (theta = w t, unwrapped)
+    reference = WrappedHeading(circle) if turned else circle
+    x0 = circle.sample(0.0).state
+    res = simulate(NMPC(TrackingOCP(MecanumModel()), "rti"), reference, x0, duration=15.0,
+                   measurement=wrapped if turned else None)
+    assert res.failures == 0
+    truth = circle.sample(res.t).state
+    assert truth[-1, 2] >= 3 * 2 * math.pi - 1e-9
+    # the plant's heading is continuous: its raw difference to the unwrapped reference is the wrapped error
+    err = res.x[:, 2] - truth[:, 2]
+    assert np.max(np.abs(err)) < 0.05
+    assert np.max(np.hypot(*(res.x[:, :2] - truth[:, :2]).T)) < 0.05

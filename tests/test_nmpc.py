@@ -11,9 +11,8 @@ from scipy.linalg import solve_discrete_are
 
 from mecanum_mpc import MecanumModel, RobotParams, metrics, simulate, trajectory
 from mecanum_mpc.control.base import Controller, Feedforward
-from mecanum_mpc.control.nmpc import NMPC, TrackingOCP, anchor_reference
+from mecanum_mpc.control.nmpc import NMPC, TrackingOCP
 from mecanum_mpc.control.nmpc.rti import stage_linearization
-from mecanum_mpc.trajectory import ReferenceSample
 
 # The reference problem (docs/reference_problem.md): lemniscate, start at rest off the path, 400 steps.
 X0 = np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
@@ -256,56 +255,7 @@ def test_slacks_absorb_a_start_above_the_limit(ocp, lemniscate):
     assert np.max(ctrl.solution.slack[5:]) <= 1e-7
 
 
-# -- headings --------------------------------------------------------------------------------------------------
-class WrappedHeading:
-    """A reference whose headings arrive wrapped into (-pi, pi] (as a tangent of atan2 would)."""
-
-    def __init__(self, inner):
-        self.inner = inner
-        self.name = inner.name + "-wrapped"
-
-    def sample(self, t):
-        s = self.inner.sample(t)
-        pose = s.pose.copy()
-        pose[..., 2] = metrics.wrap_angle(pose[..., 2])
-        return ReferenceSample(s.t, pose, s.velocity_global, s.velocity_body, s.acceleration_global)
-
-    def window(self, t0, dt, n):
-        return self.sample(t0 + dt * np.arange(n))
-
-
-def test_anchor_reference_unwraps_and_anchors():
-    th = metrics.wrap_angle(np.linspace(3.0, 9.0, 13))
-    window = np.zeros((13, 6))
-    window[:, 2] = th
-    out = anchor_reference(window, theta=3.0 + 4 * math.pi)
-    np.testing.assert_allclose(out[:, 2], np.linspace(3.0, 9.0, 13) + 4 * math.pi, atol=1e-12)
-
-
-@pytest.mark.parametrize("wrapped", [False, True], ids=["unwrapped", "wrapped-reference-and-measurement"])
-def test_spinning_reference_is_tracked_without_a_turn_jump(ocp, wrapped):
-    # three full turns in 15 s on a circle with the tangent heading (theta = w t, unwrapped)
-    circle = trajectory.circle(radius=1.0, period=5.0)
-    reference = WrappedHeading(circle) if wrapped else circle
-    x0 = circle.sample(0.0).state
-    measurement = None
-    if wrapped:
-
-        def measurement(t, x):
-            x = x.copy()
-            x[2] = metrics.wrap_angle(x[2])
-            return x
-
-    res = simulate(NMPC(ocp, "rti"), reference, x0, duration=15.0, measurement=measurement)
-    assert res.failures == 0
-    truth = circle.sample(res.t).state
-    assert truth[-1, 2] >= 3 * 2 * math.pi - 1e-9
-    # the plant's heading is continuous: its raw difference to the unwrapped reference is the wrapped error
-    err = res.x[:, 2] - truth[:, 2]
-    assert np.max(np.abs(err)) < 0.05
-    assert np.max(np.hypot(*(res.x[:, :2] - truth[:, :2]).T)) < 0.05
-
-
+# -- headings: tests/test_headings.py ------------------------------------------------------------------------------
 # -- infeasible starts -------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("solver", ["ipopt", "sqp", "fatrop", "rti"])
 def test_start_above_the_wheel_speed_limit_and_off_the_path(ocp, lemniscate, solver):

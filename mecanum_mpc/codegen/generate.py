@@ -199,17 +199,15 @@ def _ocp_data(ocp: "TrackingOCP") -> dict[str, Any]:
 def ldp_rows(horizon: int) -> tuple[int, int]:
     """The default sizes of the "daqp" route's least-distance problem for a horizon N: ``(rows, soft_rows)``.
 
-    Of the 8 N inequality rows (4 N torque, 4 N wheel-speed) the LDP holds at most ``rows`` candidates at a time,
-    half of them but at least 160 (all of them up to N = 20), of which at most ``soft_rows`` (a quarter of
-    ``rows``, at least 80) slacked wheel rows. The start-up transient of the reference problem needs up to 46 %
-    of the rows as candidates and 27 % active at every N measured (20, 100, 200); beyond the bound the route drops
-    the inactive candidates, and a step whose active rows do not fit fails (status ``qp_rows_exhausted``,
-    fallback). The route's memory grows with ``rows * 4 N``: the bound keeps it at a quarter of all rows' at
-    large N.
+    The LDP may hold every one of the 8 N inequality rows (4 N torque, 4 N wheel-speed) as a candidate, and at
+    most ``soft_rows`` slacked wheel rows: half of the 4 N, at least 80 (all of them up to N = 40). The route's
+    memory grows with both times 4 N; bounding the slacked rows takes it from 99 to 62 MiB at N = 200. Fewer
+    candidate rows (``daqp_max_rows``) save more: the start-up transient of the reference problem needs 46 % of
+    the rows at N = 20, 100 and 200, a start at 2.4 m/s (above the wheel-speed limit) between 50 % and 75 % at
+    N = 100; beyond the bound the route drops the inactive candidates, and a step whose active rows do not fit
+    fails (status ``qp_rows_exhausted``, fallback).
     """
-    total = 8 * horizon
-    rows = min(total, max(160, total // 2))
-    return rows, min(4 * horizon, max(80, rows // 4))
+    return 8 * horizon, min(4 * horizon, max(80, 2 * horizon))
 
 
 def _qp_options(qp_options: Mapping[str, Any] | None, horizon: int) -> dict[str, Any]:
