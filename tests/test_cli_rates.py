@@ -52,5 +52,5 @@ def test_a_flag_that_contradicts_the_generated_solver_is_refused(fast, tmp_path,
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr
-    assert f"{flag} {value}" in lines[0] and f"generated solver's {compiled}" in lines[0]
+    assert f"{flag} {value}" in lines[0] and f"generated with {flag[2:]} {compiled}" in lines[0]
     assert not out.exists()

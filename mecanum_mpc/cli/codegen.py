@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
-from ._common import horizon, load_params, positive_float
+from ._common import UsageError, horizon, load_params, positive_float
 
 __all__ = ["add_parser", "run"]
 
@@ -28,6 +29,10 @@ def add_parser(sub: Any) -> None:
                     "gain the generated disturbance observer's")
     cg.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
     cg.add_argument("--build", action="store_true", help="compile the library and the example")
+    cg.add_argument("--target", default="native", help="native (default) or aarch64-linux-gnu (a cross build)")
+    cg.add_argument("--qp-lib", type=Path, default=None,
+                    help="the QP library's source: a casadi wheel or package folder (default: the installed casadi, "
+                         "or for another target its casadi wheel, downloaded with pip into the user's cache)")
     cg.set_defaults(handler=run)
 
 
@@ -41,17 +46,23 @@ def run(args: argparse.Namespace) -> int:
     """Generate the solver into ``--out`` (and build it with ``--build``)."""
     from .. import codegen
     from ..config import ControllerConfig, load
+    from ..control.base import check_period
     from ..model import MecanumModel
 
+    if args.out.exists() and not args.overwrite:
+        raise UsageError(f"--out {str(args.out)!r} already exists: add --overwrite to replace its generated files")
     config = load(args.config) if args.config is not None else ControllerConfig()
     flags = {"horizon": args.horizon, "dt": args.dt}
     ocp = config.tracking_ocp(MecanumModel(load_params(args.params)), **{k: v for k, v in flags.items() if v is not None})
+    warning = check_period(ocp.dt, ocp.model.params, "control period (--dt)")
+    if warning is not None:
+        sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")
     created = _missing_parents(args.out)
     for directory in created:
         directory.mkdir()
     try:
-        out = codegen.generate(ocp, args.out, overwrite=args.overwrite,
-                               disturbance_observer=config.observer.get("gain"))
+        out = codegen.generate(ocp, args.out, overwrite=args.overwrite, target=args.target,
+                               qp_lib=args.qp_lib, disturbance_observer=config.observer.get("gain"))
     except BaseException:
         for directory in reversed(created):  # nothing half-made remains
             directory.rmdir()
