@@ -256,11 +256,9 @@ def test_adaptive_mpc_under_mismatch_settles_like_its_nominal(settled):
     assert settled["mismatched"] < 0.1 * settled["fixed"], settled
 
 
-@pytest.mark.skipif("input_reference" not in {f.name for f in dataclasses.fields(TrackingOCP)},
-                    reason="below the PI only with the input reference in the torque cost (u - u_ff)'R(u - u_ff)")
 def test_adaptive_mpc_under_mismatch_settles_below_the_pi(settled):
-    # without the input reference the cost u'Ru alone leaves the MPC about 1e-5 m off even with the true
-    # parameters, above the PI's 1.6e-6 m
+    # with the input reference the torque cost (u - u_ff)'R(u - u_ff) costs nothing once the parameters are
+    # right; with u'Ru alone the MPC stays about 1e-5 m off even with the true parameters, above the PI's 1.6e-6 m
     assert settled["mismatched"] < settled["pi"], settled
 
 

@@ -11,9 +11,8 @@ from scipy.linalg import solve_discrete_are
 
 from mecanum_mpc import MecanumModel, RobotParams, metrics, simulate, trajectory
 from mecanum_mpc.control.base import Controller, Feedforward
-from mecanum_mpc.control.nmpc import NMPC, TrackingOCP, anchor_reference
+from mecanum_mpc.control.nmpc import NMPC, TrackingOCP
 from mecanum_mpc.control.nmpc.rti import stage_linearization
-from mecanum_mpc.trajectory import ReferenceSample
 
 # The reference problem (docs/reference_problem.md): lemniscate, start at rest off the path, 400 steps.
 X0 = np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
@@ -34,13 +33,19 @@ def ocp(model):
 
 
 @pytest.fixture(scope="module")
+def reference_ocp(model):
+    """The reference problem: its torque cost is u'Ru (no input reference)."""
+    return TrackingOCP(model, input_reference="zero")
+
+
+@pytest.fixture(scope="module")
 def lemniscate():
     return trajectory.lemniscate()
 
 
 @pytest.fixture(scope="module")
-def ipopt_run(ocp, lemniscate):
-    ctrl = NMPC(ocp, "ipopt")
+def ipopt_run(reference_ocp, lemniscate):
+    ctrl = NMPC(reference_ocp, "ipopt")
     return simulate(ctrl, lemniscate, X0, duration=DURATION)
 
 
@@ -58,13 +63,14 @@ def test_reference_problem_with_ipopt(ipopt_run):
     assert s["failures"] == 0 and s["fallbacks"] == 0 and s["clamps"] == 0
     assert s["max_abs_torque"] <= TMAX
     assert np.max(np.abs(ipopt_run.wheel_speeds)) <= WMAX + 1e-3
-    assert s["rmse_position_settled"] <= 1e-4
+    # the torque cost's offset: measured 8.2e-6 m (the input reference removes it, tests/test_input_reference.py)
+    assert 1e-6 <= s["rmse_position_settled"] <= 1e-4
 
 
-def test_reference_problem_records_predictions(ipopt_run, ocp):
+def test_reference_problem_records_predictions(ipopt_run, reference_ocp):
     info = ipopt_run.info[7]
     assert info.success and not info.fallback
-    assert info.x_pred.shape == (ocp.horizon + 1, 6)
+    assert info.x_pred.shape == (reference_ocp.horizon + 1, 6)
     # the prediction starts at the measured state (the nominal plant: no noise)
     np.testing.assert_allclose(info.x_pred[0], ipopt_run.x[7], atol=1e-9)
 
@@ -79,8 +85,8 @@ def test_reference_problem_records_predictions(ipopt_run, ocp):
     ],
     ids=["sqp", "fatrop", "rti-osqp", "rti-hpipm"],
 )
-def test_every_backend_gives_the_same_closed_loop(ocp, lemniscate, ipopt_run, solver, kwargs):
-    res = simulate(NMPC(ocp, solver, **kwargs), lemniscate, X0, duration=DURATION)
+def test_every_backend_gives_the_same_closed_loop(reference_ocp, lemniscate, ipopt_run, solver, kwargs):
+    res = simulate(NMPC(reference_ocp, solver, **kwargs), lemniscate, X0, duration=DURATION)
     s = metrics.summarize(res)
     reference = metrics.position_rmse(ipopt_run)
     assert s["failures"] == 0
@@ -90,8 +96,8 @@ def test_every_backend_gives_the_same_closed_loop(ocp, lemniscate, ipopt_run, so
 
 
 @pytest.mark.slow
-def test_rti_with_daqp_gives_the_same_closed_loop(ocp, lemniscate, ipopt_run):
-    res = simulate(NMPC(ocp, "rti", qp_solver="daqp"), lemniscate, X0, duration=DURATION)
+def test_rti_with_daqp_gives_the_same_closed_loop(reference_ocp, lemniscate, ipopt_run):
+    res = simulate(NMPC(reference_ocp, "rti", qp_solver="daqp"), lemniscate, X0, duration=DURATION)
     reference = metrics.position_rmse(ipopt_run)
     assert res.failures == 0
     assert abs(metrics.position_rmse(res) - reference) <= 0.01 * reference
@@ -249,56 +255,7 @@ def test_slacks_absorb_a_start_above_the_limit(ocp, lemniscate):
     assert np.max(ctrl.solution.slack[5:]) <= 1e-7
 
 
-# -- headings --------------------------------------------------------------------------------------------------
-class WrappedHeading:
-    """A reference whose headings arrive wrapped into (-pi, pi] (as a tangent of atan2 would)."""
-
-    def __init__(self, inner):
-        self.inner = inner
-        self.name = inner.name + "-wrapped"
-
-    def sample(self, t):
-        s = self.inner.sample(t)
-        pose = s.pose.copy()
-        pose[..., 2] = metrics.wrap_angle(pose[..., 2])
-        return ReferenceSample(s.t, pose, s.velocity_global, s.velocity_body, s.acceleration_global)
-
-    def window(self, t0, dt, n):
-        return self.sample(t0 + dt * np.arange(n))
-
-
-def test_anchor_reference_unwraps_and_anchors():
-    th = metrics.wrap_angle(np.linspace(3.0, 9.0, 13))
-    window = np.zeros((13, 6))
-    window[:, 2] = th
-    out = anchor_reference(window, theta=3.0 + 4 * math.pi)
-    np.testing.assert_allclose(out[:, 2], np.linspace(3.0, 9.0, 13) + 4 * math.pi, atol=1e-12)
-
-
-@pytest.mark.parametrize("wrapped", [False, True], ids=["unwrapped", "wrapped-reference-and-measurement"])
-def test_spinning_reference_is_tracked_without_a_turn_jump(ocp, wrapped):
-    # three full turns in 15 s on a circle with the tangent heading (theta = w t, unwrapped)
-    circle = trajectory.circle(radius=1.0, period=5.0)
-    reference = WrappedHeading(circle) if wrapped else circle
-    x0 = circle.sample(0.0).state
-    measurement = None
-    if wrapped:
-
-        def measurement(t, x):
-            x = x.copy()
-            x[2] = metrics.wrap_angle(x[2])
-            return x
-
-    res = simulate(NMPC(ocp, "rti"), reference, x0, duration=15.0, measurement=measurement)
-    assert res.failures == 0
-    truth = circle.sample(res.t).state
-    assert truth[-1, 2] >= 3 * 2 * math.pi - 1e-9
-    # the plant's heading is continuous: its raw difference to the unwrapped reference is the wrapped error
-    err = res.x[:, 2] - truth[:, 2]
-    assert np.max(np.abs(err)) < 0.05
-    assert np.max(np.hypot(*(res.x[:, :2] - truth[:, :2]).T)) < 0.05
-
-
+# -- headings: tests/test_headings.py ------------------------------------------------------------------------------
 # -- infeasible starts -------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("solver", ["ipopt", "sqp", "fatrop", "rti"])
 def test_start_above_the_wheel_speed_limit_and_off_the_path(ocp, lemniscate, solver):

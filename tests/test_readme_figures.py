@@ -78,8 +78,9 @@ def _table() -> list[list[str]]:
 
 @pytest.fixture(scope="module")
 def reference_runs(tmp_path_factory):
-    """Each controller of the table on the reference problem: 400 steps of 0.05 s from the offset start."""
-    ocp = TrackingOCP(MecanumModel())
+    """Each controller of the table on the reference problem (its cost u'Ru: ``input_reference="zero"``): 400 steps
+    of 0.05 s from the offset start; and "default", the default problem (the input reference) with rti."""
+    ocp = TrackingOCP(MecanumModel(), input_reference="zero")
     out = codegen.generate(ocp, tmp_path_factory.mktemp("codegen") / "solver")
     codegen.build(out)
     controllers = {
@@ -90,6 +91,7 @@ def reference_runs(tmp_path_factory):
         "rti-daqp": NMPC(ocp, solver="rti", qp_solver="daqp"),
         "codegen": codegen.load(out),
         "pi": CascadedPI(MecanumModel()),
+        "default": NMPC(TrackingOCP(MecanumModel()), solver="rti"),
     }
     return {name: simulate(c, REF, X0, duration=20.0, keep_predictions=False) for name, c in controllers.items()}
 
@@ -103,7 +105,7 @@ def test_the_results_table_position_rmse(reference_runs):
     # README: "lemniscate, start (0.3 m, −0.3 m, 0.2 rad) off it at rest, N = 20, dt = 0.05 s, 400 steps, nominal
     # plant", the fixture's runs; the results table, column "position RMSE"
     _search(r"lemniscate, start \(0\.3 m, −0\.3 m, 0\.2 rad\) off it at rest, N = 20,\s+dt = 0\.05 s, 400 steps, "
-            r"nominal plant")
+            r"nominal plant, the torque cost u'Ru \(`input_reference=\"zero\"`\)")
     assert all(r.t_u.size == 400 and r.trajectory == "lemniscate" for r in reference_runs.values() if r.control_dt == 0.05)
     assert TrackingOCP(MecanumModel()).horizon == 20
     for label, rmse, *_ in _table():
@@ -137,7 +139,7 @@ def test_the_generated_solver_equals_the_parity_reference_to_the_stated_level(re
 def test_the_nominal_settled_errors(reference_runs):
     # README: "the 200 Hz PI with the model's exact feed-forward lower still: 3e-8 m against 8e-6 m"
     found = _search(r"lower still: (\S+) m\s+against (\S+) m")
-    pi, mpc = (metrics.summarize(reference_runs[c])["rmse_position_settled"] for c in ("pi", "rti"))
+    pi, mpc = (metrics.summarize(reference_runs[c])["rmse_position_settled"] for c in ("pi", "default"))
     assert _at_level(pi, found.group(1)), pi
     assert _at_level(mpc, found.group(2)), mpc
 

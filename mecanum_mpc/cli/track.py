@@ -163,12 +163,15 @@ def _for_generated(args: argparse.Namespace, fields: dict[str, Any], params: Any
         raise UsageError(f"--params {str(args.params)!r} has torque_mapping {params.torque_mapping.value!r}; the "
                          f"solver {fields['solver']} was generated for {manifest['torque_mapping']!r}")
     fields = {**fields, "horizon": int(manifest["horizon"]), "mpc_dt": float(manifest["dt"]),
-              "ocp_options": Options(), "mpc_options": Options(), "disturbance_observer": None}
+              "ocp_options": Options(), "mpc_options": Options(),
+              "disturbance_observer": manifest.get("disturbance_observer")}
     if config is not None:
-        solver = checked_controller(Case(controller="mpc", solver=fields["solver"], params=params))
+        solver = checked_controller(Case(controller="mpc", solver=fields["solver"], params=params,
+                                         horizon=fields["horizon"], mpc_dt=fields["mpc_dt"],
+                                         disturbance_observer=fields["disturbance_observer"]))
         generated = getattr(solver, "ocp")  # the generated problem, rebuilt from the solver's manifest
         flags = {k: v for k, v in (("horizon", args.horizon), ("dt", args.dt)) if v is not None}
-        conflicts = config.generated_conflicts(generated, **flags)
+        conflicts = config.generated_conflicts(generated, observer=fields["disturbance_observer"], **flags)
         if conflicts:
             raise UsageError(f"{config.source}: --solver {fields['solver']} runs the problem it was generated for; "
                              f"the configuration differs: {'; '.join(conflicts)}")

@@ -19,8 +19,10 @@ import casadi as ca
 import numpy as np
 
 from .. import kinematics
-from .._util import integer, nonnegative, positive
+from .._util import integer, nonnegative, positive, real
 from .._version import __version__
+from ..control.base import interval_inverse_dynamics
+from ..control.nmpc.observer import observer_correction
 from ..model import MecanumModel
 from ..params import NUMERIC_FIELDS
 from .layout import (
@@ -63,7 +65,9 @@ NX, NU, NP = MecanumModel.nx, MecanumModel.nu, MecanumModel.n_params
 #: HPIPM's modes, by name, with their enum value in ``hpipm_common.h``.
 HPIPM_MODES: dict[str, int] = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
 #: Default QP settings (``qp_options`` of :func:`generate`): HPIPM's (the "hpipm" route) and DAQP's (the
-#: "daqp" route: ``daqp_primal_tol``, the constraint violation it accepts, ``daqp_iter_limit``).
+#: "daqp" route: ``daqp_primal_tol``, the constraint violation it accepts, ``daqp_iter_limit``, and the sizes of
+#: its least-distance problem, ``daqp_max_rows`` candidate rows of which ``daqp_max_soft_rows`` slacked wheel
+#: rows; None: :func:`ldp_rows`).
 DEFAULT_QP_OPTIONS: dict[str, Any] = {
     "mode": "speed",
     "iter_max": 50,
@@ -74,8 +78,11 @@ DEFAULT_QP_OPTIONS: dict[str, Any] = {
     "tol_comp": 1e-8,
     "daqp_primal_tol": 1e-9,
     "daqp_iter_limit": 1000,
+    "daqp_max_rows": None,
+    "daqp_max_soft_rows": None,
 }
 _INTEGER_OPTIONS = ("iter_max", "daqp_iter_limit")
+_SIZE_OPTIONS = ("daqp_max_rows", "daqp_max_soft_rows")
 _POSITIVE_OPTIONS = ("mu0", "tol_stat", "tol_eq", "tol_ineq", "tol_comp", "daqp_primal_tol")
 #: Control steps of the plant's RK4 integrator per control interval in ``example_main.c``.
 PLANT_SUBSTEPS = 10
@@ -84,7 +91,7 @@ _API = (
     "mmpc_create", "mmpc_free", "mmpc_reset", "mmpc_set_params", "mmpc_get_params", "mmpc_step",
     "mmpc_get_prediction", "mmpc_get_inputs", "mmpc_get_reference", "mmpc_get_info",
     "mmpc_last_status", "mmpc_last_iterations", "mmpc_last_solve_time", "mmpc_status_string",
-    "mmpc_horizon", "mmpc_dt", "mmpc_info_size", "mmpc_memory_bytes",
+    "mmpc_horizon", "mmpc_dt", "mmpc_info_size", "mmpc_memory_bytes", "mmpc_get_disturbance",
 )
 
 
@@ -95,6 +102,7 @@ def generate(
     overwrite: bool = False,
     qp_solver: str = "daqp",
     qp_options: Mapping[str, Any] | None = None,
+    disturbance_observer: float | None = None,
     target: str = "native",
     qp_lib: str | os.PathLike[str] | None = None,
     cache_dir: str | os.PathLike[str] | None = None,
@@ -116,7 +124,10 @@ def generate(
     qp_options : mapping, optional
         Keys of :data:`DEFAULT_QP_OPTIONS`: for "hpipm" ``mode`` ("speed_abs", "speed", "balance",
         "robust"), ``iter_max``, ``mu0``, ``tol_stat``, ``tol_eq``, ``tol_ineq``, ``tol_comp``; for "daqp"
-        ``daqp_primal_tol``, ``daqp_iter_limit``.
+        ``daqp_primal_tol``, ``daqp_iter_limit``, ``daqp_max_rows``, ``daqp_max_soft_rows`` (:func:`ldp_rows`).
+    disturbance_observer : float in (0, 1], optional
+        The gain of the disturbance observer (offset-free MPC, as ``NMPC(..., disturbance_observer=g)``): the
+        C step estimates a constant wrench from each measurement and predicts with it. None (default): none.
     target : {"native", "aarch64-linux-gnu"}
         The machine the folder is built for: its QP library (copied into the folder) and its default compiler.
     qp_lib : str or path-like, optional
@@ -143,10 +154,12 @@ def generate(
     tgt = Target.parse(target)
     route = ROUTES[name]
     data = _ocp_data(ocp)
-    opts = _qp_options(qp_options)
+    data["observer_gain"] = None if disturbance_observer is None else real(
+        disturbance_observer, "disturbance_observer", low=0.0, high=1.0, low_open=True)
+    opts = _qp_options(qp_options, data["horizon"])
     # everything is built and read before touching the disk: a failure leaves nothing behind
     qp = qp_library(name, tgt, qp_lib, cache_dir)
-    functions = _casadi_functions(ocp.model, data)
+    functions = _casadi_functions(ocp, data)
     manifest = _manifest(ocp.model, data, opts, name, tgt, qp)
     values = {
         "mmpc_config.h": _config_values(data, ocp.model.p_nominal, opts, name),
@@ -201,6 +214,7 @@ def _ocp_data(ocp: "TrackingOCP") -> dict[str, Any]:
         "soft_wheel_speed": bool(ocp.soft_wheel_speed),
         "slack_l1": nonnegative(ocp.slack_l1, "ocp.slack_l1"),
         "slack_l2": positive(ocp.slack_l2, "ocp.slack_l2"),
+        "input_reference": bool(getattr(ocp, "has_input_reference", False)),
     }
     for name, shape in (("Q", (NX, NX)), ("R", (NU, NU)), ("Qf", (NX, NX)), ("S", (NU, NU))):
         if data[name].shape != shape or not np.all(np.isfinite(data[name])):
@@ -208,7 +222,21 @@ def _ocp_data(ocp: "TrackingOCP") -> dict[str, Any]:
     return data
 
 
-def _qp_options(qp_options: Mapping[str, Any] | None) -> dict[str, Any]:
+def ldp_rows(horizon: int) -> tuple[int, int]:
+    """The default sizes of the "daqp" route's least-distance problem for a horizon N: ``(rows, soft_rows)``.
+
+    The LDP may hold every one of the 8 N inequality rows (4 N torque, 4 N wheel-speed) as a candidate, and at
+    most ``soft_rows`` slacked wheel rows: half of the 4 N, at least 80 (all of them up to N = 40). The route's
+    memory grows with both times 4 N; bounding the slacked rows takes it from 99 to 62 MiB at N = 200. Fewer
+    candidate rows (``daqp_max_rows``) save more: the start-up transient of the reference problem needs 46 % of
+    the rows at N = 20, 100 and 200, a start at 2.4 m/s (above the wheel-speed limit) between 50 % and 75 % at
+    N = 100; beyond the bound the route drops the inactive candidates, and a step whose active rows do not fit
+    fails (status ``qp_rows_exhausted``, fallback).
+    """
+    return 8 * horizon, min(4 * horizon, max(80, 2 * horizon))
+
+
+def _qp_options(qp_options: Mapping[str, Any] | None, horizon: int) -> dict[str, Any]:
     opts = dict(DEFAULT_QP_OPTIONS)
     for key, value in (qp_options or {}).items():
         if key not in DEFAULT_QP_OPTIONS:
@@ -220,26 +248,49 @@ def _qp_options(qp_options: Mapping[str, Any] | None) -> dict[str, Any]:
         opts[key] = integer(opts[key], f"qp_options {key}", minimum=1)
     for key in _POSITIVE_OPTIONS:
         opts[key] = positive(opts[key], f"qp_options {key}")
+    defaults = ldp_rows(horizon)
+    for key, default in zip(_SIZE_OPTIONS, defaults):
+        opts[key] = default if opts[key] is None else integer(opts[key], f"qp_options {key}", minimum=1)
     return opts
 
 
-def _casadi_functions(model: MecanumModel, data: dict[str, Any]) -> list[ca.Function]:
-    """mmpc_lin (x_next, A = dF/dx, B = dF/du of the RK4 step), mmpc_wheel_jac (J(p)), mmpc_plant (the example's)."""
-    F = model.discretize(data["dt"], steps=data["substeps"], parametric=True)
-    x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", NP)
-    xn = F(x, u, p)
-    lin = ca.Function(
-        "mmpc_lin",
-        [x, u, p],
-        [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, u))],
-        ["x", "u", "p"],
-        ["x_next", "A", "B"],
-    )
+def _casadi_functions(ocp: "TrackingOCP", data: dict[str, Any]) -> list[ca.Function]:
+    """The model functions of the C step (mmpc_model.c).
+
+    mmpc_lin: x_next, A = dF/dx, B = dF/du of the RK4 step (and E = dF/dd with an observer, the step then taking
+    the wrench d); mmpc_wheel_jac: J(p); mmpc_plant: the example's plant; with the input reference mmpc_uff,
+    (r_k, v(r_{k+1}), p[, d]) -> u_ff,k, the stage function the Python backends map over the window (the C step
+    loops over the stages: the code stays the size of one stage); with an observer mmpc_observer, the Python
+    observer's correction ``(x', u', p, d, v) -> delta``.
+    """
+    model: MecanumModel = ocp.model
+    observer = data["observer_gain"] is not None
+    F = model.discretize(data["dt"], steps=data["substeps"], parametric=True, disturbance=observer)
+    x, u, p, d = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("d", 3)
+    ins, names = ([x, u, p, d], ["x", "u", "p", "d"]) if observer else ([x, u, p], ["x", "u", "p"])
+    xn = F(*ins)
+    outs = [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, u))]
+    if observer:
+        outs.append(ca.densify(ca.jacobian(xn, d)))
+    lin = ca.Function("mmpc_lin", ins, outs, names, ["x_next", "A", "B", "E"][: len(outs)])
     J = ca.densify(kinematics.inverse_kinematics_matrix(model.symbolic_params(p)))
     wheel = ca.Function("mmpc_wheel_jac", [p], [J], ["p"], ["J"])
     plant_F = model.discretize(data["dt"], steps=PLANT_SUBSTEPS, parametric=True)
     plant = ca.Function("mmpc_plant", [x, u, p], [plant_F(x, u, p)], ["x", "u", "p"], ["x_next"])
-    return [lin, wheel, plant]
+    functions = [lin, wheel, plant]
+    if data["input_reference"]:
+        stage, _ = interval_inverse_dynamics(model, data["dt"], data["substeps"], observer)
+        functions.append(_renamed(stage, "mmpc_uff"))
+    if observer:
+        functions.append(_renamed(observer_correction(F), "mmpc_observer"))
+    return functions
+
+
+def _renamed(f: ca.Function, name: str) -> ca.Function:
+    """The SX function f under another name (its expressions, not a call of it)."""
+    ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    outs = f.call(ins)  # a list, one expression an output
+    return ca.Function(name, ins, outs, f.name_in(), f.name_out())
 
 
 # -- the output folder --------------------------------------------------------------------------------------
@@ -298,6 +349,9 @@ def _config_values(data: dict[str, Any], p: np.ndarray, opts: dict[str, Any], qp
         "NP": NP,
         "NZ": NX + NU if data["torque_rate"] else NX,
         "SOFT": int(data["soft_wheel_speed"]),
+        "INPUT_REFERENCE": int(data["input_reference"]),
+        "OBSERVER": int(data["observer_gain"] is not None),
+        "OBSERVER_GAIN": _c_double(data["observer_gain"] or 0.0),
         "TORQUE_RATE": int(data["torque_rate"]),
         "SLACK_L1": _c_double(data["slack_l1"]),
         "SLACK_L2": _c_double(data["slack_l2"]),
@@ -310,6 +364,8 @@ def _config_values(data: dict[str, Any], p: np.ndarray, opts: dict[str, Any], qp
         "QP_SOLVER": qp_solver.value,
         "DAQP_PRIMAL_TOL": _c_double(opts["daqp_primal_tol"]),
         "DAQP_ITER_LIMIT": opts["daqp_iter_limit"],
+        "DAQP_MAX_ROWS": opts["daqp_max_rows"],
+        "DAQP_MAX_SOFT_ROWS": opts["daqp_max_soft_rows"],
         "HPIPM_MODE": HPIPM_MODES[opts["mode"]],
         "HPIPM_MODE_NAME": opts["mode"],
         "HPIPM_ITER_MAX": opts["iter_max"],
@@ -380,6 +436,11 @@ def _manifest(
     formulation = route.formulation
     if data["torque_rate"]:
         formulation += "; state augmented with u_{k-1} for the torque-rate weight"
+    if data["input_reference"]:
+        formulation += "; torque cost (u_k - u_ff,k)' R (u_k - u_ff,k), u_ff from the window by mmpc_uff"
+    if data["observer_gain"] is not None:
+        formulation += ("; disturbance observer: linearized at the previous wrench estimate, affine terms moved by "
+                        "E_k (d_new - d_old)")
     libs, flags = link_flags(route)
     return {
         "generator": f"mecanum_mpc.codegen {__version__}",
@@ -395,6 +456,8 @@ def _manifest(
             "slack_l2": data["slack_l2"],
         },
         "soft_wheel_speed": data["soft_wheel_speed"],
+        "input_reference": "feedforward" if data["input_reference"] else "zero",
+        "disturbance_observer": data["observer_gain"],
         "limits": {"torque_max": model.params.torque_max, "wheel_speed_max": model.params.wheel_speed_max},
         "params": {name: getattr(model.params, name) for name in NUMERIC_FIELDS},
         "param_order": list(NUMERIC_FIELDS),

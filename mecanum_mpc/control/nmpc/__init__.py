@@ -5,10 +5,13 @@ docs/nmpc.md explains how they fit."""
 
 from .controller import NMPC, Plan, QPSolverName, SolverName
 from .estimator import Adaptive, ParameterEstimator
-from .ocp import DEFAULT_Q, DEFAULT_R, TrackingOCP, anchor_reference
+from .observer import DEFAULT_OBSERVER_GAIN
+from .ocp import DEFAULT_Q, DEFAULT_R, InputReference, TrackingOCP, anchor_reference
 
 __all__ = [
     "TrackingOCP",
+    "InputReference",
+    "DEFAULT_OBSERVER_GAIN",
     "NMPC",
     "SolverName",
     "QPSolverName",
