@@ -109,8 +109,11 @@ def name(case: sweep.Case) -> str:
     """The controller's row name in the tables."""
     if case.controller == "pi":
         return "pi"
-    base = "mpc-fast" if case.mpc_dt == FAST_DT else "mpc+obs" if case.disturbance_observer else "mpc"
-    return base + "+rls" if case.estimator else base
+    if case.mpc_dt == FAST_DT:
+        return "mpc-fast+rls" if case.estimator else "mpc-fast"
+    if case.estimator:
+        return "mpc+rls"  # with the observer, as mpc-fast+rls
+    return "mpc+obs" if case.disturbance_observer else "mpc"
 
 
 def main() -> None:

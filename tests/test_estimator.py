@@ -1,7 +1,6 @@
 """The online parameter estimator and the adaptive MPC: the regression against the model's own dynamics,
 convergence to a plant it was not told, its bounds under adversarial input, and every backend adapting."""
 
-import dataclasses
 import pickle
 import shutil
 
