@@ -126,7 +126,7 @@ def test_the_results_table_position_rmse(reference_runs):
 def test_the_python_example_prints_the_reference_figure(reference_runs):
     # README, Python: print(metrics.summarize(res)["rmse_position"])  # 0.0578 m  (an rti NMPC, 20 s)
     stated = _search(r'print\(metrics\.summarize\(res\)\["rmse_position"\]\)\s+# (\S+) m').group(1)
-    assert _at_level(metrics.summarize(reference_runs["rti"])["rmse_position"], stated)
+    assert _at_level(metrics.summarize(reference_runs["default"])["rmse_position"], stated)  # the default problem
 
 
 def test_the_generated_solver_equals_the_parity_reference_to_the_stated_level(reference_runs):
@@ -137,46 +137,77 @@ def test_the_generated_solver_equals_the_parity_reference_to_the_stated_level(re
 
 
 def test_the_nominal_settled_errors(reference_runs):
-    # README: "the 200 Hz PI with the model's exact feed-forward lower still: 3e-8 m against 8e-6 m"
-    found = _search(r"lower still: (\S+) m\s+against (\S+) m")
-    pi, mpc = (metrics.summarize(reference_runs[c])["rmse_position_settled"] for c in ("pi", "default"))
-    assert _at_level(pi, found.group(1)), pi
-    assert _at_level(mpc, found.group(2)), mpc
+    # README: "the settled error (t ≥ 5 s) is 3e-7 m for the default MPC (the input reference), 8e-6 m with u'Ru,
+    # and 3e-8 m for the 200 Hz PI"
+    found = _search(r"the settled error \(t ≥ 5 s\) is (\S+) m for the default MPC \(the input reference\), (\S+) m with"
+                    r"\s+u'Ru, and (\S+) m for the 200 Hz PI")
+    for run, stated in zip(("default", "rti", "pi"), found.groups()):
+        settled = metrics.summarize(reference_runs[run])["rmse_position_settled"]
+        assert _at_level(settled, stated), (run, settled, stated)
 
 
-# -- the MPC-vs-PI prose (README: "MPC vs PI over 5 trajectories x 7 conditions") --------------------------------
+# -- the MPC-vs-PI section: the scenario matrix's results file ------------------------------------------------
+MATRIX_SECTION = README.split("## MPC vs PI", 1)[1].split("\n## ", 1)[0]
+MATRIX = (RESULTS / "mpc_vs_pi.md").read_text(encoding="utf-8")
+
+
 def test_the_scenario_matrix_has_the_stated_size():
-    # README: "MPC vs PI over 5 trajectories × 7 conditions"
-    found = _search(r"MPC vs PI over (\d+) trajectories × (\d+) conditions")
+    # README: "5 trajectories × 7 conditions"
+    found = _search(r"(\d+)\s+trajectories × (\d+) conditions", MATRIX_SECTION)
     assert (len(sweep.TRAJECTORIES), len(sweep.CONDITIONS)) == (int(found.group(1)), int(found.group(2)))
 
 
-WORDS = {"tenfold": 10, "twentyfold": 20, "thirtyfold": 30, "fiftyfold": 50, "hundredfold": 100}
+def test_the_lemniscate_table_is_the_results_file():
+    # README: "Settled position RMSE [m] on the lemniscate": the results file's rows, cell for cell
+    header = _search(r"\| condition \| (mpc[^\n]*) \|\n", MATRIX_SECTION).group(1)
+    assert f"| trajectory | condition | {header} |" in MATRIX
+    rows = [line for line in MATRIX_SECTION.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert len(rows) == len(sweep.CONDITIONS)
+    for row in rows:
+        assert f"| lemniscate {row}" in MATRIX, row
 
 
-def test_the_disturbance_observer_figures():
-    # README: "`NMPC(..., disturbance_observer=0.5)`, cuts its offset on the lemniscate with the rigid-body plant
-    # twentyfold, to 5e-5 m, still above the PI's 1e-6 m"
-    found = _search(r"disturbance_observer=(\S+)\)`, cuts its offset on the\s+lemniscate with the rigid-body plant\s+"
-                    r"(\w+), to (\S+) m, still above the PI's (\S+) m")
-    settled = {
-        name: metrics.summarize(sweep.simulate_case(sweep.Case(controller=c, plant_variant="rigid_body",
-                                                               disturbance_observer=gain)))["rmse_position_settled"]
-        for name, c, gain in (("mpc", "mpc", None), ("obs", "mpc", float(found.group(1))), ("pi", "pi", None))
-    }
-    factor = WORDS[found.group(2)]
-    assert abs(settled["mpc"] / settled["obs"] / factor - 1) <= 0.1, settled  # "twentyfold": 18 to 22
-    assert _at_level(settled["obs"], found.group(3)) and _at_level(settled["pi"], found.group(4)), settled
+def test_the_win_counts_are_the_results_file():
+    # README: "Over the 35 scenarios `mpc` settles lower than the PI in 15 and `mpc-fast` in 19; the adaptive
+    # `mpc-fast+rls` in 6 of the 10 where the plant differs from the model"
+    found = _search(r"Over the (\d+) scenarios `mpc` settles lower than the PI in (\d+) and `mpc-fast` in (\d+); the "
+                    r"adaptive\s+`mpc-fast\+rls` in (\d+)\s+of the (\d+)", MATRIX_SECTION)
+    n, mpc, fast, rls, m = found.groups()
+    assert f"- `mpc` settles lower than the PI in {mpc} of {n} scenarios" in MATRIX
+    assert f"- `mpc-fast` settles lower than the PI in {fast} of {n} scenarios" in MATRIX
+    assert f"- `mpc-fast+rls` settles lower than the PI in {rls} of {m} scenarios" in MATRIX
 
 
-def test_the_effort_under_measurement_noise():
-    # README: "under measurement noise the PI spends about 9× the MPC's effort" (the median over the trajectories of
-    # the noise condition, benchmarks/results/mpc_vs_pi.md)
-    stated = int(_search(r"under measurement noise the PI spends about (\d+)× the MPC's effort").group(1))
-    cases = sweep.matrix(sweep.TRAJECTORIES, ["noise"], ["mpc", "pi"])
-    effort = [metrics.summarize(sweep.simulate_case(c))["effort"] for c in cases]
-    ratios = [pi / mpc for mpc, pi in zip(effort[::2], effort[1::2])]
-    assert round(float(np.median(ratios))) == stated, ratios
+def _settled(trajectory: str, condition: str, controller: str) -> float:
+    header = [c.strip() for c in _results_row("mpc_vs_pi.md", "| trajectory | condition |")]
+    row = _results_row("mpc_vs_pi.md", f"| {trajectory} | {condition} |")
+    return float(row[header.index(controller)].strip("*"))
+
+
+def test_the_observer_figures_are_the_results_file():
+    # README: "where the model is wrong it cuts the offset about twentyfold"; "`disturbance_observer=0.5` at 20 Hz,
+    # the same time constant at other rates: `1 - 0.5 ** (dt / 0.05)`" (the fast MPC's 0.13)
+    assert "cuts the offset about twentyfold" in MATRIX_SECTION
+    factor = _settled("lemniscate", "rigid_body_plant", "mpc") / _settled("lemniscate", "rigid_body_plant", "mpc+obs")
+    assert abs(factor / 20 - 1) <= 0.1, factor
+    assert "`mpc-fast`: the generated solver at 100 Hz, N = 50, with the observer at the same 72 ms time constant " \
+           "(gain 0.13)" in MATRIX_SECTION.replace("\n", " ")
+    assert round(1 - 0.5 ** (0.01 / 0.05), 2) == 0.13 and round(-0.05 / math.log(1 - 0.5) * 1e3) == 72
+    assert "gain 0.13" in MATRIX and "(gain 0.5)" in MATRIX
+
+
+def test_every_figure_of_the_matrix_prose_is_pinned():
+    # the numbers of the MPC-vs-PI section outside its table, each pinned above or a setting of the matrix that
+    # benchmarks/compare_mpc_pi.py states in the results file
+    settings = {"5", "7", "30", "20", "0.05", "23", "1", "100", "50", "72", "0.13", "0.5", "200", "03"}
+    pinned = {"35", "15", "19", "6", "10"}
+    prose = "\n".join(line for line in MATRIX_SECTION.splitlines() if not line.startswith("|"))
+    prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)", "", prose)
+    numbers = set(re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e-?\d+)?", prose))
+    assert numbers <= settings | pinned, numbers - settings - pinned
+    for setting in ("N = 20, dt = 0.05 s", "100 Hz, N = 50", "23 s", "end at 20 s", "t >= 5 s", "at 200 Hz",
+                    "'mass', 1.3), ('inertia', 0.8)", "'delay': 0.05"):
+        assert setting in MATRIX, setting
 
 
 # -- what is run by default (README: "Command line") -------------------------------------------------------------
@@ -262,7 +293,7 @@ def test_the_animation_sizes_are_the_results_files():
 def test_every_figure_of_the_results_prose_is_pinned():
     # the numbers of the results section outside its table, each pinned by a test above or named in ELSEWHERE;
     # a new figure fails here until it has a test
-    pinned = {"0.3", "0.2", "20", "0.05", "400", "1e-13", "5", "7", "200", "3e-8", "8e-6", "5e-5", "1e-6", "9",
+    pinned = {"0.3", "0.2", "20", "0.05", "400", "1e-13", "5", "200", "3e-7", "3e-8", "8e-6",
               "160", "260",
               "2", "03"}  # "2-vCPU" (the machine), "notebook 03" (a name)
     prose = "\n".join(line for line in RESULTS_SECTION.splitlines() if not line.startswith("|"))
