@@ -360,25 +360,26 @@ def test_rounded_polyline_has_straight_segments_and_arcs_of_the_radius() -> None
 def test_the_mpc_and_the_pi_track_a_planned_path() -> None:
     """Same controllers, same plant (the nominal model), each started at rest on its reference.
 
-    The MPC (RTI, the reference problem's weights): no wheel-speed violation and no failure on the planned path;
-    its settled error is below the one it has on the fast lemniscate (period 12 s, slower overall than this
-    timing but badly timed), and within 10x of the one on the lemniscate retimed by the same planner. (Against
-    the 20 s reference lemniscate it is some 300x larger: its cost u'Ru lags any reference that uses 90 % of
-    the torque, see docs/planning.md.) The PI: no violation, settled error below 1e-5 m."""
+    The planned timing uses 90 % of the torque, so what a controller leaves is its zero-order hold of a torque
+    that changes fast. The default MPC (20 Hz, the input reference): no wheel-speed violation and no failure,
+    its settled error below the one it has on the badly timed fast lemniscate (period 12 s) and a tenth of what
+    the cost u'Ru leaves. At 100 Hz (N = 50) its settled error is within 5x of the 200 Hz PI's, which has no
+    violation and settles below 1e-5 m."""
     model = MecanumModel()
-    mpc = NMPC(TrackingOCP(model), solver="rti")
     planned = tr.time_optimal(ZIGZAG)
     fast = tr.lemniscate(period=12.0)
-    retimed = tr.time_optimal(tr.lemniscate(), heading=None)
 
     def run(controller: object, ref: tr.Trajectory, duration: float) -> dict:
         return metrics.summarize(simulate(controller, ref, ref.sample(0.0).state, duration=duration))
 
+    mpc = NMPC(TrackingOCP(model), solver="rti")
     on_planned = run(mpc, planned, planned.duration + 2.0)
     assert on_planned["wheel_speed_violation"] == 0 and on_planned["failures"] == 0
-    on_fast = run(mpc, fast, 20.0)
-    on_retimed = run(mpc, retimed, retimed.duration + 2.0)
-    assert on_planned["rmse_position_settled"] < on_fast["rmse_position_settled"]
-    assert on_planned["rmse_position_settled"] <= 10 * on_retimed["rmse_position_settled"]
+    assert on_planned["rmse_position_settled"] < run(mpc, fast, 20.0)["rmse_position_settled"]
+    plain = run(NMPC(TrackingOCP(model, input_reference="zero"), solver="rti"), planned, planned.duration + 2.0)
+    assert on_planned["rmse_position_settled"] <= 0.1 * plain["rmse_position_settled"]
     pi = run(CascadedPI(model), planned, planned.duration + 2.0)
     assert pi["wheel_speed_violation"] == 0 and pi["rmse_position_settled"] < 1e-5
+    quick = run(NMPC(TrackingOCP(model, horizon=50, dt=0.01), solver="rti"), planned, planned.duration + 2.0)
+    assert quick["wheel_speed_violation"] == 0 and quick["failures"] == 0
+    assert quick["rmse_position_settled"] <= 5 * pi["rmse_position_settled"], (quick, pi)
