@@ -191,7 +191,7 @@ class ControllerConfig:
                             **overrides: Any) -> list[str]:
         """What this configuration asks of the MPC that a generated solver of the problem ``generated`` (with the
         observer gain ``observer``) cannot give: the [ocp] keys (with ``overrides``) whose values differ from the
-        generated problem's, [solver] options away from their defaults, another observer. Empty when the
+        generated problem's, [solver] options away from their defaults (but the estimator), another observer. Empty when the
         generated solver runs this configuration."""
         conflicts = []
         wanted = self.tracking_ocp(generated.model, **overrides)
@@ -203,7 +203,8 @@ class ControllerConfig:
                 conflicts.append(f"[ocp] {key} = {a!r} (the generated solver has {b!r})")
         for key, value in self.solver.items():
             default = _NMPC_PARAMETERS["solver" if key == "name" else key].default
-            if key != "name" and _plain(value) != _plain(default):
+            # the estimator wraps any controller that takes parameters at run time, a generated solver too
+            if key not in ("name", "estimator") and _plain(value) != _plain(default):
                 conflicts.append(f"[solver] {key} = {value!r}")
         if self.observer and self.observer["gain"] != observer:
             conflicts.append(f"[observer] gain = {self.observer['gain']!r} (the generated solver has {observer!r})")
@@ -329,8 +330,8 @@ def ocp_settings(ocp: TrackingOCP) -> dict[str, Any]:
 
 
 def run_settings(case: Case, controller: Controller) -> dict[str, Any]:
-    """What a case's controller ran with: for the MPC its solver and options, the problem and the observer; for
-    the PI its period, options and gains. Plain values (JSON)."""
+    """What a case's controller ran with: for the MPC its solver and options, the problem, the observer and the
+    online estimator; for the PI its period, options and gains. Plain values (JSON)."""
     if case.controller == "pi":
         settings = {name: _plain(getattr(controller, name, None)) for name in PI_KEYS}
         gains = getattr(controller, "gains", None)
@@ -343,7 +344,7 @@ def run_settings(case: Case, controller: Controller) -> dict[str, Any]:
         solver.update(generated=True, qp_solver=manifest.get("qp_solver"))
     else:
         for name, parameter in _NMPC_PARAMETERS.items():
-            if name != "solver":
+            if name not in ("solver", "estimator"):
                 solver[name] = given.get(name, getattr(controller, name, parameter.default))
     ocp = getattr(controller, "ocp", None)
     return {
@@ -351,6 +352,7 @@ def run_settings(case: Case, controller: Controller) -> dict[str, Any]:
         "solver": _plain(solver),
         "ocp": ocp_settings(ocp) if isinstance(ocp, TrackingOCP) else None,
         "observer": {"gain": case.disturbance_observer},
+        "estimator": case.estimator,
     }
 
 

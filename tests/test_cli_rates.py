@@ -54,3 +54,21 @@ def test_a_flag_that_contradicts_the_generated_solver_is_refused(fast, tmp_path,
     assert len(lines) == 1 and "Traceback" not in r.stderr
     assert f"{flag} {value}" in lines[0] and f"generated with {flag[2:]} {compiled}" in lines[0]
     assert not out.exists()
+
+
+def test_a_configured_estimator_adapts_the_generated_solver(fast, tmp_path):
+    # the configuration's [solver] estimator wraps the generated solver (parameters at run time); oracle: the
+    # library's own run of the same case
+    from mecanum_mpc import metrics, sweep
+
+    config = tmp_path / "adaptive.toml"
+    config.write_text('[ocp]\nhorizon = 50\ndt = 0.01\n[solver]\nestimator = "rls"\n[observer]\ngain = 0.5\n')
+    out = tmp_path / "run.json"
+    r = cli("track", "--solver", f"codegen:{fast}", "--config", str(config), "--duration", "3", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    run = json.loads(out.read_text())
+    assert run["meta"]["estimator"] == "rls"
+    case = sweep.Case(solver=f"codegen:{fast}", horizon=50, mpc_dt=0.01, disturbance_observer=0.5, estimator="rls",
+                      duration=3.0)
+    expected = metrics.summarize(sweep.simulate_case(case))
+    assert run["rmse_position"] == pytest.approx(expected["rmse_position"], rel=1e-9)
