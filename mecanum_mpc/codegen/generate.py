@@ -28,7 +28,6 @@ from ..params import NUMERIC_FIELDS
 from .layout import (
     CFLAGS,
     EXAMPLE_NAME,
-    HEADERS,
     LIBRARY_NAME,
     MANIFEST_NAME,
     QP_DIR,
@@ -46,6 +45,7 @@ from .layout import (
     api_functions,
     copied_templates,
     folder_files,
+    headers,
     link_flags,
     owned_files,
     render,
@@ -393,7 +393,7 @@ def _makefile_values(route: Route, target: Target) -> dict[str, Any]:
         "SHARED_FLAGS": " ".join(SHARED_FLAGS),
         "VERSION_SCRIPT": VERSION_SCRIPT,
         "SOURCES": " ".join(sources(route)),
-        "HEADERS": " ".join(HEADERS),
+        "HEADERS": " ".join(headers(route)),
     }
 
 

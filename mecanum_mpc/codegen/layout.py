@@ -45,7 +45,7 @@ QP_SOLVERS: tuple[str, ...] = tuple(r.value for r in QPRoute)
 
 @dataclasses.dataclass(frozen=True)
 class Route:
-    """What one QP route adds to the common solver: its C source and the QP library it links.
+    """What one QP route adds to the common solver: its C source (and private helpers) and the QP library it links.
 
     The QP library's files are copied into every generated folder: the headers (those the route's source
     includes, and what they include) under ``qp/include/``, ``static_libs`` under ``qp/lib/``, ``shared_libs``
@@ -65,6 +65,7 @@ class Route:
     library: str  # what is linked, and how
     formulation: str  # the QP as the route solves it
     rebuild: str  # how to build the QP library for another target
+    helpers: tuple[str, ...] = ()  # the route's private sources and headers, next to its source
 
     @property
     def library_files(self) -> tuple[str, ...]:
@@ -101,6 +102,7 @@ ROUTES: dict[QPRoute, Route] = {
             "slack per wheel row (sigma = sqrt(2 slack_l2) (s + slack_l1 / (2 slack_l2)) in the LDP)"
         ),
         rebuild="build DAQP for it (static, double precision; its headers under include/daqp/)",
+        helpers=("mmpc_riccati.c", "mmpc_riccati.h"),
     ),
     QPRoute.HPIPM: Route(
         source="mmpc_qp_hpipm.c",
@@ -191,12 +193,17 @@ STATUS_TEXT: dict[int, str] = {
 
 def sources(route: Route) -> tuple[str, ...]:
     """The C sources of the solver library with this route (the example adds ``example_main.c``)."""
-    return ("mmpc_solver.c", route.source, "mmpc_model.c")
+    return ("mmpc_solver.c", route.source, *(h for h in route.helpers if h.endswith(".c")), "mmpc_model.c")
 
 
 def copied_templates(route: Route) -> tuple[str, ...]:
     """The templates copied unchanged into a folder with this route."""
-    return ("mmpc_solver.h", "mmpc_internal.h", "mmpc_solver.c", route.source, EXAMPLE_SOURCE)
+    return ("mmpc_solver.h", "mmpc_internal.h", "mmpc_solver.c", route.source, *route.helpers, EXAMPLE_SOURCE)
+
+
+def headers(route: Route) -> tuple[str, ...]:
+    """The headers the solver library of this route is built from (the API's, the shared ones, the route's)."""
+    return (*HEADERS, *(h for h in route.helpers if h.endswith(".h")))
 
 
 def folder_files(route: Route) -> tuple[str, ...]:

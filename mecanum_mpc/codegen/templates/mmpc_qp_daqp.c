@@ -10,6 +10,7 @@
  * solution (exact penalty: the slacks are 0). Otherwise (or when the hard rows are infeasible) the LDP is solved
  * again with a slack per wheel row: rho1 s + rho2 s^2 = 0.5 sigma^2 - c0 with sigma = sqrt(2 rho2) (s + rho1 /
  * (2 rho2)), and s >= 0 is sigma >= rho1 / sqrt(2 rho2), so the problem stays an LDP in v = [sigma; y].
+ * The recursion and the change of variables are in mmpc_riccati.c; this file holds the candidate rows and DAQP.
  * mmpc_route_create sets DAQP's workspace up for the largest LDP; solving allocates nothing.
  */
 #include <math.h>
@@ -25,8 +26,8 @@
 #undef NU
 
 #include "mmpc_internal.h"
+#include "mmpc_riccati.h"
 
-#define NY (NU * NH)              /* LDP variables (hard wheel rows) */
 #define MROWS (NU * NH + NW * NH) /* every (two-sided) inequality row: torques, wheel speeds */
 /* the candidate rows the LDP holds at most, and how many of them may be slacked wheel rows (mmpc_config.h):
  * the memory of the route grows with their product with NY, not with MROWS * NY */
@@ -34,22 +35,12 @@
 #define MSIG (MMPC_QP_MAX_SOFT_ROWS < NW * NH ? MMPC_QP_MAX_SOFT_ROWS : NW * NH)
 #define NV_MAX (NY + MSIG)           /* LDP variables with a slack per (slacked) wheel row */
 #define MDQ_MAX (MCAND + 2 * MSIG)   /* DAQP rows: the candidates, and a slack bound and a second side per slack */
-#define ROW_U 0
-#define ROW_W 1
 #define DAQP_MAX_ROUNDS (4 * MROWS + 1) /* each round adds a row and raises the optimum: never the limit */
 #define NO_ROOM (-100)               /* ldp_solve: a violated row found no room among the candidates */
 #define MMPC_INF 1e30
 
 struct mmpc_route {
-    /* Riccati recursion of the unconstrained QP */
-    double Li[NH * NU * NU];     /* inverses of the Cholesky factors of Huu_k (lower, column-major) */
-    double K[NH * NU * NZ];      /* feedback gains */
-    double kff[NH * NU];         /* feed-forward terms */
-    double Acl[NH * NZ * NZ];    /* closed loop A_k + B_k K_k */
-    double zu[(NH + 1) * NZ];    /* unconstrained optimum: states */
-    double uu[NH * NU];          /*                        inputs */
-    double zsol[(NH + 1) * NZ];  /* the constrained solution */
-    double usol[NH * NU];
+    mmpc_riccati ric; /* the recursion, the unconstrained optimum and the constrained solution */
     /* the candidate rows, in the variables y: row-major, with their bounds and warm-start sides */
     double rowy[MCAND * NY];
     double cup[MCAND], clo[MCAND];
@@ -74,215 +65,6 @@ struct mmpc_route {
     size_t daqp_bytes; /* DAQP's own allocations (estimated) */
 };
 
-/* The inverse Li of the Cholesky factor L (H = L L', lower) of an NU x NU symmetric matrix: H^-1 = Li' Li.
- * 0 if H is not positive definite. */
-static int chol_inv_nu(const double *H, double *Li)
-{
-    double L[NU * NU], dinv[NU];
-    int i, j, k;
-    memset(L, 0, sizeof(L));
-    for (j = 0; j < NU; j++) {
-        double d = H[j + NU * j];
-        for (k = 0; k < j; k++)
-            d -= L[j + NU * k] * L[j + NU * k];
-        if (!(d > 0.0))
-            return 0;
-        d = sqrt(d);
-        L[j + NU * j] = d;
-        dinv[j] = 1.0 / d;
-        for (i = j + 1; i < NU; i++) {
-            double v = H[i + NU * j];
-            for (k = 0; k < j; k++)
-                v -= L[i + NU * k] * L[j + NU * k];
-            L[i + NU * j] = v * dinv[j];
-        }
-    }
-    /* Li = L^-1, column by column (forward substitution on the identity) */
-    memset(Li, 0, NU * NU * sizeof(double));
-    for (j = 0; j < NU; j++)
-        for (i = j; i < NU; i++) {
-            double v = (i == j) ? 1.0 : 0.0;
-            for (k = j; k < i; k++)
-                v -= L[i + NU * k] * Li[k + NU * j];
-            Li[i + NU * j] = v * dinv[i];
-        }
-    return 1;
-}
-
-/* C (m x n) += A (m x p) B (p x n), column-major, written as column updates (axpy) that the compiler can
- * vectorize; the sizes are compile-time constants at every call. */
-static void gemm_acc(int m, int n, int p, const double *A, const double *B, double *C)
-{
-    int i, j, l;
-    for (j = 0; j < n; j++)
-        for (l = 0; l < p; l++) {
-            const double b = B[l + p * j];
-            for (i = 0; i < m; i++)
-                C[i + m * j] += A[i + m * l] * b;
-        }
-}
-
-/* T (n x m) = A' for A (m x n) */
-static void transpose(int m, int n, const double *A, double *T)
-{
-    int i, j;
-    for (j = 0; j < n; j++)
-        for (i = 0; i < m; i++)
-            T[j + n * i] = A[i + m * j];
-}
-
-/* Riccati recursion of the QP without inequalities, and its solution from z0. 0 if Huu is not positive. */
-static int riccati(mmpc_route *q, const mmpc_solver *s)
-{
-    double P[NZ * NZ], p[NZ];
-    double At[NZ * NZ], Bt[NU * NZ], Huxt[NZ * NU], Lit[NU * NU], Hinv[NU * NU];
-    double PA[NZ * NZ], PB[NZ * NU], Pb[NZ], Huu[NU * NU], Hux[NU * NZ], gu[NU];
-    int k, i, j;
-    memcpy(P, s->QzN, sizeof(P));
-    memcpy(p, s->qz + NH * NZ, sizeof(p));
-    for (k = NH - 1; k >= 0; k--) {
-        const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *b = s->bz + k * NZ;
-        double *Li = q->Li + k * NU * NU, *K = q->K + k * NU * NZ, *kf = q->kff + k * NU;
-        double *Acl = q->Acl + k * NZ * NZ;
-        transpose(NZ, NZ, A, At);
-        transpose(NZ, NU, B, Bt);
-        /* PA = P A, PB = P B, Pb = P b + p */
-        memset(PA, 0, sizeof(PA));
-        gemm_acc(NZ, NZ, NZ, P, A, PA);
-        memset(PB, 0, sizeof(PB));
-        gemm_acc(NZ, NU, NZ, P, B, PB);
-        memcpy(Pb, p, sizeof(Pb));
-        gemm_acc(NZ, 1, NZ, P, b, Pb);
-        /* Huu = Rz + B' P B, Hux = Sz + B' P A, gu = rz + B' Pb (rz: the input reference's gradient) */
-        memcpy(Huu, s->Rz, sizeof(Huu));
-        gemm_acc(NU, NU, NZ, Bt, PB, Huu);
-        memcpy(Hux, s->Sz, sizeof(Hux));
-        gemm_acc(NU, NZ, NZ, Bt, PA, Hux);
-        memcpy(gu, s->rz + k * NU, sizeof(gu));
-        gemm_acc(NU, 1, NZ, Bt, Pb, gu);
-        for (j = 0; j < NU; j++) /* symmetrize */
-            for (i = j + 1; i < NU; i++)
-                Huu[i + NU * j] = Huu[j + NU * i] = 0.5 * (Huu[i + NU * j] + Huu[j + NU * i]);
-        if (!chol_inv_nu(Huu, Li))
-            return 0;
-        /* Huu^-1 = Li' Li; K = -Huu^-1 Hux, kff = -Huu^-1 gu */
-        transpose(NU, NU, Li, Lit);
-        memset(Hinv, 0, sizeof(Hinv));
-        gemm_acc(NU, NU, NU, Lit, Li, Hinv);
-        for (i = 0; i < NU * NU; i++)
-            Hinv[i] = -Hinv[i];
-        memset(K, 0, NU * NZ * sizeof(double));
-        gemm_acc(NU, NZ, NU, Hinv, Hux, K);
-        memset(kf, 0, NU * sizeof(double));
-        gemm_acc(NU, 1, NU, Hinv, gu, kf);
-        /* closed loop Acl = A + B K */
-        memcpy(Acl, A, NZ * NZ * sizeof(double));
-        gemm_acc(NZ, NZ, NU, B, K, Acl);
-        if (k > 0) {
-            /* P <- Qz + A' P A + Hux' K, p <- qz + A' Pb + Hux' kff */
-            transpose(NU, NZ, Hux, Huxt);
-            memcpy(P, s->Qz, sizeof(P));
-            gemm_acc(NZ, NZ, NZ, At, PA, P);
-            gemm_acc(NZ, NZ, NU, Huxt, K, P);
-            for (j = 0; j < NZ; j++) /* symmetrize */
-                for (i = j + 1; i < NZ; i++)
-                    P[i + NZ * j] = P[j + NZ * i] = 0.5 * (P[i + NZ * j] + P[j + NZ * i]);
-            memcpy(p, s->qz + k * NZ, sizeof(p));
-            gemm_acc(NZ, 1, NZ, At, Pb, p);
-            gemm_acc(NZ, 1, NU, Huxt, kf, p);
-        }
-    }
-    /* forward: the unconstrained optimum */
-    memcpy(q->zu, s->z0, sizeof(s->z0));
-    for (k = 0; k < NH; k++) {
-        const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *b = s->bz + k * NZ;
-        const double *K = q->K + k * NU * NZ, *z = q->zu + k * NZ;
-        double *u = q->uu + k * NU, *zn = q->zu + (k + 1) * NZ;
-        memcpy(u, q->kff + k * NU, NU * sizeof(double));
-        gemm_acc(NU, 1, NZ, K, z, u);
-        memcpy(zn, b, NZ * sizeof(double));
-        gemm_acc(NZ, 1, NZ, A, z, zn);
-        gemm_acc(NZ, 1, NU, B, u, zn);
-    }
-    return 1;
-}
-
-/* Row of a constraint in the LDP variables y (adjoint sweep from its stage down to 0). */
-static void ldp_row(const mmpc_route *q, const mmpc_solver *s, int type, int stage, int idx, double *row)
-{
-    double g[NZ], gn[NZ], t[NU];
-    int k, j, i, l;
-    memset(row, 0, NY * sizeof(double));
-    memset(g, 0, sizeof(g));
-    k = stage;
-    if (type == ROW_U) {
-        const double *K = q->K + k * NU * NZ;
-        memcpy(row + k * NU, q->Li + k * NU * NU + NU * idx, sizeof(t)); /* Li e_idx */
-        for (j = 0; j < NZ; j++)
-            g[j] = K[idx + NU * j];
-    } else {
-        for (j = 0; j < 3; j++)
-            g[3 + j] = s->J[idx + NW * j];
-    }
-    for (j = k - 1; j >= 0; j--) {
-        const double *B = s->Bz + j * NZ * NU, *Acl = q->Acl + j * NZ * NZ;
-        double *r = row + j * NU;
-        for (i = 0; i < NU; i++) {
-            double v = 0.0;
-            for (l = 0; l < NZ; l++)
-                v += B[l + NZ * i] * g[l];
-            t[i] = v;
-        }
-        gemm_acc(NU, 1, NU, q->Li + j * NU * NU, t, r); /* Li B' g */
-        if (j > 0) {
-            for (i = 0; i < NZ; i++) {
-                double v = 0.0;
-                for (l = 0; l < NZ; l++)
-                    v += Acl[l + NZ * i] * g[l];
-                gn[i] = v;
-            }
-            memcpy(g, gn, sizeof(g));
-        }
-    }
-}
-
-/* The trajectory of an LDP point y: usol = uu + du, zsol = zu + dz. */
-static void ldp_primal(mmpc_route *q, const mmpc_solver *s, const double *y)
-{
-    double dz[NZ], dzn[NZ], du[NU];
-    int k, i, l;
-    memset(dz, 0, sizeof(dz));
-    memcpy(q->zsol, q->zu, NZ * sizeof(double));
-    for (k = 0; k < NH; k++) {
-        const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *K = q->K + k * NU * NZ;
-        const double *Li = q->Li + k * NU * NU;
-        for (i = 0; i < NU; i++) { /* du = Li' y_k */
-            double v = 0.0;
-            for (l = 0; l < NU; l++)
-                v += Li[l + NU * i] * y[k * NU + l];
-            du[i] = v;
-        }
-        for (i = 0; i < NU; i++) {
-            double v = du[i];
-            for (l = 0; l < NZ; l++)
-                v += K[i + NU * l] * dz[l];
-            du[i] = v;
-            q->usol[k * NU + i] = q->uu[k * NU + i] + v;
-        }
-        for (i = 0; i < NZ; i++) {
-            double v = 0.0;
-            for (l = 0; l < NZ; l++)
-                v += A[i + NZ * l] * dz[l];
-            for (l = 0; l < NU; l++)
-                v += B[i + NZ * l] * du[l];
-            dzn[i] = v;
-        }
-        memcpy(dz, dzn, sizeof(dz));
-        for (i = 0; i < NZ; i++)
-            q->zsol[(k + 1) * NZ + i] = q->zu[(k + 1) * NZ + i] + dz[i];
-    }
-}
-
 static double wheel_speed(const mmpc_solver *s, const double *z, int i)
 {
     return s->J[i] * z[3] + s->J[i + NW] * z[4] + s->J[i + 2 * NW] * z[5];
@@ -304,12 +86,12 @@ static int add_candidate(mmpc_route *q, const mmpc_solver *s, int type, int stag
     q->cand_sigma[c] = -1;
     if (type == ROW_W)
         q->cand_sigma[c] = q->nwheel++;
-    ldp_row(q, s, type, stage, idx, q->rowy + (size_t)c * NY);
+    mmpc_riccati_row(&q->ric, s, type, stage, idx, q->rowy + (size_t)c * NY);
     if (type == ROW_U) {
-        val = q->uu[stage * NU + idx];
+        val = q->ric.uu[stage * NU + idx];
         lim = s->p[6];
     } else {
-        val = wheel_speed(s, q->zu + stage * NZ, idx);
+        val = wheel_speed(s, q->ric.zu + stage * NZ, idx);
         lim = s->p[7];
     }
     q->clo[c] = -lim - val;
@@ -518,8 +300,8 @@ static int daqp_round(mmpc_route *q, int soft, int *iters)
 static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
 {
     int round, flag = 1, added;
-    memcpy(q->usol, q->uu, sizeof(q->usol));
-    memcpy(q->zsol, q->zu, sizeof(q->zsol));
+    memcpy(q->ric.usol, q->ric.uu, sizeof(q->ric.usol));
+    memcpy(q->ric.zsol, q->ric.zu, sizeof(q->ric.zsol));
     if (soft && q->nwheel > MSIG) {
         drop_inactive(q); /* the hard solve's candidates: keep its active rows only */
         if (q->nwheel > MSIG)
@@ -533,8 +315,8 @@ static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
             return flag;
         memset(q->y, 0, sizeof(q->y));
         memcpy(q->y, q->v + (soft ? q->nwheel : 0), (size_t)q->ny_eff * sizeof(double));
-        ldp_primal(q, s, q->y);
-        added = add_violated(q, s, q->usol, q->zsol, soft);
+        mmpc_riccati_primal(&q->ric, s, q->y);
+        added = add_violated(q, s, q->ric.usol, q->ric.zsol, soft);
         if (added == 0)
             return flag;
         if (added == NO_ROOM)
@@ -551,7 +333,7 @@ static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
 int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info *info)
 {
     int i, k, flag, iters = 0, soft = 0, need_soft = 0;
-    if (!riccati(q, s))
+    if (!mmpc_riccati_solve(&q->ric, s))
         return MMPC_QP_NAN;
     /* candidates: the previous active rows (shifted one stage), then what the unconstrained optimum violates */
     q->ncand = 0;
@@ -568,7 +350,7 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         c = add_candidate(q, s, q->warm_type[i], st, q->warm_idx[i]);
         q->act[c] = q->warm_lower[i] ? -1 : 1;
     }
-    flag = add_violated(q, s, q->uu, q->zu, soft) == NO_ROOM ? NO_ROOM : ldp_solve(q, s, soft, &iters);
+    flag = add_violated(q, s, q->ric.uu, q->ric.zu, soft) == NO_ROOM ? NO_ROOM : ldp_solve(q, s, soft, &iters);
     if (MMPC_SOFT && !soft) {
         /* exact penalty: with hard rows feasible and every wheel-row multiplier <= rho1 the slacks are 0 */
         if (flag == -1)
@@ -595,7 +377,7 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
             return MMPC_QP_ROWS;
         return flag == -4 ? MMPC_QP_MAX_ITER : MMPC_QP_OTHER;
     }
-    if (!mmpc_all_finite(q->usol, NH * NU) || !mmpc_all_finite(q->zsol, (NH + 1) * NZ))
+    if (!mmpc_all_finite(q->ric.usol, NH * NU) || !mmpc_all_finite(q->ric.zsol, (NH + 1) * NZ))
         return MMPC_QP_NAN;
     /* slacks (soft): s = sigma / sqrt(2 rho2) - rho1 / (2 rho2) >= 0 */
     memset(s->slack, 0, sizeof(s->slack));
@@ -626,8 +408,8 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     }
     memcpy(s->xbar, x_hat, NX * sizeof(double));
     for (k = 1; k <= NH; k++)
-        memcpy(s->xbar + k * NX, q->zsol + k * NZ, NX * sizeof(double));
-    memcpy(s->ubar, q->usol, sizeof(s->ubar));
+        memcpy(s->xbar + k * NX, q->ric.zsol + k * NZ, NX * sizeof(double));
+    memcpy(s->ubar, q->ric.usol, sizeof(s->ubar));
     return MMPC_SUCCESS;
 }
 

@@ -1,0 +1,38 @@
+/* mmpc_riccati.h - the "daqp" route's change of variables (mmpc_riccati.c); not part of the API.
+ *
+ * A Riccati recursion of the step's QP without its inequalities gives the unconstrained optimum (zu, uu) and
+ * u_k = uu_k + K_k dz_k + L_k^-T y_k, under which every dynamically feasible trajectory is a point y of a
+ * least-distance problem (cost J* + 0.5 |y|^2). mmpc_qp_daqp.c builds the LDP's rows with mmpc_riccati_row, solves
+ * it with DAQP and maps its solution back with mmpc_riccati_primal.
+ */
+#ifndef MMPC_RICCATI_H
+#define MMPC_RICCATI_H
+
+#include "mmpc_internal.h"
+
+#define NY (NU * NH) /* LDP variables (hard wheel rows) */
+#define ROW_U 0      /* a torque row */
+#define ROW_W 1      /* a wheel-speed row */
+
+typedef struct {
+    double Li[NH * NU * NU];    /* inverses of the Cholesky factors of Huu_k (lower, column-major) */
+    double K[NH * NU * NZ];     /* feedback gains */
+    double kff[NH * NU];        /* feed-forward terms */
+    double Acl[NH * NZ * NZ];   /* closed loop A_k + B_k K_k */
+    double zu[(NH + 1) * NZ];   /* unconstrained optimum: states */
+    double uu[NH * NU];         /*                        inputs */
+    double zsol[(NH + 1) * NZ]; /* the constrained solution (mmpc_riccati_primal) */
+    double usol[NH * NU];
+} mmpc_riccati;
+
+/* The recursion of the QP of s and its unconstrained optimum from s->z0. 0 if some Huu_k is not positive. */
+int mmpc_riccati_solve(mmpc_riccati *q, const mmpc_solver *s);
+
+/* The row (NY) in y of the torque (type ROW_U, stage 0..NH-1) or wheel-speed (ROW_W, stage 1..NH) constraint
+ * idx: its value is row . y plus the unconstrained optimum's. One adjoint sweep from the stage down to 0. */
+void mmpc_riccati_row(const mmpc_riccati *q, const mmpc_solver *s, int type, int stage, int idx, double *row);
+
+/* The trajectory of the LDP point y (NY): usol = uu + du, zsol = zu + dz. */
+void mmpc_riccati_primal(mmpc_riccati *q, const mmpc_solver *s, const double *y);
+
+#endif
