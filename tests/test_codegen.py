@@ -189,8 +189,10 @@ def test_build_failure_reports_the_compiler(tmp_path: Path, built: Path) -> None
     broken = tmp_path / "broken"
     shutil.copytree(built, broken)
     (broken / "mmpc_solver.c").write_text("int this is not C;\n")
-    with pytest.raises(ValueError, match=r"compiling the generated solver .* failed:(.|\n)*error"):
+    with pytest.raises(ValueError, match=r"compiling the generated solver .* failed: .*mmpc_solver\.c.*error") as info:
         codegen.build(broken)
+    # the first line, all the command line prints, names the file and the compiler's error
+    assert "mmpc_solver.c:1" in str(info.value).splitlines()[0]
 
 
 def test_load_refuses_an_unbuilt_solver(tmp_path: Path, ocp: TrackingOCP) -> None:

@@ -163,11 +163,16 @@ def build(
             if output.strip():
                 diagnostics.append(output.strip())
             if proc.returncode != 0 and failed is None:
-                failed = (cmd, output)
+                failed = (cmd, output, proc.returncode)
         if failed is not None:
-            cmd, output = failed
-            tail = "\n".join(output.strip().splitlines()[-25:])
-            raise ValueError(f"compiling the generated solver in {str(out)!r} failed:\n$ {shlex.join(cmd)}\n{tail}")
+            cmd, output, status = failed
+            lines = output.strip().splitlines()
+            # the first line says what went wrong (the command line prints only that one): the compiler's first error
+            first = next((line.strip() for line in lines if "error" in line.lower()), lines[-1].strip() if lines else
+                         f"{cmd[0]} exited with status {status}")
+            tail = "\n".join(lines[-25:])
+            raise ValueError(f"compiling the generated solver in {str(out)!r} failed: {first}\n$ {shlex.join(cmd)}\n"
+                             f"{tail}")
 
     try:
         run_all(compile_cmds)
