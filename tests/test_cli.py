@@ -170,3 +170,17 @@ def test_ctrl_c_ends_a_run_with_status_130_and_writes_nothing(tmp_path):
     assert p.returncode == 130, err
     assert err.strip().splitlines()[-1] == "mecanum-mpc: interrupted" and "Traceback" not in err
     assert out == "" and list(tmp_path.iterdir()) == []
+
+
+def test_a_reader_that_closes_stdout_early_costs_no_file(tmp_path):
+    # `mecanum-mpc track ... | true`: the files are written before the table is printed, and the closed pipe ends
+    # the command quietly with status 1 instead of an error and a lost JSON
+    out = tmp_path / "run.json"
+    proc = subprocess.Popen([sys.executable, "-m", "mecanum_mpc.cli", "track", "--controller", "pi", "--duration", "1",
+                             "--json", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    proc.stdout.close()  # the reader is gone before anything is printed
+    stderr = proc.stderr.read()
+    assert proc.wait(timeout=300) == 1, stderr
+    assert stderr == ""
+    assert json.loads(out.read_text())["controller"] == "pi"

@@ -34,6 +34,8 @@ __all__ = [
 
 #: Exit statuses: bad input; a controller that failed every control step (nothing written); interrupted (Ctrl-C).
 EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 2, 3, 130
+#: stdout closed by its reader (``| head``): everything else was written; the status Python's documentation suggests
+EXIT_BROKEN_PIPE = 1
 
 logger = logging.getLogger("mecanum_mpc.cli")
 

@@ -47,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
                     ocp_options=reference)
         with progress_bar(args, s) as bar:
             rows[s] = metrics.summarize(simulate_case(case, progress=bar))
+    if args.json is not None:  # before the table: a reader that stops early (``| head``) cannot cost the file
+        write_json(args.json, rows)
     base = rows.get("ipopt", {}).get("solve_time_ms", {}).get("median")
     header = (f"{'solver':<16}{'median ms':>11}{'p95 ms':>10}{'p99 ms':>10}{'max ms':>10}{'step ms':>10}"
               f"{'RMSE m':>10}{'fail':>6}{'vs ipopt':>10}")
@@ -60,6 +62,4 @@ def run(args: argparse.Namespace) -> int:
         ratio = f"{base / t['median']:.1f}x" if base and t["median"] else "n/a"
         print(f"{s:<16}{t['median']:>11.3f}{t['p95']:>10.3f}{t['p99']:>10.3f}{t['max']:>10.3f}"
               f"{r['step_time_ms']['median']:>10.3f}{r['rmse_position']:>10.4f}{r['failures']:>6d}{ratio:>10}")
-    if args.json is not None:
-        write_json(args.json, rows)
     return 0

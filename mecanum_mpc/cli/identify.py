@@ -34,7 +34,7 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Identify, print the table, then write the TOML (and the figure and JSON when asked)."""
+    """Identify, write the TOML (and the figure and JSON when asked), then print the table."""
     from ..identify import identify
 
     for path, what in ((args.out, "out"), (args.plot, "plot"), (args.json, "json")):
@@ -46,9 +46,6 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     result = identify(args.log, variant=args.variant, fit=fit, known=known, segment=args.segment)
     logger.info("identified in %.2f s", time.perf_counter() - start)
-    print(f"{result.source}: {result.t.shape[0]} rows, {result.t[-1] - result.t[0]:.3g} s, "
-          f"{result.variant} model, {result.segment_starts.shape[0]} segments")
-    print(result.summary())
     figure = None
     if args.plot is not None:
         figure = result.figure()  # before any file is written: a failure here leaves nothing behind
@@ -64,5 +61,9 @@ def run(args: argparse.Namespace) -> int:
         save_figure(figure, args.plot)
     if args.json is not None:
         write_json(args.json, result.to_dict())
+    # printed last: a reader that stops early (``| head``) cannot cost a file
+    print(f"{result.source}: {result.t.shape[0]} rows, {result.t[-1] - result.t[0]:.3g} s, "
+          f"{result.variant} model, {result.segment_starts.shape[0]} segments")
+    print(result.summary())
     print(f"wrote {args.out}")
     return 0

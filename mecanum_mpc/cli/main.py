@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from typing import Sequence
 
 from .._version import __version__
 from . import bench, codegen, config, identify, plan, track
-from ._common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, Parser, RunFailed, UsageError
+from ._common import EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, Parser, RunFailed, UsageError
 
 __all__ = ["build_parser", "main"]
 
@@ -45,7 +46,8 @@ def build_parser() -> Parser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status: 0; 2 for bad input (one line on stderr, nothing written);
     3 when a controller failed every control step (nothing written unless ``--keep-going``); 130 when interrupted
-    (Ctrl-C: nothing half-written)."""
+    (Ctrl-C: nothing half-written); 1, silently, when the reader of stdout closed it early (the files are written
+    before the table is printed)."""
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -56,6 +58,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.stderr.write("mecanum-mpc: error: a command is required (mecanum-mpc --help lists them)\n")
             return EXIT_USAGE
         return int(args.handler(args))
+    except BrokenPipeError:  # the reader of stdout stopped early (| head): not an error of the run
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that Python's own flush at exit fails no more
+        return EXIT_BROKEN_PIPE
     except (UsageError, ValueError, OSError, ImportError, RunFailed) as exc:
         first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         sys.stderr.write(f"mecanum-mpc: error: {first_line}\n")

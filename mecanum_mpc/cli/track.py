@@ -238,7 +238,7 @@ def _check_outputs(args: argparse.Namespace, controllers: Sequence[str]) -> dict
 
 # -- commands -------------------------------------------------------------------------------------
 def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
-    """Run each controller on the same plant; print the settings and the table; write what was asked for."""
+    """Run each controller on the same plant; write what was asked for; print the settings and the table."""
     from .. import logs, metrics, plotting
     from ..config import checked_controller, load
     from ..sweep import case_size, simulate_case
@@ -266,8 +266,6 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
                                       "solver": case.solver if case.controller == "mpc" else None,
                                       "meta": metas[case.controller]}
     first = results[controllers[0]]
-    print(format_header(first, metas))
-    print(format_table(summaries))
     if args.json is not None:
         write_json(args.json, summaries if len(controllers) > 1 else summaries[controllers[0]])
     for name, path in log_files.items():
@@ -280,4 +278,7 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
 
         with progress_bar(args, "animation", unit="frame") as bar:
             animate(results if len(results) > 1 else first, args.animate, cases[0].params, progress=bar)
+    # printed last: a reader that stops early (``| head``) cannot cost a file
+    print(format_header(first, metas))
+    print(format_table(summaries))
     return 0
