@@ -171,6 +171,41 @@ def test_bad_parent_and_bad_arguments(tmp_path: Path, ocp: TrackingOCP, monkeypa
         codegen.load(tmp_path / "nowhere")
 
 
+def test_an_interrupted_generate_leaves_the_folder_as_it_was(tmp_path: Path, ocp: TrackingOCP,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    # Ctrl-C (or a full disk) while the files are written: a new folder does not appear, an existing one keeps
+    # its files; nothing half-written is left anywhere
+    real_write = Path.write_bytes
+
+    def interrupted(self: Path, data: bytes) -> int:
+        if self.suffix in (".a", ".h"):  # the QP library's copy, written last
+            raise KeyboardInterrupt
+        return real_write(self, data)
+
+    monkeypatch.setattr(Path, "write_bytes", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        codegen.generate(ocp, tmp_path / "solver")
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.undo()
+    out = codegen.generate(ocp, tmp_path / "solver")
+    (out / "notes.txt").write_text("mine")
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    monkeypatch.setattr(Path, "write_bytes", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        codegen.generate(TrackingOCP(MecanumModel(), horizon=7), out, overwrite=True)
+    monkeypatch.undo()
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert [p.name for p in tmp_path.iterdir()] == ["solver"]
+    # and a finished overwrite replaces the owned files only, with the folder's usual permissions
+    again = codegen.generate(TrackingOCP(MecanumModel(), horizon=7), out, overwrite=True)
+    assert json.loads((again / "manifest.json").read_text())["horizon"] == 7
+    assert (again / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in again.iterdir() if p.name.startswith(".")) == []
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    assert (codegen.generate(ocp, tmp_path / "other").stat().st_mode & 0o777) == (fresh.stat().st_mode & 0o777)
+
+
 def test_nothing_written_outside_out_dir(tmp_path: Path, ocp: TrackingOCP, monkeypatch: pytest.MonkeyPatch) -> None:
     cwd = tmp_path / "cwd"
     cwd.mkdir()

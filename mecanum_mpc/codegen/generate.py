@@ -12,6 +12,7 @@ import logging
 import math
 import os
 import shutil
+import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
@@ -175,20 +176,27 @@ def generate(
     texts.update({file: render(file + ".in", values[file]) for file in RENDERED})
     texts[MANIFEST_NAME] = json.dumps(manifest, indent=2) + "\n"
 
-    out = _prepare_out_dir(out_dir, overwrite)
-    cg = ca.CodeGenerator(
-        "mmpc_model.c",
-        {"with_header": True, "casadi_real": "double", "casadi_int": "int", "main": False, "mex": False,
-         "with_mem": False, "verbose": False},
-    )
-    for f in functions:
-        cg.add(f)
-    cg.generate(str(out) + os.sep)
-    for file, text in texts.items():
-        (out / file).write_text(text, encoding="utf-8")
-    for file, content in qp.files.items():
-        (out / file).parent.mkdir(parents=True, exist_ok=True)
-        (out / file).write_bytes(content)
+    out = _check_out_dir(out_dir, overwrite)
+    # written into a scratch folder next to out_dir, then moved in: an interruption (Ctrl-C, a full disk) leaves
+    # out_dir as it was, never half-written
+    scratch = _scratch_dir(out)
+    try:
+        cg = ca.CodeGenerator(
+            "mmpc_model.c",
+            {"with_header": True, "casadi_real": "double", "casadi_int": "int", "main": False, "mex": False,
+             "with_mem": False, "verbose": False},
+        )
+        for f in functions:
+            cg.add(f)
+        cg.generate(str(scratch) + os.sep)
+        for file, text in texts.items():
+            (scratch / file).write_text(text, encoding="utf-8")
+        for file, content in qp.files.items():
+            (scratch / file).parent.mkdir(parents=True, exist_ok=True)
+            (scratch / file).write_bytes(content)
+        _move_in(scratch, out)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     logger.info("generated the C solver (N=%d, dt=%g s) in %s", data["horizon"], data["dt"], out)
     return out
 
@@ -294,7 +302,8 @@ def _renamed(f: ca.Function, name: str) -> ca.Function:
 
 
 # -- the output folder --------------------------------------------------------------------------------------
-def _prepare_out_dir(out_dir: str | os.PathLike[str], overwrite: bool) -> Path:
+def _check_out_dir(out_dir: str | os.PathLike[str], overwrite: bool) -> Path:
+    """``out_dir`` as a Path, once it is known that it can be written (ValueError naming why not)."""
     out = Path(out_dir)
     if out.exists():
         if not out.is_dir():
@@ -304,11 +313,6 @@ def _prepare_out_dir(out_dir: str | os.PathLike[str], overwrite: bool) -> Path:
                              "its files")
         if not os.access(out, os.W_OK | os.X_OK):
             raise ValueError(f"out_dir {str(out)!r} is not writable")
-        for name in owned_files():  # only what generate/build write: nothing else is touched
-            if (out / name).is_dir() and not (out / name).is_symlink():
-                shutil.rmtree(out / name)  # qp/: the QP library's copy
-            else:
-                (out / name).unlink(missing_ok=True)
         return out
     parent = out.parent if str(out.parent) else Path(".")
     if parent.exists() and not parent.is_dir():
@@ -317,11 +321,39 @@ def _prepare_out_dir(out_dir: str | os.PathLike[str], overwrite: bool) -> Path:
         raise ValueError(f"out_dir {str(out)!r}: its parent directory {str(parent)!r} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise ValueError(f"out_dir {str(out)!r}: its parent directory {str(parent)!r} is not writable")
-    try:
-        out.mkdir()
-    except OSError as exc:
-        raise ValueError(f"out_dir {str(out)!r} cannot be created: {exc}") from None
     return out
+
+
+def _scratch_dir(out: Path) -> Path:
+    """A new hidden folder to write into: inside ``out`` when it exists (overwrite), else next to it. Made with
+    the process's umask, as ``out`` itself would be."""
+    where = out if out.exists() else (out.parent if str(out.parent) else Path("."))
+    for _ in range(100):
+        scratch = where / f".{out.name}.generating-{uuid.uuid4().hex[:8]}"
+        try:
+            scratch.mkdir()
+            return scratch
+        except FileExistsError:
+            continue
+    raise ValueError(f"cannot make a scratch folder in {str(where)!r}")
+
+
+def _move_in(scratch: Path, out: Path) -> None:
+    """Make the finished folder ``scratch`` ``out``: renamed into place when ``out`` is new; else the files this
+    package owns in ``out`` are replaced by the new ones (nothing else in ``out`` is touched)."""
+    if not out.exists():
+        try:
+            os.rename(scratch, out)
+        except OSError as exc:
+            raise ValueError(f"out_dir {str(out)!r} cannot be created: {exc}") from None
+        return
+    for name in owned_files():  # only what generate/build write
+        if (out / name).is_dir() and not (out / name).is_symlink():
+            shutil.rmtree(out / name)  # qp/: the QP library's copy
+        else:
+            (out / name).unlink(missing_ok=True)
+    for item in scratch.iterdir():
+        os.replace(item, out / item.name)
 
 
 # -- template values ----------------------------------------------------------------------------------------
