@@ -230,6 +230,29 @@ def test_build_failure_reports_the_compiler(tmp_path: Path, built: Path) -> None
     assert "mmpc_solver.c:1" in str(info.value).splitlines()[0]
 
 
+def test_a_failed_link_leaves_no_library(tmp_path: Path, built: Path) -> None:
+    # a compiler that writes half a library and dies (as an interrupted link would): the folder keeps no
+    # libmmpc.so, and no temporary file either
+    folder = tmp_path / "solver"
+    shutil.copytree(built, folder)
+    for name in ("libmmpc.so", "example_main"):
+        (folder / name).unlink()
+    real = shutil.which("cc") or shutil.which("gcc")
+    assert real is not None
+    dying = tmp_path / "dying-cc"
+    dying.write_text(f"""#!/bin/sh
+case " $* " in *" -shared "*)
+  while [ "$1" != "-o" ]; do shift; done; printf 'half' > "$2"; exit 1;;
+esac
+exec {real} "$@"
+""")
+    dying.chmod(0o755)
+    with pytest.raises(ValueError, match="compiling the generated solver"):
+        codegen.build(folder, cc=str(dying))
+    assert not (folder / "libmmpc.so").exists()
+    assert not [p.name for p in folder.iterdir() if p.name.startswith(".") or p.suffix == ".o"]
+
+
 def test_load_refuses_an_unbuilt_solver(tmp_path: Path, ocp: TrackingOCP) -> None:
     out = codegen.generate(ocp, tmp_path / "solver")
     with pytest.raises(ValueError, match="run build"):

@@ -139,9 +139,11 @@ def build(
     start = time.perf_counter()
     compile_cmds = [[compiler, *cflags, "-c", src, "-o", object_name(src)]
                     for src in (*sources(route), EXAMPLE_SOURCE)]
+    # linked under a temporary name and renamed when complete: an interrupted link never leaves a truncated file
+    staged = {LIBRARY_NAME: f".{LIBRARY_NAME}.linking", EXAMPLE_NAME: f".{EXAMPLE_NAME}.linking"}
     link_cmds = [
-        [compiler, *cflags, *SHARED_FLAGS, "-o", LIBRARY_NAME, *library_objects, *ldflags],
-        [compiler, *cflags, "-o", EXAMPLE_NAME, example_object, *library_objects, *ldflags],
+        [compiler, *cflags, *SHARED_FLAGS, "-o", staged[LIBRARY_NAME], *library_objects, *ldflags],
+        [compiler, *cflags, "-o", staged[EXAMPLE_NAME], example_object, *library_objects, *ldflags],
     ]
     diagnostics: list[str] = []
     env = {**os.environ, "LC_ALL": "C"}
@@ -177,10 +179,13 @@ def build(
     try:
         run_all(compile_cmds)
         run_all(link_cmds)
+        for final, temporary in staged.items():
+            os.replace(out / temporary, out / final)
     except OSError as exc:
         raise ValueError(f"cannot run the C compiler {compiler!r}: {exc}") from None
-    for obj in (*library_objects, example_object):
-        (out / obj).unlink(missing_ok=True)
+    finally:
+        for name in (*library_objects, example_object, *staged.values()):
+            (out / name).unlink(missing_ok=True)
     elapsed = time.perf_counter() - start
     warnings = "\n".join(diagnostics)
     if warnings:
