@@ -47,10 +47,9 @@ FAST_N, FAST_DT = 50, 0.01
 # fast MPC keeps the 20 Hz default's time constant (72 ms): 0.13 at 100 Hz (0.5 there loses stability under
 # measurement noise on the fast lemniscate and under any uncompensated delay)
 FAST_GAIN = round(1.0 - (1.0 - DEFAULT_OBSERVER_GAIN) ** (FAST_DT / 0.05), 2)
-CONTROLLERS = ("mpc", "mpc+obs", "mpc-fast", "pi")
 #: Conditions where the plant differs from the model: the adaptive MPCs run there.
 ADAPTIVE_CONDITIONS = ("rigid_body_plant", "mass+30%_inertia-20%")
-ADAPTIVE = ("mpc+rls", "mpc-fast+rls")
+#: The controllers' row names (see ``name``), in the tables' order.
 COLUMN_ORDER = ("mpc", "mpc+obs", "mpc+rls", "mpc-fast", "mpc-fast+rls", "pi")
 COLUMNS = (
     ("rmse_position", "RMSE [m]", "{:.4f}"),
@@ -181,7 +180,7 @@ def report(rows: list[dict], args: argparse.Namespace, wall: float, load: tuple[
         "## Where each controller wins",
         "",
     ]
-    for ctrl in ("mpc", "mpc+obs", "mpc-fast", *ADAPTIVE):
+    for ctrl in (k for k in COLUMN_ORDER if k != "pi"):
         runs = [(t, c) for t, c in scenarios if (t, c, ctrl) in settled]
         wins = sum(1 for t, c in runs if settled[t, c, ctrl] < settled[t, c, "pi"])
         within = sum(1 for t, c in runs if settled[t, c, ctrl] <= 2 * settled[t, c, "pi"])

@@ -352,7 +352,7 @@ def run_settings(case: Case, controller: Controller) -> dict[str, Any]:
         "solver": _plain(solver),
         "ocp": ocp_settings(ocp) if isinstance(ocp, TrackingOCP) else None,
         "observer": {"gain": case.disturbance_observer},
-        "estimator": case.estimator,
+        "estimator": _plain(case.estimator if case.estimator is not None else given.get("estimator")),
     }
 
 

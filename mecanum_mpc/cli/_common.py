@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any, NoReturn
 
-from .._util import atomic_write
+from .._util import ProgressBar, atomic_write
 
 __all__ = [
     "UsageError",
@@ -147,7 +147,7 @@ def load_params(path: Path | None) -> Any:
     return RobotParams() if path is None else RobotParams.from_toml(path)
 
 
-class Progress:
+class Progress(ProgressBar):
     """A progress callback ``(done, total)``: a bar on stderr for work that takes more than 2 s when stderr is a
     terminal (none with ``--quiet``); where no bar is drawn, a log line (shown with ``--verbose``) every tenth of
     the work and at least every :attr:`LOG_EVERY` s."""
@@ -155,30 +155,19 @@ class Progress:
     LOG_EVERY = 10.0
 
     def __init__(self, args: argparse.Namespace, desc: str, unit: str = "step") -> None:
-        from .._util import ProgressBar
-
-        self._bar = ProgressBar(desc, unit=unit, disable=bool(getattr(args, "quiet", False)))
+        super().__init__(desc, unit=unit, disable=bool(getattr(args, "quiet", False)))
         self._desc, self._unit = desc, unit
         self._tenth = 0
         self._logged = time.monotonic()
 
     def __call__(self, done: int, total: int) -> None:
-        self._bar(done, total)
-        if self._bar.shown or not logger.isEnabledFor(logging.INFO):
+        super().__call__(done, total)
+        if self.shown or not logger.isEnabledFor(logging.INFO):
             return
         tenth = 10 * done // max(total, 1)
         if tenth > self._tenth or time.monotonic() - self._logged >= self.LOG_EVERY:
             self._tenth, self._logged = tenth, time.monotonic()
             logger.info("%s: %d of %d %ss (%.0f%%)", self._desc, done, total, self._unit, 100.0 * done / max(total, 1))
-
-    def close(self) -> None:
-        self._bar.close()
-
-    def __enter__(self) -> "Progress":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def progress_bar(args: argparse.Namespace, desc: str, unit: str = "step") -> Progress:
