@@ -9,6 +9,9 @@ per-step solver record (``status``, ``success``, ``iterations``, ``solve_time_s`
 ``u_commanded``, and ``x_pred`` when predictions were kept) and ``meta``, a JSON text describing the run.
 
 Note that ``vx, vy, omega`` here are the state's robot-frame velocities; a trajectory CSV's are global-frame.
+
+A log can also be a ROS 2 bag (``.mcap``, ``.db3``, or a bag folder to read) on standard topics and types, with the
+optional ``rosbags`` package (:mod:`mecanum_mpc.bags`, docs/logs.md).
 """
 
 from __future__ import annotations
@@ -23,9 +26,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from . import bags
 from ._util import atomic_write
 
 if TYPE_CHECKING:
+    from .params import RobotParams
     from .sim import SimResult
 
 __all__ = ["LOG_COLUMNS", "REFERENCE_COLUMNS", "RunLog", "from_result", "write_log", "read_log"]
@@ -103,17 +108,29 @@ def from_result(result: "SimResult", meta: dict[str, Any] | None = None) -> RunL
                   None if result.reference_u is None else result.reference_u.copy(), record, described, "simulation")
 
 
-def write_log(log: "RunLog | SimResult", path: str | Path) -> Path:
-    """Write a log (or a run's log) as CSV or NPZ, by the suffix of ``path``; the file appears whole or not at all.
+def write_log(
+    log: "RunLog | SimResult",
+    path: str | Path,
+    *,
+    params: "RobotParams | None" = None,
+    topics: bags.BagTopics | None = None,
+) -> Path:
+    """Write a log (or a run's log) as CSV, NPZ or a ROS 2 bag (MCAP or SQLite), by the suffix of ``path``; the
+    file appears whole or not at all.
 
-    Every float of the CSV is written with ``repr``, so that reading it back gives the same numbers.
+    Every float of the CSV is written with ``repr``, so that reading it back gives the same numbers. A bag
+    (:func:`mecanum_mpc.bags.write_bag`) takes the wheels' geometry from ``params`` (default: the robot the log's
+    metadata records) and its names from ``topics``; it keeps no solver record.
     """
     if not isinstance(log, RunLog):
         log = from_result(log)
     path = Path(path)
     suffix = path.suffix.lower()
+    if suffix in bags.BAG_SUFFIXES:
+        return bags.write_bag(path, log.t, log.x, log.u, log.reference, log.meta, params=params, topics=topics)
     if suffix not in SUFFIXES:
-        raise ValueError(f"log file {str(path)!r} must end in .csv or .npz")
+        raise ValueError(f"log file {str(path)!r} must end in .csv or .npz, or {' or '.join(bags.BAG_SUFFIXES)} "
+                         "for a ROS 2 bag")
     if suffix == ".csv":
         return atomic_write(path, lambda tmp: _write_csv(log, tmp))
     return atomic_write(path, lambda tmp: _write_npz(log, tmp))
@@ -141,17 +158,26 @@ def _write_npz(log: RunLog, tmp: str) -> None:
         np.savez_compressed(fh, allow_pickle=False, **arrays)
 
 
-def read_log(path: str | Path) -> RunLog:
-    """Read a log written by :func:`write_log`, or a robot's own CSV in the same format.
+def read_log(
+    path: str | Path, *, topics: bags.BagTopics | None = None, params: "RobotParams | None" = None
+) -> RunLog:
+    """Read a log written by :func:`write_log`, a robot's own CSV in the same format, or a robot's ROS 2 bag.
+
+    A bag (a ``.mcap`` or ``.db3`` file, or a bag folder) is read by :func:`mecanum_mpc.bags.read_bag` with the
+    names of ``topics`` and the wheels' geometry of ``params`` (for the wheels' check), onto its odometry's
+    stamps; it has no reference.
 
     Raises
     ------
     ValueError
         Naming the file and the problem: no such file, an unknown suffix, no header, a missing column (with the
         unknown columns that may be it misnamed), a cell that is not a finite number (row and column), fewer
-        than 2 rows, a time that does not increase (row).
+        than 2 rows, a time that does not increase (row); for a bag, those of :func:`~mecanum_mpc.bags.read_bag`.
     """
     path = Path(path)
+    if bags.is_bag_path(path):
+        run = bags.read_bag(path, topics, params)
+        return RunLog(run.t, run.x, run.u, None, {}, run.meta, str(path))
     if not path.is_file():
         raise ValueError(f"log {str(path)!r}: no such file")
     suffix = path.suffix.lower()
@@ -159,7 +185,8 @@ def read_log(path: str | Path) -> RunLog:
         return _read_csv(path)
     if suffix == ".npz":
         return _read_npz(path)
-    raise ValueError(f"log {str(path)!r} must end in .csv or .npz")
+    raise ValueError(f"log {str(path)!r} must end in .csv or .npz, or be a ROS 2 bag "
+                     f"({' or '.join(bags.BAG_SUFFIXES)}, or a bag folder)")
 
 
 def _missing_message(path: Path, columns: list[str], missing: list[str]) -> str:

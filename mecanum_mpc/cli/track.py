@@ -92,7 +92,8 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
     p.add_argument("--json", type=Path, default=None, help="write the metrics and the run's settings as JSON")
     p.add_argument("--plot", type=Path, default=None, help="write a figure (PNG)")
     p.add_argument("--log", type=Path, default=None,
-                   help="write the run's log, RUN.csv or RUN.npz (compare: RUN-mpc.csv and RUN-pi.csv)")
+                   help="write the run's log, RUN.csv or RUN.npz, or a ROS 2 bag RUN.mcap or RUN.db3 "
+                        "(compare: RUN-mpc.csv and RUN-pi.csv)")
     p.add_argument("--animate", type=Path, default=None,
                    help="write an animation, RUN.gif (or RUN.mp4 with ffmpeg on the PATH)")
     p.add_argument("--keep-going", action="store_true",
@@ -227,8 +228,12 @@ def _check_outputs(args: argparse.Namespace, controllers: Sequence[str]) -> dict
     check_output(args.plot, "plot")
     logs = log_paths(args.log, controllers)
     for path in logs.values():
-        if path.suffix.lower() not in (".csv", ".npz"):
-            raise UsageError(f"--log {str(args.log)!r} must end in .csv or .npz")
+        if path.suffix.lower() not in (".csv", ".npz", ".mcap", ".db3"):
+            raise UsageError(f"--log {str(args.log)!r} must end in .csv or .npz, or .mcap or .db3 for a ROS 2 bag")
+        if path.suffix.lower() in (".mcap", ".db3"):
+            from ..bags import require
+
+            require()  # a missing optional package is refused before the run, not after it
         check_output(path, "log")
     if args.animate is not None:
         check_output(args.animate, "animate")
@@ -269,7 +274,8 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
     if args.json is not None:
         write_json(args.json, summaries if len(controllers) > 1 else summaries[controllers[0]])
     for name, path in log_files.items():
-        logs.write_log(logs.from_result(results[name], meta=metas[name]), path)
+        robot = next(case.params for case in cases if case.controller == name)
+        logs.write_log(logs.from_result(results[name], meta=metas[name]), path, params=robot)
     if args.plot is not None:
         fig = plotting.comparison_figure(results) if len(controllers) > 1 else plotting.run_figure(first)
         plotting.save_figure(fig, args.plot)

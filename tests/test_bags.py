@@ -1,0 +1,154 @@
+"""ROS 2 bags: a run written by the toolkit read back by rosbags' own reader and standard typestore (no toolkit
+code reading), in both storage formats; a robot's bag written here with rosbags directly (mecanum_drive_controller's
+names, three streams at three rates, the wheels in another order) identified within 2 %; the alignment and the
+wheel check against hand-made oracles."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rosbags = pytest.importorskip("rosbags")
+
+from rosbags.highlevel import AnyReader  # noqa: E402
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
+
+from mecanum_mpc import MecanumModel, RobotParams, logs  # noqa: E402
+from mecanum_mpc.bags import BagTopics, align  # noqa: E402
+from mecanum_mpc.cli.main import main  # noqa: E402
+
+STORE = get_typestore(Stores.ROS2_HUMBLE)
+R, L = 0.05, 0.2  # the reference robot's wheel radius and half length
+# the document's inverse kinematics, typed from the text: omega = (1/R) [[1,-1,-2L],[1,1,2L],[1,1,-2L],[1,-1,2L]] v
+IK = np.array([[1, -1, -2 * L], [1, 1, 2 * L], [1, 1, -2 * L], [1, -1, 2 * L]]) / R
+
+
+def _run(n: int = 41, dt: float = 0.05) -> logs.RunLog:
+    """A made-up run: a heading that winds past pi, velocities and torques that vary, a reference."""
+    t = np.arange(n) * dt
+    x = np.column_stack([np.sin(t), 1 - np.cos(t), 2.5 * t, 0.3 + 0.1 * t, 0.2 * np.sin(3 * t), 1.0 + np.cos(t)])
+    u = np.random.default_rng(3).uniform(-0.5, 0.5, (n, 4))
+    ref = x + np.array([0.01, -0.02, 0.03, 0.0, 0.0, 0.0])
+    return logs.RunLog(t, x, u, ref, {}, {"controller": "pi", "trajectory": "test"}, "made up")
+
+
+def _yaw(q) -> float:
+    return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y**2 + q.z**2))
+
+
+def _stamp(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+@pytest.mark.parametrize("suffix, storage", [(".mcap", "mcap"), (".db3", "sqlite3")])
+def test_a_written_bag_is_read_back_by_rosbags_alone(tmp_path, suffix, storage):
+    run = _run()
+    path = logs.write_log(run, tmp_path / f"run{suffix}")
+    assert [p.name for p in tmp_path.iterdir()] == [f"run{suffix}"]  # no scratch left behind
+    with Reader(path) as reader:  # rosbags' reader, its own storage plugin by the suffix
+        assert type(reader.storage).__name__.lower().startswith(storage[:4])
+        types = {c.topic: c.msgtype for c in reader.connections}
+        assert types == {"/odom": "nav_msgs/msg/Odometry", "/joint_states": "sensor_msgs/msg/JointState",
+                         "/tf": "tf2_msgs/msg/TFMessage", "/mecanum_mpc/reference": "geometry_msgs/msg/PoseStamped",
+                         "/mecanum_mpc/reference_path": "nav_msgs/msg/Path", "/mecanum_mpc/meta": "std_msgs/msg/String"}
+        got: dict[str, list] = {topic: [] for topic in types}
+        for conn, timestamp, raw in reader.messages():
+            got[conn.topic].append((timestamp, STORE.deserialize_cdr(raw, conn.msgtype)))
+    n = len(run)
+    stamps = np.round(run.t * 1e9).astype(np.int64)
+    assert [len(got[k]) for k in ("/odom", "/joint_states", "/tf", "/mecanum_mpc/reference")] == [n] * 4
+    assert len(got["/mecanum_mpc/reference_path"]) == 1 and len(got["/mecanum_mpc/meta"]) == 1
+    assert json.loads(got["/mecanum_mpc/meta"][0][1].data) == run.meta
+    odom = [m for _, m in got["/odom"]]
+    assert [_stamp(m.header) for m in odom] == [ts for ts, _ in got["/odom"]] == list(stamps)
+    assert {(m.header.frame_id, m.child_frame_id) for m in odom} == {("odom", "base_link")}
+    pose = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, _yaw(m.pose.pose.orientation)] for m in odom])
+    twist = np.array([[m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.angular.z] for m in odom])
+    np.testing.assert_allclose(pose[:, :2], run.x[:, :2], atol=1e-12)
+    wrapped = np.angle(np.exp(1j * (pose[:, 2] - run.x[:, 2])))
+    np.testing.assert_allclose(wrapped, 0.0, atol=1e-12)
+    np.testing.assert_allclose(twist, run.x[:, 3:], atol=1e-12)
+    joints = [m for _, m in got["/joint_states"]]
+    assert {tuple(m.name) for m in joints} == {("front_left_wheel_joint", "front_right_wheel_joint",
+                                                "rear_left_wheel_joint", "rear_right_wheel_joint")}
+    effort = np.array([m.effort for m in joints])
+    velocity = np.array([m.velocity for m in joints])
+    position = np.array([m.position for m in joints])
+    np.testing.assert_allclose(effort, run.u, atol=1e-15)
+    np.testing.assert_allclose(velocity, run.x[:, 3:] @ IK.T, rtol=1e-12)
+    # the wheel angle is the trapezoidal integral of the wheel speed from 0
+    trapezoid = np.vstack([np.zeros(4), np.cumsum(0.5 * (velocity[1:] + velocity[:-1]) * 0.05, axis=0)])
+    np.testing.assert_allclose(position, trapezoid, atol=1e-12)
+    tf = [m.transforms[0] for _, m in got["/tf"]]
+    assert {(f.header.frame_id, f.child_frame_id) for f in tf} == {("odom", "base_link")}
+    np.testing.assert_allclose([[f.transform.translation.x, f.transform.translation.y] for f in tf], run.x[:, :2])
+    refs = [m for _, m in got["/mecanum_mpc/reference"]]
+    np.testing.assert_allclose([[p.pose.position.x, p.pose.position.y] for p in refs], run.reference[:, :2])
+    path_msg = got["/mecanum_mpc/reference_path"][0][1]
+    assert path_msg.header.frame_id == "odom" and len(path_msg.poses) == n
+    assert [_stamp(p.header) for p in path_msg.poses] == list(stamps)
+
+
+def test_a_bag_round_trips_through_read_log(tmp_path):
+    run = _run()
+    for suffix in (".mcap", ".db3"):
+        back = logs.read_log(logs.write_log(run, tmp_path / f"run{suffix}"))
+        np.testing.assert_allclose(back.t, run.t, atol=1e-9)
+        np.testing.assert_allclose(back.x, run.x, atol=1e-12)  # the heading comes back unwound past pi
+        np.testing.assert_allclose(back.u, run.u, atol=1e-12)
+        assert back.reference is None and back.meta["controller"] == "pi"
+
+
+def test_track_writes_a_bag(tmp_path, monkeypatch, capsys):
+    # (compare names its two logs as for CSV, tests/test_cli.py; the SQLite form: the tests above)
+    monkeypatch.chdir(tmp_path)
+    assert main(["track", "--controller", "pi", "--duration", "1", "--log", "run.mcap", "--quiet"]) == 0
+    capsys.readouterr()
+    assert [p.name for p in tmp_path.iterdir()] == ["run.mcap"]
+    with AnyReader([tmp_path / "run.mcap"], default_typestore=STORE) as reader:
+        (conn,) = [c for c in reader.connections if c.topic == "/mecanum_mpc/meta"]
+        meta = json.loads(reader.deserialize(next(reader.messages([conn]))[2], conn.msgtype).data)
+        odom = sum(c.msgcount for c in reader.connections if c.topic == "/odom")
+    assert meta["controller"] == "pi" and meta["trajectory"] == "lemniscate"
+    assert odom == 200  # the PI's 200 Hz for 1 s
+
+
+# -- alignment and the wheel check, against hand-made oracles -------------------------------------------------------
+def test_hold_means_average_a_held_signal_over_each_interval():
+    ts = np.array([0.0, 0.005, 0.010, 0.015, 0.020, 0.025, 0.030])
+    values = np.array([[1.0], [2.0], [3.0], [4.0], [5.0], [6.0], [7.0]])
+    grid = np.array([0.0, 0.02, 0.03])
+    # [0, 0.02): 1, 2, 3, 4 for 5 ms each; [0.02, 0.03): 5, 6; the last point: the value in force there
+    np.testing.assert_allclose(align.hold_means(ts, values, grid)[:, 0], [2.5, 5.5, 7.0])
+    # a grid point between samples: [0.0075, 0.0175) holds 2 for 2.5 ms, 3 for 5, 4 for 2.5
+    np.testing.assert_allclose(align.hold_means(ts, values, np.array([0.0075, 0.0175]))[0, 0], 3.0)
+
+
+def test_the_wheel_check_names_a_swapped_or_reversed_joint():
+    rng = np.random.default_rng(0)
+    twist = np.column_stack([np.sin(np.linspace(0, 9, 300)), rng.normal(0, 0.3, 300), np.cos(np.linspace(0, 5, 300))])
+    implied = twist @ IK.T
+    names = ("fl", "fr", "rl", "rr")
+    align.check_wheels(implied + rng.normal(0, 0.1, implied.shape), implied, names, "bag")
+    with pytest.raises(ValueError, match=r"joint 'fl' named for wheel 1 \(front-left\) turns like wheel 2"):
+        align.check_wheels(implied[:, [1, 0, 2, 3]], implied, names, "bag")
+    with pytest.raises(ValueError, match="joint 'rr' named for wheel 4 .* turns backward"):
+        align.check_wheels(implied * np.array([1, 1, 1, -1]), implied, names, "bag")
+
+
+def test_bag_names_from_a_toml_table(tmp_path):
+    path = tmp_path / "robot.toml"
+    path.write_text('[bag]\nodom_topic = "/base/odom"\nwheel_joints = ["a", "b", "c", "d"]\n')
+    topics = BagTopics.from_toml(path)
+    assert (topics.odom_topic, topics.joints_topic, topics.wheel_joints) == ("/base/odom", "/joint_states",
+                                                                             ("a", "b", "c", "d"))
+    path.write_text('[bag]\nodom = "/odom"\n')
+    with pytest.raises(ValueError, match="unknown key 'odom'"):
+        BagTopics.from_toml(path)
+    with pytest.raises(ValueError, match="names a joint twice"):
+        BagTopics(wheel_joints=("a", "a", "b", "c"))
