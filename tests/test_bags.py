@@ -152,3 +152,110 @@ def test_bag_names_from_a_toml_table(tmp_path):
         BagTopics.from_toml(path)
     with pytest.raises(ValueError, match="names a joint twice"):
         BagTopics(wheel_joints=("a", "a", "b", "c"))
+
+
+# -- a robot's bag, written here with rosbags directly -------------------------------------------------------------
+ODOM_TOPIC, IMU_TOPIC = "/mecanum_drive_controller/odometry", "/imu/data"
+# the bag lists the wheels in another order than ours (wheels 1-4: FL, FR, RL, RR), with one joint that is no wheel
+BAG_JOINTS = ["rear_right_wheel_joint", "front_left_wheel_joint", "lidar_mount_joint", "rear_left_wheel_joint",
+              "front_right_wheel_joint"]
+WHEEL_COLUMN = [1, 4, 3, 0]  # BAG_JOINTS' index of wheel 1, 2, 3, 4
+EPOCH = 1_750_000_000 * 1_000_000_000  # stamps of a real clock, ns
+STEP = 0.005  # the simulation's and the joint states' period: 200 Hz; odometry every 4th (50 Hz), IMU every 2nd
+
+
+def simulate_robot(truth: RobotParams, duration: float, seed: int = 7) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t (n,), x (n, 6), u (n, 4)) of a robot driven by random held torques plus a ripple that changes every
+    5 ms, u[k] applied from t[k] to t[k + 1]."""
+    rng = np.random.default_rng(seed)
+    n = int(round(duration / STEP)) + 1
+    t = np.arange(n) * STEP
+    u = np.zeros((n, 4))
+    k = 0
+    while k < n:
+        hold = int(rng.uniform(0.1, 0.5) / STEP)
+        u[k : k + hold] = rng.uniform(-0.4, 0.4, 4)
+        k += hold
+    u += 0.08 * np.sin(2 * np.pi * 7.0 * t[:, None] + np.arange(4))
+    F = MecanumModel(truth, "seed").discretize(STEP, steps=2).mapaccum(n - 1)
+    x = np.vstack([np.zeros((1, 6)), np.asarray(F(np.zeros(6), u[:-1].T)).T])
+    return t, x, u
+
+
+def _header(ns: int, frame: str):
+    T = STORE.types
+    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                    frame_id=frame)
+
+
+def write_robot_bag(folder: Path, t: np.ndarray, x: np.ndarray, u: np.ndarray, *, seed: int = 8,
+                    storage=StoragePlugin.MCAP, joints=BAG_JOINTS, odom_type="nav_msgs/msg/Odometry") -> Path:
+    """The bag ``ros2 bag record`` would make of the robot: odometry at 50 Hz, joint states at 200 Hz, an IMU
+    at 100 Hz on its own stamps (between the odometry's), each with noise, received 1 ms after its stamp."""
+    T = STORE.types
+    rng = np.random.default_rng(seed)
+    zeros9, zeros36 = np.zeros(9), np.zeros(36)
+    wheel_speed = x[:, 3:6] @ IK.T
+    angle = np.cumsum(wheel_speed * STEP, axis=0)
+    with Writer(folder, version=9, storage_plugin=storage) as writer:
+        odom = writer.add_connection(ODOM_TOPIC, odom_type, typestore=STORE)
+        joint = writer.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=STORE)
+        imu = writer.add_connection(IMU_TOPIC, "sensor_msgs/msg/Imu", typestore=STORE)
+        for k in range(t.shape[0]):
+            ns = EPOCH + int(round(t[k] * 1e9))
+            position, velocity, effort = (np.zeros(len(joints)) for _ in range(3))
+            columns = [joints.index(BAG_JOINTS[c]) for c in WHEEL_COLUMN] if joints is BAG_JOINTS else WHEEL_COLUMN
+            position[columns], effort[columns] = angle[k], u[k]
+            velocity[columns] = wheel_speed[k] + rng.normal(0, 0.05, 4)
+            msg = T["sensor_msgs/msg/JointState"](header=_header(ns, ""), name=list(joints), position=position,
+                                                  velocity=velocity, effort=effort)
+            writer.write(joint, ns + 1_000_000, STORE.serialize_cdr(msg, msg.__msgtype__))
+            if k % 2 == 1:
+                gyro = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(x[k, 5] + rng.normal(0, 0.005)))
+                msg = T["sensor_msgs/msg/Imu"](
+                    header=_header(ns, "imu_link"), orientation=T["geometry_msgs/msg/Quaternion"](
+                        x=0.0, y=0.0, z=math.sin(x[k, 2] / 2), w=math.cos(x[k, 2] / 2)),
+                    orientation_covariance=zeros9, angular_velocity=gyro, angular_velocity_covariance=zeros9,
+                    linear_acceleration=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=9.81),
+                    linear_acceleration_covariance=zeros9)
+                writer.write(imu, ns + 1_000_000, STORE.serialize_cdr(msg, msg.__msgtype__))
+            if k % 4 == 0:
+                px, py, yaw = x[k, :3] + rng.normal(0, 0.001, 3)
+                vx, vy, w = x[k, 3:] + rng.normal(0, [0.005, 0.005, 0.02])
+                V3 = T["geometry_msgs/msg/Vector3"]
+                msg = T["nav_msgs/msg/Odometry"](
+                    header=_header(ns, "odom"), child_frame_id="base_link",
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=T["geometry_msgs/msg/Pose"](
+                        position=T["geometry_msgs/msg/Point"](x=px, y=py, z=0.0),
+                        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
+                                                                      w=math.cos(yaw / 2))), covariance=zeros36),
+                    twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=T["geometry_msgs/msg/Twist"](
+                        linear=V3(x=vx, y=vy, z=0.0), angular=V3(x=0.0, y=0.0, z=w)), covariance=zeros36))
+                if odom_type == "nav_msgs/msg/Odometry":
+                    writer.write(odom, ns + 1_000_000, STORE.serialize_cdr(msg, msg.__msgtype__))
+    return folder
+
+
+def test_a_robots_bag_is_identified_within_2_percent(tmp_path, capsys):
+    truth = RobotParams(mass=13.0, inertia=0.55, viscous_friction=1.6, rotational_friction=0.3)
+    t, x, u = simulate_robot(truth, 10.0)
+    bag = write_robot_bag(tmp_path / "robot_run", t, x, u)
+    known = tmp_path / "known.toml"
+    RobotParams(wheel_radius=R, half_length=L).to_toml(known)  # the geometry; the four fitted start elsewhere
+    status = main(["identify", str(bag), "--odom-topic", ODOM_TOPIC, "--imu-topic", IMU_TOPIC, "--known", str(known),
+                   "--out", str(tmp_path / "fitted.toml")])
+    out = capsys.readouterr().out
+    assert status == 0, out
+    fitted = RobotParams.from_toml(tmp_path / "fitted.toml")
+    assert abs(fitted.mass / truth.mass - 1) < 0.02, (fitted, out)
+    assert abs(fitted.inertia / truth.inertia - 1) < 0.02, (fitted, out)
+    # the log it fitted is on the odometry's 50 Hz stamps, from the first one the other streams cover
+    log = logs.read_log(bag, topics=BagTopics(odom_topic=ODOM_TOPIC, imu_topic=IMU_TOPIC))
+    # the IMU spans 5 ms to 9.995 s: the odometry from 0.02 s to 9.98 s
+    assert len(log) == 499 and np.allclose(np.diff(log.t), 0.02, atol=1e-9)
+    assert log.meta["bag"]["start_stamp_ns"] == EPOCH + 20_000_000
+    # each interval's torque is the mean of the four 200 Hz efforts held in it, in our wheel order
+    held = u[4 : 4 + 4 * 498].reshape(498, 4, 4).mean(axis=1)
+    np.testing.assert_allclose(log.u[:-1], held, atol=1e-12)
+    # the yaw rate is the IMU's (noise 0.005 rad/s, two samples interpolated), not the odometry's (0.02 rad/s)
+    assert np.sqrt(np.mean((log.x[:, 5] - x[4::4, 5][: len(log)]) ** 2)) < 0.008

@@ -1,4 +1,5 @@
-"""`mecanum-mpc identify`: robot parameters from a run log, written as a TOML file that ``--params`` reads."""
+"""`mecanum-mpc identify`: robot parameters from a run log or a ROS 2 bag, written as a TOML file that ``--params``
+reads."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from .._util import atomic_write
+from ._bag import add_bag_options, read_run
 from ._common import UsageError, check_output, load_params, positive_float, write_json
 
 __all__ = ["add_parser", "run"]
@@ -19,7 +21,8 @@ logger = logging.getLogger("mecanum_mpc.cli")
 def add_parser(sub: Any) -> None:
     """The ``identify`` subcommand."""
     p = sub.add_parser("identify", help="fit mass, inertia and frictions to a run log")
-    p.add_argument("log", type=Path, metavar="LOG", help="run log, .csv or .npz (t,x,y,theta,vx,vy,omega,T1..T4)")
+    p.add_argument("log", type=Path, metavar="LOG",
+                   help="run log, .csv or .npz (t,x,y,theta,vx,vy,omega,T1..T4), or a ROS 2 bag (.mcap, .db3, folder)")
     p.add_argument("--variant", choices=("seed", "rigid_body"), default="seed", help="model to fit (default seed)")
     p.add_argument("--known", type=Path, default=None,
                    help="robot TOML: the values of the parameters not fitted (default: the reference robot)")
@@ -30,6 +33,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--out", type=Path, required=True, help="write the fitted robot as TOML")
     p.add_argument("--plot", type=Path, default=None, help="write measured vs predicted velocities (PNG)")
     p.add_argument("--json", type=Path, default=None, help="write the fit (values, errors, intervals) as JSON")
+    add_bag_options(p)
     p.set_defaults(handler=run)
 
 
@@ -44,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
     known = load_params(args.known)
     fit = [name.strip() for name in args.fit.split(",") if name.strip()]
     start = time.perf_counter()
-    result = identify(args.log, variant=args.variant, fit=fit, known=known, segment=args.segment)
+    log = read_run(args, args.log, None if args.known is None else known)
+    result = identify(log, variant=args.variant, fit=fit, known=known, segment=args.segment)
     logger.info("identified in %.2f s", time.perf_counter() - start)
     figure = None
     if args.plot is not None:
