@@ -16,6 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mecanum_mpc import MecanumModel, RobotParams, TrackingOCP, codegen
@@ -195,3 +196,128 @@ def test_a_refused_run_stays_within_a_memory_limit(tmp_path):
     shown = float(lines[0].split("more than ")[1].split(" GiB")[0])
     assert 0 < shown * 2**30 <= 0.5 * limit  # half of what the limit leaves
     assert list(tmp_path.iterdir()) == []
+
+
+# -- ROS 2 bags: each bad bag one line, exit 2 (with the optional rosbags; the bags are written here directly) ------
+WHEELS = ["front_left_wheel_joint", "front_right_wheel_joint", "rear_left_wheel_joint", "rear_right_wheel_joint"]
+BAG_CATALOG: list[tuple[list[str], str]] = [
+    (["identify", "missing.mcap"], "bag 'missing.mcap': no such file or folder"),
+    (["identify", "no_odom.mcap"], "bag 'no_odom.mcap' has no topic '/odom' (set --odom-topic); its topics: "
+                                   "/imu (sensor_msgs/msg/Imu), /joint_states (sensor_msgs/msg/JointState)"),
+    (["identify", "good.mcap", "--odom-topic", "/imu"], "topic '/imu' is sensor_msgs/msg/Imu, expected "
+                                                        "nav_msgs/msg/Odometry"),
+    (["identify", "good.mcap", "--imu-topic", "/odom"], "topic '/odom' is nav_msgs/msg/Odometry, expected "
+                                                        "sensor_msgs/msg/Imu"),
+    (["identify", "truncated.mcap"], "cannot be read as a ROS 2 bag"),
+    (["identify", "truncated.db3"], "cannot be read as a ROS 2 bag"),
+    (["identify", "unsorted.mcap"], "odometry '/odom': message 6's stamp 100.080000000 s goes back from the "
+                                    "previous one (100.100000000 s)"),
+    (["identify", "duplicate.db3"], "joint states '/joint_states': message 4's stamp 100.040000000 s repeats"),
+    (["identify", "good.mcap", "--wheel-joints", "fl,fr,rl,rr"], "no '/joint_states' message names the wheel joints "
+                                                                 "'fl', 'fr', 'rl', 'rr'"),
+    (["identify", "good.mcap", "--wheel-joints", ",".join([WHEELS[1], WHEELS[0], WHEELS[2], WHEELS[3]])],
+     "joint 'front_right_wheel_joint' named for wheel 1 (front-left) turns like wheel 2 (front-right)"),
+    (["identify", "good.mcap", "--wheel-joints", "a,b,c"], "--wheel-joints='a,b,c' must be 4 joint names"),
+    (["identify", "no_effort.mcap"], "'/joint_states' carries no effort for its joints"),
+    (["identify", "good.mcap", "--bag-config", "unknown_key.toml"], "has no [bag] table"),
+    (["identify", "good.mcap", "--joints-topic", "/joint states"], "joints_topic='/joint states' must be a topic"),
+    (["identify", "badcol.csv", "--odom-topic", "/odom"], "--odom-topic applies to a ROS 2 bag, not to 'badcol.csv'"),
+]
+
+
+def _write_bag(path: Path, *, odom_ns=None, joint_ns=None, joints=WHEELS, effort=True, odom=True) -> None:
+    """A small bag of a robot that turns and translates: odometry, joint states (velocities those of the
+    lecture's wheels 1-4 for the reference robot, in WHEELS' order) and an IMU, at 50 Hz from 100 s."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store, n = get_typestore(Stores.ROS2_HUMBLE), 30
+    T = store.types
+    odom_ns = odom_ns or [100_000_000_000 + 20_000_000 * k for k in range(n)]
+    joint_ns = joint_ns or odom_ns
+    twist = np.random.default_rng(0).normal(0.0, 0.5, (n, 3))
+    R, L = 0.05, 0.2
+    speeds = twist @ (np.array([[1, -1, -2 * L], [1, 1, 2 * L], [1, 1, -2 * L], [1, -1, 2 * L]]) / R).T
+
+    def header(ns: int, frame: str):
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                        frame_id=frame)
+
+    V3 = T["geometry_msgs/msg/Vector3"]
+    storage = StoragePlugin.MCAP if path.suffix == ".mcap" else StoragePlugin.SQLITE3
+    folder = path.with_suffix("")
+    with Writer(folder, version=9, storage_plugin=storage) as w:
+        conns = {}
+        if odom:
+            conns["odom"] = w.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=store)
+        conns["joints"] = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=store)
+        conns["imu"] = w.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=store)
+        for k in range(n):
+            received = 100_000_000_000 + 20_000_000 * k + 1_000_000
+            if odom:
+                msg = T["nav_msgs/msg/Odometry"](
+                    header=header(odom_ns[k], "odom"), child_frame_id="base_link",
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=T["geometry_msgs/msg/Pose"](
+                        position=T["geometry_msgs/msg/Point"](x=0.01 * k, y=0.0, z=0.0),
+                        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)),
+                        covariance=np.zeros(36)),
+                    twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=T["geometry_msgs/msg/Twist"](
+                        linear=V3(x=twist[k, 0], y=twist[k, 1], z=0.0), angular=V3(x=0.0, y=0.0, z=twist[k, 2])),
+                        covariance=np.zeros(36)))
+                w.write(conns["odom"], received, store.serialize_cdr(msg, msg.__msgtype__))
+            msg = T["sensor_msgs/msg/JointState"](header=header(joint_ns[k], ""), name=list(joints),
+                                                  position=np.zeros(4), velocity=speeds[k].copy(),
+                                                  effort=np.full(4, 0.1) if effort else np.zeros(0))
+            w.write(conns["joints"], received, store.serialize_cdr(msg, msg.__msgtype__))
+            msg = T["sensor_msgs/msg/Imu"](
+                header=header(odom_ns[k], "imu"), orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0,
+                                                                                                w=1.0),
+                orientation_covariance=np.zeros(9), angular_velocity=V3(x=0.0, y=0.0, z=twist[k, 2]),
+                angular_velocity_covariance=np.zeros(9), linear_acceleration=V3(x=0.0, y=0.0, z=9.81),
+                linear_acceleration_covariance=np.zeros(9))
+            w.write(conns["imu"], received, store.serialize_cdr(msg, msg.__msgtype__))
+    (folder / path.name).replace(path)
+    for leftover in folder.iterdir():
+        leftover.unlink()
+    folder.rmdir()
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    """Every bag of BAG_CATALOG, written once."""
+    pytest.importorskip("rosbags")
+    root = tmp_path_factory.mktemp("bags")
+    base = [100_000_000_000 + 20_000_000 * k for k in range(30)]
+    _write_bag(root / "good.mcap")
+    _write_bag(root / "no_odom.mcap", odom=False)
+    _write_bag(root / "no_effort.mcap", effort=False)
+    _write_bag(root / "unsorted.mcap", odom_ns=base[:4] + [base[5], base[4]] + base[6:])
+    _write_bag(root / "duplicate.db3", joint_ns=base[:3] + [base[2]] + base[4:])
+    for name in ("good.mcap", "good.db3"):
+        _write_bag(root / name)
+        data = (root / name).read_bytes()
+        (root / f"truncated{Path(name).suffix}").write_bytes(data[: len(data) // 2])
+    return root
+
+
+@pytest.mark.parametrize("args, fragment", BAG_CATALOG, ids=[" ".join(a) for a, _ in BAG_CATALOG])
+def test_bad_bag(tmp_path, monkeypatch, capfd, bags, args, fragment):
+    for bag in bags.iterdir():
+        if bag.name in args:
+            (tmp_path / bag.name).write_bytes(bag.read_bytes())
+    for name, text in FILES.items():
+        if name in args:
+            (tmp_path / name).write_text(text)
+    monkeypatch.chdir(tmp_path)
+    before = _tree(tmp_path)
+    try:
+        status = main([*args, "--out", "fitted.toml"])
+    except SystemExit as exc:  # argparse's errors
+        status = exc.code
+    out, err = capfd.readouterr()
+    assert status == 2, err
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("mecanum-mpc") and fragment in lines[0], lines[0]
+    assert _tree(tmp_path) == before
