@@ -104,6 +104,21 @@ def test_a_bag_round_trips_through_read_log(tmp_path):
         assert back.reference is None and back.meta["controller"] == "pi"
 
 
+def test_an_interrupted_write_leaves_nothing(tmp_path, monkeypatch):
+    from mecanum_mpc.bags import write
+
+    original = write._write_messages
+
+    def interrupted(writer, t, *rest):
+        original(writer, t[:5], *(r[:5] if isinstance(r, np.ndarray) else r for r in rest))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(write, "_write_messages", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        logs.write_log(_run(), tmp_path / "run.mcap")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_track_writes_a_bag(tmp_path, monkeypatch, capsys):
     # (compare names its two logs as for CSV, tests/test_cli.py; the SQLite form: the tests above)
     monkeypatch.chdir(tmp_path)
