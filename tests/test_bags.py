@@ -29,9 +29,15 @@ IK = np.array([[1, -1, -2 * L], [1, 1, 2 * L], [1, 1, -2 * L], [1, -1, 2 * L]]) 
 
 
 def _run(n: int = 41, dt: float = 0.05) -> logs.RunLog:
-    """A made-up run: a heading that winds past pi, velocities and torques that vary, a reference."""
+    """A made-up run whose pose follows its body twist: a heading that winds past pi, velocities and torques
+    that vary, a reference."""
     t = np.arange(n) * dt
-    x = np.column_stack([np.sin(t), 1 - np.cos(t), 2.5 * t, 0.3 + 0.1 * t, 0.2 * np.sin(3 * t), 1.0 + np.cos(t)])
+    v = np.column_stack([0.3 + 0.1 * t, 0.2 * np.sin(3 * t), 2.0 + np.cos(t)])
+    theta = 2.0 * t + np.sin(t)
+    moving = np.column_stack([np.cos(theta) * v[:, 0] - np.sin(theta) * v[:, 1],
+                              np.sin(theta) * v[:, 0] + np.cos(theta) * v[:, 1]])
+    position = np.vstack([np.zeros(2), np.cumsum(0.5 * (moving[1:] + moving[:-1]) * dt, axis=0)])
+    x = np.column_stack([position, theta, v])
     u = np.random.default_rng(3).uniform(-0.5, 0.5, (n, 4))
     ref = x + np.array([0.01, -0.02, 0.03, 0.0, 0.0, 0.0])
     return logs.RunLog(t, x, u, ref, {}, {"controller": "pi", "trajectory": "test"}, "made up")
@@ -204,7 +210,8 @@ def _header(ns: int, frame: str):
 
 
 def write_robot_bag(folder: Path, t: np.ndarray, x: np.ndarray, u: np.ndarray, *, seed: int = 8,
-                    storage=StoragePlugin.MCAP, joints=BAG_JOINTS, odom_type="nav_msgs/msg/Odometry") -> Path:
+                    storage=StoragePlugin.MCAP, joints=BAG_JOINTS, odom_type="nav_msgs/msg/Odometry",
+                    twist_in_odom: bool = False, gyro_sign: float = 1.0) -> Path:
     """The bag ``ros2 bag record`` would make of the robot: odometry at 50 Hz, joint states at 200 Hz, an IMU
     at 100 Hz on its own stamps (between the odometry's), each with noise, received 1 ms after its stamp."""
     T = STORE.types
@@ -226,7 +233,8 @@ def write_robot_bag(folder: Path, t: np.ndarray, x: np.ndarray, u: np.ndarray, *
                                                   velocity=velocity, effort=effort)
             writer.write(joint, ns + 1_000_000, STORE.serialize_cdr(msg, msg.__msgtype__))
             if k % 2 == 1:
-                gyro = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(x[k, 5] + rng.normal(0, 0.005)))
+                gyro = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0,
+                                                      z=gyro_sign * float(x[k, 5] + rng.normal(0, 0.005)))
                 msg = T["sensor_msgs/msg/Imu"](
                     header=_header(ns, "imu_link"), orientation=T["geometry_msgs/msg/Quaternion"](
                         x=0.0, y=0.0, z=math.sin(x[k, 2] / 2), w=math.cos(x[k, 2] / 2)),
@@ -237,6 +245,9 @@ def write_robot_bag(folder: Path, t: np.ndarray, x: np.ndarray, u: np.ndarray, *
             if k % 4 == 0:
                 px, py, yaw = x[k, :3] + rng.normal(0, 0.001, 3)
                 vx, vy, w = x[k, 3:] + rng.normal(0, [0.005, 0.005, 0.02])
+                if twist_in_odom:  # a driver's mistake: the velocity rotated into the fixed frame
+                    c, s = math.cos(x[k, 2]), math.sin(x[k, 2])
+                    vx, vy = c * vx - s * vy, s * vx + c * vy
                 V3 = T["geometry_msgs/msg/Vector3"]
                 msg = T["nav_msgs/msg/Odometry"](
                     header=_header(ns, "odom"), child_frame_id="base_link",
@@ -274,3 +285,16 @@ def test_a_robots_bag_is_identified_within_2_percent(tmp_path, capsys):
     np.testing.assert_allclose(log.u[:-1], held, atol=1e-12)
     # the yaw rate is the IMU's (noise 0.005 rad/s, two samples interpolated), not the odometry's (0.02 rad/s)
     assert np.sqrt(np.mean((log.x[:, 5] - x[4::4, 5][: len(log)]) ** 2)) < 0.008
+
+
+@pytest.mark.parametrize("mistake, message", [
+    ({"twist_in_odom": True}, "moves the pose as a velocity in the odom frame would"),
+    ({"gyro_sign": -1.0}, "turns the heading the other way"),
+])
+def test_a_twist_in_the_wrong_frame_or_sign_is_refused(tmp_path, mistake, message):
+    t, x, u = simulate_robot(RobotParams(), 4.0)
+    assert np.ptp(x[:, 2]) > 1.0  # the robot turns: the frames differ
+    topics = BagTopics(odom_topic=ODOM_TOPIC, imu_topic=IMU_TOPIC)
+    logs.read_log(write_robot_bag(tmp_path / "right", t, x, u), topics=topics)  # the right one passes
+    with pytest.raises(ValueError, match=message):
+        logs.read_log(write_robot_bag(tmp_path / "wrong", t, x, u, **mistake), topics=topics)

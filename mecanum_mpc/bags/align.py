@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["check_stamps", "hold_means", "interpolate", "check_wheels"]
+__all__ = ["check_stamps", "hold_means", "interpolate", "check_wheels", "check_twist"]
 
 #: A wheel's measured speed must follow the one the odometry implies at least this well (correlation) ...
 MIN_CORRELATION = 0.5
@@ -24,8 +24,9 @@ def check_stamps(stamps_ns: np.ndarray, what: str) -> None:
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0)) + 1
         kind = "repeats" if steps[k - 1] == 0 else "goes back from"
+        hint = " (a zero stamp: its publisher does not fill header.stamp)" if stamps_ns[k] == 0 else ""
         raise ValueError(f"{what}: message {k + 1}'s stamp {int(stamps_ns[k]) * 1e-9:.9f} s {kind} the previous "
-                         f"one ({int(stamps_ns[k - 1]) * 1e-9:.9f} s); stamps must strictly increase")
+                         f"one ({int(stamps_ns[k - 1]) * 1e-9:.9f} s){hint}; stamps must strictly increase")
 
 
 def hold_means(t_src: np.ndarray, values: np.ndarray, t_grid: np.ndarray) -> np.ndarray:
@@ -87,3 +88,50 @@ def check_wheels(measured: np.ndarray, implied: np.ndarray, joints: Sequence[str
         raise ValueError(f"{source}: joint {joint!r} named for wheel {wheels[i]} {why} (correlation "
                          f"{corr[i, i]:+.2f} with its wheel, {corr[i, best]:+.2f} with wheel {best + 1}); "
                          "check --wheel-joints (wheels 1-4: front-left, front-right, rear-left, rear-right)")
+
+
+#: The twist checks compare displacements over windows of this length, s (long against the noise of a pose ...
+WINDOW = 0.25
+#: ... and of headings that turn by more than this, rad, over the run: without rotation the frames agree).
+MIN_TURN = 0.5
+
+
+def check_twist(t: np.ndarray, x: np.ndarray, source: str) -> None:
+    """That the odometry's twist is the body twist the lecture uses: its yaw rate turns the heading the way the
+    heading turns, and its velocity, rotated into ``odom``, moves the pose the way the pose moves.
+
+    Over windows of :data:`WINDOW` s, the heading's change is compared with the integral of the yaw rate, and the
+    pose's displacement with the integral of the velocity taken as ``base_link``'s (rotated by the heading) and as
+    ``odom``'s (not rotated). A yaw rate of the opposite sign, or a velocity that fits as ``odom``'s at least
+    twice as well as the body's, is a ValueError naming what is wrong.
+    """
+    n = t.shape[0]
+    step = max(1, int(round(WINDOW / float(np.median(np.diff(t))))))
+    if n <= step:
+        return
+    h = np.diff(t)
+
+    def integral(v: np.ndarray) -> np.ndarray:
+        """Trapezoidal integral of v (n, c) from sample 0 to each sample."""
+        return np.vstack([np.zeros((1, v.shape[1])), np.cumsum(0.5 * (v[1:] + v[:-1]) * h[:, None], axis=0)])
+
+    def windows(a: np.ndarray) -> np.ndarray:
+        return a[step:] - a[:-step]
+
+    turned = windows(x[:, 2:3])
+    rate = windows(integral(x[:, 5:6]))
+    if np.std(turned) > MIN_MOTION and np.std(rate) > MIN_MOTION and np.corrcoef(turned[:, 0], rate[:, 0])[0, 1] < 0:
+        raise ValueError(f"{source}: the yaw rate (the odometry's angular.z, or the IMU's angular_velocity.z) turns "
+                         "the heading the other way than the odometry's pose does (it must be positive "
+                         "counter-clockwise, about z up)")
+    if float(np.ptp(x[:, 2])) < MIN_TURN:
+        return
+    c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+    body = np.column_stack([c * x[:, 3] - s * x[:, 4], s * x[:, 3] + c * x[:, 4]])
+    moved = windows(x[:, :2])
+    as_body = float(np.sqrt(np.mean((windows(integral(body)) - moved) ** 2)))
+    as_odom = float(np.sqrt(np.mean((windows(integral(x[:, 3:5])) - moved) ** 2)))
+    if as_odom < 0.5 * as_body:
+        raise ValueError(f"{source}: the odometry's twist moves the pose as a velocity in the odom frame would "
+                         f"(rms {as_odom:.3g} m over {step} samples, against {as_body:.3g} m as base_link's); "
+                         "the twist must be in the child frame, base_link (REP-105)")

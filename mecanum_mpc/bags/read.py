@@ -16,7 +16,7 @@ import numpy as np
 from ..kinematics import inverse_kinematics_matrix
 from ..params import RobotParams
 from . import _ros
-from .align import check_stamps, check_wheels, hold_means, interpolate
+from .align import check_stamps, check_twist, check_wheels, hold_means, interpolate
 from .topics import BAG_SUFFIXES, BagTopics
 from .write import META_TOPIC, wheel_geometry
 
@@ -72,8 +72,8 @@ def read_bag(path: str | Path, topics: BagTopics | None = None, params: RobotPar
     ValueError
         No such bag; a file that is not a readable bag (truncated, say); a missing topic (naming those
         present); a topic of another message type; stamps that do not strictly increase; wheel joints not in
-        the joint states, without effort, or turning unlike the wheels they are named for; streams that do not
-        overlap.
+        the joint states, without effort, or turning unlike the wheels they are named for; a twist that is not
+        the body twist (a yaw rate of the other sign, a velocity in ``odom``); streams that do not overlap.
     ImportError
         Without the optional ``rosbags`` package.
     """
@@ -192,6 +192,7 @@ def _assemble(streams: dict[str, Any], topics: BagTopics, params: RobotParams | 
     if imu is not None and imu_ns is not None:
         x[:, 5] = interpolate(seconds(imu_ns), imu, t)[:, 0]
     x[:, 2] = np.unwrap(x[:, 2])
+    check_twist(t, x, source)
     meta: dict[str, Any] = {}
     if streams["meta"] is not None:
         try:
