@@ -115,8 +115,8 @@ def write_log(
     params: "RobotParams | None" = None,
     topics: bags.BagTopics | None = None,
 ) -> Path:
-    """Write a log (or a run's log) as CSV, NPZ or a ROS 2 bag (MCAP or SQLite), by the suffix of ``path``; the
-    file appears whole or not at all.
+    """Write a log (or a run's log) as CSV, NPZ or a ROS 2 bag (MCAP or SQLite; no suffix: a bag folder), by the
+    suffix of ``path``; the file appears whole or not at all.
 
     Every float of the CSV is written with ``repr``, so that reading it back gives the same numbers. A bag
     (:func:`mecanum_mpc.bags.write_bag`) takes the wheels' geometry from ``params`` (default: the robot the log's
@@ -126,11 +126,11 @@ def write_log(
         log = from_result(log)
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix in bags.BAG_SUFFIXES:
+    if suffix in bags.BAG_SUFFIXES or suffix == "":
         return bags.write_bag(path, log.t, log.x, log.u, log.reference, log.meta, params=params, topics=topics)
     if suffix not in SUFFIXES:
         raise ValueError(f"log file {str(path)!r} must end in .csv or .npz, or {' or '.join(bags.BAG_SUFFIXES)} "
-                         "for a ROS 2 bag")
+                         "for a ROS 2 bag (no suffix: a bag folder)")
     if suffix == ".csv":
         return atomic_write(path, lambda tmp: _write_csv(log, tmp))
     return atomic_write(path, lambda tmp: _write_npz(log, tmp))

@@ -102,12 +102,18 @@ def test_a_written_bag_is_read_back_by_rosbags_alone(tmp_path, suffix, storage):
 
 def test_a_bag_round_trips_through_read_log(tmp_path):
     run = _run()
-    for suffix in (".mcap", ".db3"):
+    for suffix in (".mcap", ".db3", ""):  # no suffix: a bag folder, which rosbags' reader opens too
         back = logs.read_log(logs.write_log(run, tmp_path / f"run{suffix}"))
         np.testing.assert_allclose(back.t, run.t, atol=1e-9)
         np.testing.assert_allclose(back.x, run.x, atol=1e-12)  # the heading comes back unwound past pi
         np.testing.assert_allclose(back.u, run.u, atol=1e-12)
         assert back.reference is None and back.meta["controller"] == "pi"
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["metadata.yaml", "run.mcap"]
+    with Reader(tmp_path / "run") as reader:
+        assert sum(c.msgcount for c in reader.connections if c.topic == "/odom") == len(run)
+    with pytest.raises(ValueError, match="already exists"):
+        logs.write_log(run, tmp_path / "run")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "run.db3", "run.mcap"]
 
 
 def test_an_interrupted_write_leaves_nothing(tmp_path, monkeypatch):

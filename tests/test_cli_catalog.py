@@ -61,6 +61,7 @@ CATALOG: list[tuple[list[str], str]] = [
     # -- outputs and configurations
     (["track", "--json", "no/such/dir/out.json"], "does not exist"),
     (["track", "--log", "run.txt"], "--log 'run.txt' must end in .csv or .npz"),
+    (["track", "--log", "existing"], "--log 'existing' already exists (a bag folder is written new)"),
     (["compare", "--log", "no/dir/run.csv"], "does not exist"),
     (["track", "--animate", "run.avi"], "must end in .gif or .mp4"),
     (["track", "--config", "missing.toml"], "config file 'missing.toml' does not exist"),

@@ -57,11 +57,13 @@ def write_bag(
     params: RobotParams | None = None,
     topics: BagTopics | None = None,
 ) -> Path:
-    """Write a run log as a ROS 2 bag, one file, MCAP (``.mcap``) or SQLite (``.db3``); see docs/logs.md.
+    """Write a run log as a ROS 2 bag: one file, MCAP (``.mcap``) or SQLite (``.db3``), or, for a path without a
+    suffix, a new bag folder (``metadata.yaml`` and its MCAP file, what ``ros2 bag record -o`` makes); whole or
+    not at all. See docs/logs.md.
 
     Parameters
     ----------
-    path : path ending in .mcap or .db3
+    path : path ending in .mcap or .db3, or a new folder's path without a suffix
     t : ndarray, shape (n,)
         Times, s: the header stamps (simulated time from the run's start).
     x : ndarray, shape (n, 6)
@@ -79,9 +81,12 @@ def write_bag(
         The topic, frame and joint names (default: ``BagTopics()``).
     """
     path = Path(path)
-    storage = BAG_SUFFIXES.get(path.suffix.lower())
+    folder_form = path.suffix == ""
+    storage = "mcap" if folder_form else BAG_SUFFIXES.get(path.suffix.lower())
     if storage is None:
-        raise ValueError(f"bag {str(path)!r} must end in {' or '.join(BAG_SUFFIXES)}")
+        raise ValueError(f"bag {str(path)!r} must end in {' or '.join(BAG_SUFFIXES)}, or have no suffix (a folder)")
+    if folder_form and path.exists():
+        raise ValueError(f"bag folder {str(path)!r} already exists (a bag folder is written new)")
     meta = dict(meta or {})
     topics = topics or BagTopics()
     wheel_speeds = np.asarray(x, dtype=float)[:, 3:6] @ np.asarray(inverse_kinematics_matrix(
@@ -89,13 +94,20 @@ def write_bag(
     parent = path.parent if str(path.parent) else Path(".")
     scratch = tempfile.mkdtemp(prefix=".tmp-bag-", dir=parent)
     try:
-        folder = Path(scratch) / "bag"
+        folder = Path(scratch) / (path.name if folder_form else "bag")
         with _ros.writer(folder, storage) as writer:
             _write_messages(writer, np.asarray(t, float), np.asarray(x, float), np.asarray(u, float),
                             None if reference is None else np.asarray(reference, float), meta, wheel_speeds, topics)
-        (stored,) = [p for p in folder.iterdir() if p.suffix == path.suffix.lower()]
-        os.chmod(stored, 0o666 & ~current_umask())
-        os.replace(stored, path)
+        mask = current_umask()
+        if folder_form:
+            for item in folder.iterdir():
+                os.chmod(item, 0o666 & ~mask)
+            os.chmod(folder, 0o777 & ~mask)
+            os.rename(folder, path)
+        else:
+            (stored,) = [p for p in folder.iterdir() if p.suffix == path.suffix.lower()]
+            os.chmod(stored, 0o666 & ~mask)
+            os.replace(stored, path)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return path

@@ -92,7 +92,7 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
     p.add_argument("--json", type=Path, default=None, help="write the metrics and the run's settings as JSON")
     p.add_argument("--plot", type=Path, default=None, help="write a figure (PNG)")
     p.add_argument("--log", type=Path, default=None,
-                   help="write the run's log, RUN.csv or RUN.npz, or a ROS 2 bag RUN.mcap or RUN.db3 "
+                   help="write the run's log, RUN.csv or RUN.npz, or a ROS 2 bag RUN.mcap, RUN.db3 or a new bag folder RUN "
                         "(compare: RUN-mpc.csv and RUN-pi.csv)")
     p.add_argument("--animate", type=Path, default=None,
                    help="write an animation, RUN.gif (or RUN.mp4 with ffmpeg on the PATH)")
@@ -228,9 +228,12 @@ def _check_outputs(args: argparse.Namespace, controllers: Sequence[str]) -> dict
     check_output(args.plot, "plot")
     logs = log_paths(args.log, controllers)
     for path in logs.values():
-        if path.suffix.lower() not in (".csv", ".npz", ".mcap", ".db3"):
-            raise UsageError(f"--log {str(args.log)!r} must end in .csv or .npz, or .mcap or .db3 for a ROS 2 bag")
-        if path.suffix.lower() in (".mcap", ".db3"):
+        if path.suffix.lower() not in (".csv", ".npz", ".mcap", ".db3", ""):
+            raise UsageError(f"--log {str(args.log)!r} must end in .csv or .npz, or .mcap or .db3 for a ROS 2 bag "
+                             "(no suffix: a bag folder)")
+        if path.suffix == "" and path.exists():
+            raise UsageError(f"--log {str(path)!r} already exists (a bag folder is written new)")
+        if path.suffix.lower() in (".mcap", ".db3", ""):
             from ..bags import require
 
             require()  # a missing optional package is refused before the run, not after it
