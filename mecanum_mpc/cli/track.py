@@ -92,8 +92,8 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
     p.add_argument("--json", type=Path, default=None, help="write the metrics and the run's settings as JSON")
     p.add_argument("--plot", type=Path, default=None, help="write a figure (PNG)")
     p.add_argument("--log", type=Path, default=None,
-                   help="write the run's log, RUN.csv or RUN.npz, or a ROS 2 bag RUN.mcap, RUN.db3 or a new bag folder RUN "
-                        "(compare: RUN-mpc.csv and RUN-pi.csv)")
+                   help="write the run's log, RUN.csv or RUN.npz, or a ROS 2 bag RUN.mcap, RUN.db3 or a new bag "
+                        "folder RUN (compare: RUN-mpc.csv and RUN-pi.csv)")
     p.add_argument("--animate", type=Path, default=None,
                    help="write an animation, RUN.gif (or RUN.mp4 with ffmpeg on the PATH)")
     p.add_argument("--keep-going", action="store_true",
