@@ -298,9 +298,9 @@ def test_a_robots_bag_is_identified_within_2_percent(tmp_path, capsys):
     ({"gyro_sign": -1.0}, "turns the heading the other way"),
 ])
 def test_a_twist_in_the_wrong_frame_or_sign_is_refused(tmp_path, mistake, message):
-    t, x, u = simulate_robot(RobotParams(), 4.0)
+    # (the same bag without the mistake passes: the identification test above)
+    t, x, u = simulate_robot(RobotParams(), 2.5)
     assert np.ptp(x[:, 2]) > 1.0  # the robot turns: the frames differ
     topics = BagTopics(odom_topic=ODOM_TOPIC, imu_topic=IMU_TOPIC)
-    logs.read_log(write_robot_bag(tmp_path / "right", t, x, u), topics=topics)  # the right one passes
     with pytest.raises(ValueError, match=message):
         logs.read_log(write_robot_bag(tmp_path / "wrong", t, x, u, **mistake), topics=topics)
