@@ -49,7 +49,7 @@ class StepRecord(Sequence[StepInfo]):
     """The :class:`StepInfo` of every control step, stored column-wise in preallocated arrays.
 
     Indexing gives a :class:`StepInfo`; the arrays ``success``, ``iterations``, ``solve_time_s``,
-    ``fallback``, ``clamped`` (each (m,)), ``status`` (list of m str) and ``x_pred``
+    ``fallback``, ``clamped``, ``budget_used`` (each (m,)), ``status`` (list of m str) and ``x_pred``
     ((m, N + 1, 6) or None) give the columns.
     """
 
@@ -61,6 +61,7 @@ class StepRecord(Sequence[StepInfo]):
         self.solve_time_s = np.zeros(m)
         self.fallback = np.zeros(m, dtype=bool)
         self.clamped = np.zeros(m, dtype=bool)
+        self.budget_used = np.zeros(m)
         self._status_code = np.zeros(m, dtype=np.int32)
         self._status_names: list[str] = []
         self._status_index: dict[str, int] = {}
@@ -72,6 +73,7 @@ class StepRecord(Sequence[StepInfo]):
         self.solve_time_s[j] = float(info.solve_time_s)
         self.fallback[j] = bool(info.fallback)
         self.clamped[j] = bool(info.clamped)
+        self.budget_used[j] = float(getattr(info, "budget_used", 0.0))
         code = self._status_index.get(info.status)
         if code is None:
             code = self._status_index[info.status] = len(self._status_names)
@@ -86,7 +88,8 @@ class StepRecord(Sequence[StepInfo]):
 
     def columns(self) -> tuple[np.ndarray, ...]:
         """The preallocated column arrays."""
-        return (self.success, self.iterations, self.solve_time_s, self.fallback, self.clamped, self._status_code)
+        return (self.success, self.iterations, self.solve_time_s, self.fallback, self.clamped, self.budget_used,
+                self._status_code)
 
     @property
     def status(self) -> list[str]:
@@ -124,6 +127,7 @@ class StepRecord(Sequence[StepInfo]):
             x_pred=x_pred,
             fallback=bool(self.fallback[j]),
             clamped=bool(self.clamped[j]),
+            budget_used=float(self.budget_used[j]),
         )
 
     def __iter__(self) -> Iterator[StepInfo]:

@@ -22,7 +22,8 @@ import numpy as np
 from .. import kinematics
 from .._util import integer, nonnegative, positive, real
 from .._version import __version__
-from ..control.base import interval_inverse_dynamics
+from ..control.base import StepBudget, interval_inverse_dynamics
+from ..control.nmpc.controller import shift_map
 from ..control.nmpc.observer import observer_correction
 from ..model import MecanumModel
 from ..params import NUMERIC_FIELDS
@@ -93,6 +94,7 @@ _API = (
     "mmpc_get_prediction", "mmpc_get_inputs", "mmpc_get_reference", "mmpc_get_info",
     "mmpc_last_status", "mmpc_last_iterations", "mmpc_last_solve_time", "mmpc_status_string",
     "mmpc_horizon", "mmpc_dt", "mmpc_info_size", "mmpc_memory_bytes", "mmpc_get_disturbance",
+    "mmpc_set_budget", "mmpc_get_stage_times",
 )
 
 
@@ -107,6 +109,7 @@ def generate(
     target: str = "native",
     qp_lib: str | os.PathLike[str] | None = None,
     cache_dir: str | os.PathLike[str] | None = None,
+    budget: StepBudget | Mapping[str, Any] | None = None,
 ) -> Path:
     """Write the C solver of the real-time iteration of ``ocp`` into ``out_dir``.
 
@@ -138,6 +141,9 @@ def generate(
     cache_dir : str or path-like, optional
         Where downloaded wheels are kept (default ``$XDG_CACHE_HOME/mecanum_mpc``, else
         ``~/.cache/mecanum_mpc``).
+    budget : StepBudget or mapping, optional
+        The step's budget compiled in (``mmpc_set_budget`` changes it at run time): at most ``iterations`` QP
+        iterations over the whole step and a ``deadline`` (s) on the step's clock. None: unbounded.
 
     Returns
     -------
@@ -158,6 +164,7 @@ def generate(
     data["observer_gain"] = None if disturbance_observer is None else real(
         disturbance_observer, "disturbance_observer", low=0.0, high=1.0, low_open=True)
     opts = _qp_options(qp_options, data["horizon"])
+    data["budget"] = StepBudget.parse(budget)
     # everything is built and read before touching the disk: a failure leaves nothing behind
     qp = qp_library(name, tgt, qp_lib, cache_dir)
     functions = _casadi_functions(ocp, data)
@@ -224,6 +231,9 @@ def _ocp_data(ocp: "TrackingOCP") -> dict[str, Any]:
         "slack_l2": positive(ocp.slack_l2, "ocp.slack_l2"),
         "input_reference": bool(getattr(ocp, "has_input_reference", False)),
     }
+    data["uniform"] = bool(getattr(ocp, "uniform", True))
+    data["stage_times"] = np.asarray(ocp.stage_times, dtype=float)
+    data["intervals"] = np.asarray(ocp.stage_dt, dtype=float)  # k dt exactly, as the Python backends use
     for name, shape in (("Q", (NX, NX)), ("R", (NU, NU)), ("Qf", (NX, NX)), ("S", (NU, NU))):
         if data[name].shape != shape or not np.all(np.isfinite(data[name])):
             raise ValueError(f"ocp.{name} must be a finite {shape} matrix, got {data[name]!r}")
@@ -265,8 +275,8 @@ def _qp_options(qp_options: Mapping[str, Any] | None, horizon: int) -> dict[str,
 def _casadi_functions(ocp: "TrackingOCP", data: dict[str, Any]) -> list[ca.Function]:
     """The model functions of the C step (mmpc_model.c).
 
-    mmpc_lin: x_next, A = dF/dx, B = dF/du of the RK4 step (and E = dF/dd with an observer, the step then taking
-    the wrench d); mmpc_wheel_jac: J(p); mmpc_plant: the example's plant; with the input reference mmpc_uff,
+    mmpc_lin: x_next, A = dF/dx, B = dF/du of the RK4 step over an interval h, its last input (and E = dF/dd with
+    an observer, the step then taking the wrench d before h); mmpc_wheel_jac: J(p); mmpc_plant: the example's plant; with the input reference mmpc_uff,
     (r_k, v(r_{k+1}), p[, d]) -> u_ff,k, the stage function the Python backends map over the window (the C step
     loops over the stages: the code stays the size of one stage); with an observer mmpc_observer, the Python
     observer's correction ``(x', u', p, d, v) -> delta``.
@@ -274,9 +284,12 @@ def _casadi_functions(ocp: "TrackingOCP", data: dict[str, Any]) -> list[ca.Funct
     model: MecanumModel = ocp.model
     observer = data["observer_gain"] is not None
     F = model.discretize(data["dt"], steps=data["substeps"], parametric=True, disturbance=observer)
+    F_h = model.discretize(None, steps=data["substeps"], parametric=True, disturbance=observer)
     x, u, p, d = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("d", 3)
+    h = ca.SX.sym("h")
     ins, names = ([x, u, p, d], ["x", "u", "p", "d"]) if observer else ([x, u, p], ["x", "u", "p"])
-    xn = F(*ins)
+    ins, names = ins + [h], names + ["h"]  # the interval, s: each stage passes its own
+    xn = F_h(*ins)
     outs = [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, u))]
     if observer:
         outs.append(ca.densify(ca.jacobian(xn, d)))
@@ -287,7 +300,7 @@ def _casadi_functions(ocp: "TrackingOCP", data: dict[str, Any]) -> list[ca.Funct
     plant = ca.Function("mmpc_plant", [x, u, p], [plant_F(x, u, p)], ["x", "u", "p"], ["x_next"])
     functions = [lin, wheel, plant]
     if data["input_reference"]:
-        stage, _ = interval_inverse_dynamics(model, data["dt"], data["substeps"], observer)
+        stage, _ = interval_inverse_dynamics(model, None, data["substeps"], observer)
         functions.append(_renamed(stage, "mmpc_uff"))
     if observer:
         functions.append(_renamed(observer_correction(F), "mmpc_observer"))
@@ -375,6 +388,7 @@ def _config_values(data: dict[str, Any], p: np.ndarray, opts: dict[str, Any], qp
     return {
         "N": data["horizon"],
         "DT": _c_double(data["dt"]),
+        **_grid_values(data),
         "SUBSTEPS": data["substeps"],
         "NX": NX,
         "NU": NU,
@@ -406,6 +420,32 @@ def _config_values(data: dict[str, Any], p: np.ndarray, opts: dict[str, Any], qp
         "HPIPM_TOL_EQ": _c_double(opts["tol_eq"]),
         "HPIPM_TOL_INEQ": _c_double(opts["tol_ineq"]),
         "HPIPM_TOL_COMP": _c_double(opts["tol_comp"]),
+    }
+
+
+def _grid_values(data: dict[str, Any]) -> dict[str, Any]:
+    """The time grid's and the budget's placeholders: intervals, weights, the shift's tables (see
+    ``mmpc_config.h.in``)."""
+    tau, dt = data["stage_times"], data["dt"]
+    steps = np.round(tau / dt).astype(int)
+    j, w, ju = shift_map(tau, dt)
+    warm = [-1 if m < 1 else int(np.argmin(np.abs(steps - (m - 1)))) for m in steps]
+    budget: StepBudget = data["budget"]
+
+    def ints(v: Any) -> str:
+        return "{" + ", ".join(str(int(i)) for i in v) + "}"
+
+    return {
+        "UNIFORM": int(data["uniform"]),
+        "PERIODS": int(steps[-1]),
+        "STAGE_DT": _c_array(data["intervals"]),
+        "STAGE_WEIGHT": _c_array(np.ones(data["horizon"]) if data["uniform"] else np.diff(steps).astype(float)),
+        "SHIFT_J": ints(j),
+        "SHIFT_W": _c_array(w),
+        "SHIFT_JU": ints(ju),
+        "WARM_STAGE": ints(warm),
+        "BUDGET_ITER": budget.iterations or 0,
+        "BUDGET_TIME": _c_double(budget.deadline or 0.0),
     }
 
 
@@ -478,6 +518,9 @@ def _manifest(
         "generator": f"mecanum_mpc.codegen {__version__}",
         "horizon": data["horizon"],
         "dt": data["dt"],
+        "intervals": None if data["uniform"] else data["intervals"].tolist(),
+        "preview": float(data["stage_times"][-1]),
+        "budget": {"iterations": data["budget"].iterations, "deadline": data["budget"].deadline},
         "substeps": data["substeps"],
         "weights": {
             "Q": data["Q"].tolist(),

@@ -188,6 +188,7 @@ STATUS_TEXT: dict[int, str] = {
     8: "qp_failed",
     9: "qp_infeasible",
     10: "qp_rows_exhausted",
+    13: "budget_exhausted",
 }
 
 

@@ -12,11 +12,11 @@ import math
 import os
 import weakref
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
-from ..control.base import ControlOutput, StepInfo, check_plausible
+from ..control.base import ControlOutput, StepBudget, StepInfo, check_plausible
 from ..model import MecanumModel
 from ..params import RobotParams
 from ..trajectory import Trajectory
@@ -34,6 +34,7 @@ _GRID_TOLERANCE = 1e-9
 #: Control steps per block: of reference samples (one vectorized call of the trajectory), inputs and plans.
 _BLOCK = 128
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
+_BUDGET_CODE = next(code for code, text in STATUS_TEXT.items() if text == "budget_exhausted")
 
 
 class _Info(ctypes.Structure):
@@ -52,6 +53,8 @@ class _Info(ctypes.Structure):
         ("qp_time_s", ctypes.c_double),
         ("max_slack", ctypes.c_double),
         ("qp_res", ctypes.c_double * 4),
+        ("budget_used", ctypes.c_double),
+        ("qp_rounds", ctypes.c_int),
     ]
 
 
@@ -77,6 +80,8 @@ def _bind(lib: ctypes.CDLL) -> None:
         "mmpc_info_size": (sz, []),
         "mmpc_memory_bytes": (sz, [vp]),
         "mmpc_get_disturbance": (None, [vp, vp]),
+        "mmpc_set_budget": (i, [vp, i, d]),
+        "mmpc_get_stage_times": (None, [vp]),
     }
     for name, (restype, argtypes) in signatures.items():
         fn = getattr(lib, name)
@@ -159,7 +164,16 @@ class CompiledNMPC:
         self._px = self._x.ctypes.data
         self._pref = self._ref.ctypes.data
         self._pinfo = ctypes.addressof(self._info)
-        self._offsets = self.dt * np.arange(N + 1, dtype=float)
+        tau = np.empty(N + 1)
+        lib.mmpc_get_stage_times(tau.ctypes.data)
+        self.stage_times = tau
+        # the window's rows in periods from t: a block sampled on the control grid holds every stage's time
+        self._stage_rows = np.round(tau / self.dt).astype(int)
+        self._uniform = bool(np.array_equal(self._stage_rows, np.arange(N + 1)))
+        self._span = int(self._stage_rows[-1])
+        self._offsets = tau.copy()
+        budget = manifest.get("budget") or {}
+        self.budget = StepBudget(budget.get("iterations"), budget.get("deadline"))
         self._cache: tuple[Trajectory, int, np.ndarray, int] | None = None  # reference, k0, block, its address
         self._slot = _BLOCK
         self._us = self._xs = np.empty(0)
@@ -191,7 +205,7 @@ class CompiledNMPC:
         status = self._step(self._check(), self._px, pref, self._pus + j * (NU * _DOUBLE), self._pinfo)
         info = self._info
         x_pred = None
-        if status == 0:
+        if status == 0 or status == _BUDGET_CODE:  # solved, or the budget's best: the plan it continues from
             self._get_prediction(self._handle, self._pxs + j * ((self.horizon + 1) * NX * _DOUBLE))
             x_pred = self._xs[j]
         step_info = StepInfo(
@@ -202,6 +216,7 @@ class CompiledNMPC:
             x_pred=x_pred,
             fallback=bool(info.fallback),
             clamped=bool(info.clamped),
+            budget_used=info.budget_used,
         )
         return ControlOutput(self._us[j], step_info)
 
@@ -213,13 +228,18 @@ class CompiledNMPC:
             if abs(t - k * self.dt) <= _GRID_TOLERANCE:
                 c = self._cache
                 if c is None or c[0] is not reference or not 0 <= k - c[1] <= _BLOCK:
-                    times = self.dt * np.arange(k, k + _BLOCK + self.horizon + 1, dtype=float)
+                    times = self.dt * np.arange(k, k + _BLOCK + self._span + 1, dtype=float)
                     block = np.ascontiguousarray(reference.sample(times).state, dtype=float)
                     c = self._cache = (reference, k, block, block.ctypes.data)
+                if not self._uniform:  # the stages' rows of the block, gathered
+                    np.take(c[2], (k - c[1]) + self._stage_rows, axis=0, out=self._ref)
+                    return self._pref
                 return c[3] + (k - c[1]) * (NX * _DOUBLE)
             self._ref[:] = reference.sample(t + self._offsets).state
-        else:  # any object with a window(t0, dt, n) whose .state is (n, 6)
+        elif self._uniform:  # any object with a window(t0, dt, n) whose .state is (n, 6)
             self._ref[:] = reference.window(t, self.dt, self.horizon + 1).state
+        else:
+            self._ref[:] = reference.sample(t + self._offsets).state
         return self._pref
 
     def _new_block(self) -> None:
@@ -277,6 +297,7 @@ class CompiledNMPC:
             slack_l2=w["slack_l2"],
             substeps=self.manifest["substeps"],
             input_reference=self.manifest.get("input_reference", "zero"),
+            intervals=self.manifest.get("intervals"),
         )
 
     @property
@@ -322,7 +343,16 @@ class CompiledNMPC:
             "qp_time_s": float(i.qp_time_s),
             "max_slack": float(i.max_slack),
             "qp_res": [float(v) for v in i.qp_res],
+            "budget_used": float(i.budget_used),
+            "qp_rounds": int(i.qp_rounds),
         }
+
+    def set_budget(self, budget: StepBudget | Mapping[str, Any] | None) -> None:
+        """The step's budget from the next step on (None: unbounded); see :class:`StepBudget`."""
+        b = StepBudget.parse(budget)
+        if self._lib.mmpc_set_budget(self._check(), b.iterations or 0, float(b.deadline or 0.0)) != 0:
+            raise ValueError(f"budget {b!r} was refused by the solver")
+        self.budget = b
 
     @property
     def memory_bytes(self) -> int:

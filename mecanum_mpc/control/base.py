@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import casadi as ca
@@ -22,6 +23,8 @@ __all__ = [
     "Controller",
     "ControlOutput",
     "StepInfo",
+    "StepBudget",
+    "BUDGET_STATUS",
     "Feedforward",
     "interval_inverse_dynamics",
     "DelayCompensation",
@@ -67,6 +70,9 @@ class StepInfo:
         A safe fallback input was applied instead of the computed one.
     clamped : bool
         The final clamp to the torque limits changed the input by more than 1e-9 N m.
+    budget_used : float
+        The larger of the fractions of the step's iteration budget and of its deadline the step used (0 without
+        a :class:`StepBudget`; >= 1 when it ran out, the status then being ``"budget_exhausted"``).
     """
 
     success: bool
@@ -76,6 +82,51 @@ class StepInfo:
     x_pred: np.ndarray | None = None
     fallback: bool = False
     clamped: bool = False
+    budget_used: float = 0.0
+
+
+#: The status of a step whose budget ran out before its problem was solved (never a success).
+BUDGET_STATUS = "budget_exhausted"
+
+
+@dataclasses.dataclass(frozen=True)
+class StepBudget:
+    """A bound on one control step's work, stated before it runs: at most ``iterations`` QP iterations over the
+    whole step (every solve of every round) and a ``deadline`` (s) on the step's own clock, checked between QP
+    solves. None: no bound of that kind.
+
+    When it binds, the step returns the best input it has (docs/codegen.md: a primal-feasible trajectory when
+    there is one, else the last completed solve's, within the torque limits) with the status
+    :data:`BUDGET_STATUS`, and the next step continues from it.
+    """
+
+    iterations: int | None = None
+    deadline: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.iterations is not None:
+            object.__setattr__(self, "iterations", integer(self.iterations, "budget iterations", 1))
+        if self.deadline is not None:
+            object.__setattr__(self, "deadline", positive(self.deadline, "budget deadline", "s"))
+
+    @property
+    def bounded(self) -> bool:
+        """True when some bound is set."""
+        return self.iterations is not None or self.deadline is not None
+
+    @classmethod
+    def parse(cls, value: "StepBudget | Mapping[str, Any] | None") -> "StepBudget":
+        """A StepBudget from itself, None (unbounded) or a mapping with the keys ``iterations``, ``deadline``."""
+        if value is None:
+            return cls()
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, Mapping):
+            unknown = sorted(set(value) - {"iterations", "deadline"})
+            if unknown:
+                raise ValueError(f"budget key {unknown[0]!r} is not one of: iterations, deadline")
+            return cls(**value)
+        raise ValueError(f"budget={value!r} must be a StepBudget, a mapping (iterations, deadline) or None")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -262,7 +313,7 @@ class Feedforward:
 
 
 def interval_inverse_dynamics(
-    model: "MecanumModel", dt: float, substeps: int = 1, disturbance: bool = False
+    model: "MecanumModel", dt: float | None, substeps: int = 1, disturbance: bool = False
 ) -> tuple[ca.Function, int]:
     """The interval inverse dynamics as a function of the robot parameters: the least-norm, unclipped torques
     that take the discretized model from a reference state to a target velocity over dt.
@@ -271,12 +322,15 @@ def interval_inverse_dynamics(
     ``F(x_ref, u, p[, d])[3:6] = target`` (``F = model.discretize(dt, steps=substeps, parametric=True[,
     disturbance=True])``, d a global-frame wrench) by ``iterations`` unrolled Gauss-Newton steps (see
     :func:`_least_norm_solve`). It is the torque part of :class:`Feedforward` with p (and d) left free, so that
-    a problem built on it follows new parameters without a rebuild.
+    a problem built on it follows new parameters without a rebuild. ``dt=None``: the interval is a last input h.
     """
     F = model.discretize(dt, steps=substeps, parametric=True, disturbance=disturbance)
     x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 4)
     extra = [ca.SX.sym("p", model.n_params)] + ([ca.SX.sym("d", 3)] if disturbance else [])
-    return _least_norm_solve(x, u, F(x, u, *extra)[3:6], extra, ["p", "d"][: len(extra)])
+    names = ["p", "d"][: len(extra)]
+    if dt is None:  # the interval is an input h after the others
+        extra, names = extra + [ca.SX.sym("h")], names + ["h"]
+    return _least_norm_solve(x, u, F(x, u, *extra)[3:6], extra, names)
 
 
 def _least_norm_solve(

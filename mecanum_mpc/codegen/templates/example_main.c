@@ -89,7 +89,7 @@ int main(int argc, char **argv)
     const char *out_path = NULL;
     FILE *out = NULL;
     double x[MMPC_NX], xn[MMPC_NX], u[MMPC_NU], p[MMPC_NP];
-    double ref[(MMPC_N + 1) * MMPC_NX], r[MMPC_NX];
+    double ref[(MMPC_N + 1) * MMPC_NX], r[MMPC_NX], tau[MMPC_N + 1];
     double *times, *sorted, se_pos = 0.0, se_head = 0.0, t_create, first_step = 0.0;
     mmpc_info info;
     mmpc_solver *s;
@@ -136,6 +136,7 @@ int main(int argc, char **argv)
         return 1;
     }
     mmpc_get_params(s, p);
+    mmpc_get_stage_times(tau);
 
     for (run = 0; run < repeats; run++) {
         memcpy(x, x0, sizeof(x));
@@ -149,7 +150,7 @@ int main(int argc, char **argv)
                 se_head += wrap(x[2] - r[2]) * wrap(x[2] - r[2]);
             }
             for (j = 0; j <= MMPC_N; j++)
-                lemniscate(t + (double)j * MMPC_DT, ref + j * MMPC_NX);
+                lemniscate(t + tau[j], ref + j * MMPC_NX);
             mmpc_step(s, x, ref, u, &info);
             times[run * steps + k] = info.solve_time_s * 1e6;
             if (run == 0 && k == 0)

@@ -27,8 +27,14 @@ struct mmpc_solver {
     double p[NP];
     double J[NW * 3]; /* inverse kinematics, 4 x 3 column-major */
     double Q[NX * NX], R[NU * NU], Qf[NX * NX], S[NU * NU];
-    /* the QP's weights in HPIPM's convention 0.5 [u; z]' [Rz Sz; Sz' Qz] [u; z] (twice ours) */
+    /* the QP's weights in HPIPM's convention 0.5 [u; z]' [Rz Sz; Sz' Qz] [u; z] (twice ours); Qzk, Rzk those of
+     * each stage k, the tracking and torque parts weighted by h_k / dt */
     double Qz[NZ * NZ], QzN[NZ * NZ], Rz[NU * NU], Sz[NU * NZ];
+    double Qzk[NH * NZ * NZ], Rzk[NH * NU * NU];
+    /* the step's budget (0: none) and the step's start on its clock */
+    int budget_iter;
+    double budget_time;
+    double t_start;
     /* the plan: primal solution (or shifted guess after a fallback) */
     double xs[(NH + 1) * NX];
     double us[NH * NU];
@@ -56,6 +62,24 @@ struct mmpc_solver {
     mmpc_route *route; /* the QP route's workspace */
 };
 
+/* The time grid (mmpc_config.h): interval lengths h_k, s, and the stage-cost weights h_k / dt. */
+extern const double mmpc_stage_dt[NH];
+extern const double mmpc_stage_weight[NH];
+
+/* The step's clock (CLOCK_MONOTONIC), s. */
+double mmpc_clock_s(void);
+
+/* What remains of the step's budget: QP iterations (a large number when there is no iteration budget), and
+ * whether the deadline has passed. */
+static inline int mmpc_budget_iterations_left(const mmpc_solver *s, int used)
+{
+    return s->budget_iter > 0 ? s->budget_iter - used : 1 << 30;
+}
+static inline int mmpc_budget_time_up(const mmpc_solver *s)
+{
+    return s->budget_time > 0.0 && mmpc_clock_s() - s->t_start >= s->budget_time;
+}
+
 static inline int mmpc_all_finite(const double *v, int n)
 {
     int i;
@@ -81,9 +105,11 @@ void mmpc_route_set_params(mmpc_route *q, mmpc_solver *s);
 void mmpc_route_new_guess(mmpc_route *q);
 /* The step failed (no solve, or a failed one): forget everything carried over from the previous solution. */
 void mmpc_route_step_failed(mmpc_route *q);
-/* Solve the step's QP (s->Az, Bz, bz, qz, rz, z0 and the weights). On MMPC_SUCCESS the plan is in s->xbar (x_0 =
- * x_hat), s->ubar and s->slack; info gets qp_status, iterations, qp_soft, max_slack, qp_res. Returns an mmpc
- * status. */
+/* Solve the step's QP (s->Az, Bz, bz, qz, rz, z0 and the weights) within the step's budget. On MMPC_SUCCESS the
+ * plan is in s->xbar (x_0 = x_hat), s->ubar and s->slack; on MMPC_BUDGET_EXHAUSTED the best the route has when the
+ * budget ran out is there instead (a dynamically consistent trajectory, x_0 = x_hat; its inputs may exceed the
+ * torque limits, which the step's clamp enforces). info gets qp_status, iterations, qp_soft, max_slack, qp_res,
+ * qp_rounds. Returns an mmpc status. */
 int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info *info);
 
 #endif /* MMPC_INTERNAL_H */

@@ -37,6 +37,11 @@
 #define MDQ_MAX (MCAND + 2 * MSIG)   /* DAQP rows: the candidates, and a slack bound and a second side per slack */
 #define DAQP_MAX_ROUNDS (4 * MROWS + 1) /* each round adds a row and raises the optimum: never the limit */
 #define NO_ROOM (-100)               /* ldp_solve: a violated row found no room among the candidates */
+#define OUT_OF_BUDGET (-200)         /* ldp_solve: the step's budget ran out (usol, zsol: the best so far) */
+#define DAQP_ITER_LIMIT_FLAG (-4)    /* DAQP's exit flag when it hits its iteration limit */
+
+/* the new stage of an old stage's active rows after the shift by one period (-1: none; k - 1 when uniform) */
+static const int warm_stage_map[NH + 1] = MMPC_WARM_STAGE_INIT;
 #define MMPC_INF 1e30
 
 struct mmpc_route {
@@ -59,6 +64,9 @@ struct mmpc_route {
     /* the previous step's active rows, for the warm start */
     int warm_n;
     int warm_type[MCAND], warm_stage[MCAND], warm_idx[MCAND], warm_lower[MCAND];
+    /* a primal-feasible solution of the step (the hard rows' optimum when the soft problem is solved next) */
+    double feas_u[NH * NU], feas_z[(NH + 1) * NZ];
+    int rounds; /* DAQP solves of the step */
     DAQPProblem dq;
     DAQPWorkspace dw;
     DAQPResult dr;
@@ -299,7 +307,7 @@ static int daqp_round(mmpc_route *q, int soft, int *iters)
  * exit flag (> 0: optimal), or 0 when the rounds ran out. */
 static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
 {
-    int round, flag = 1, added;
+    int round, flag = 1, added, left;
     memcpy(q->ric.usol, q->ric.uu, sizeof(q->ric.usol));
     memcpy(q->ric.zsol, q->ric.zu, sizeof(q->ric.zsol));
     if (soft && q->nwheel > MSIG) {
@@ -310,7 +318,16 @@ static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
     for (round = 0; round < DAQP_MAX_ROUNDS; round++) {
         if (q->ncand == 0)
             return 1; /* the unconstrained optimum is feasible */
+        /* the step's budget covers every round: what is left of it caps this solve, the deadline is checked
+         * before it (usol, zsol keep the last completed round's trajectory, or the unconstrained optimum) */
+        left = mmpc_budget_iterations_left(s, *iters);
+        if (left <= 0 || mmpc_budget_time_up(s))
+            return OUT_OF_BUDGET;
+        q->dw.settings->iter_limit = left < MMPC_DAQP_ITER_LIMIT ? left : MMPC_DAQP_ITER_LIMIT;
         flag = daqp_round(q, soft, iters);
+        q->rounds++;
+        if (flag == DAQP_ITER_LIMIT_FLAG && left < MMPC_DAQP_ITER_LIMIT)
+            return OUT_OF_BUDGET;
         if (flag <= 0)
             return flag;
         memset(q->y, 0, sizeof(q->y));
@@ -325,6 +342,40 @@ static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
     return 0;
 }
 
+/* The returned trajectory's residuals (inf-norm): [0, dynamics, rows, 0]. The LDP is solved exactly, so there is
+ * no stationarity or complementarity error to report; the dynamics hold by construction up to rounding, and the
+ * rows' violation is beyond the slacks of the solution (s->slack). */
+static void residuals(const mmpc_solver *s, const double *u, const double *z, double res[4])
+{
+    double eq = 0.0, ineq = 0.0;
+    int k, i, j;
+    for (k = 0; k < NH; k++) {
+        const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *b = s->bz + k * NZ;
+        for (i = 0; i < NZ; i++) {
+            double v = b[i] - z[(k + 1) * NZ + i];
+            for (j = 0; j < NZ; j++)
+                v += A[i + NZ * j] * z[k * NZ + j];
+            for (j = 0; j < NU; j++)
+                v += B[i + NZ * j] * u[k * NU + j];
+            if (fabs(v) > eq)
+                eq = fabs(v);
+        }
+        for (i = 0; i < NU; i++)
+            if (fabs(u[k * NU + i]) - s->p[6] > ineq)
+                ineq = fabs(u[k * NU + i]) - s->p[6];
+    }
+    for (k = 1; k <= NH; k++)
+        for (i = 0; i < NW; i++) {
+            double v = fabs(wheel_speed(s, z + k * NZ, i)) - s->p[7] - s->slack[(k - 1) * NW + i];
+            if (v > ineq)
+                ineq = v;
+        }
+    res[0] = 0.0;
+    res[1] = eq;
+    res[2] = ineq;
+    res[3] = 0.0;
+}
+
 /* ---------------------------------------------------------------------------------------------- */
 /* the route interface (mmpc_internal.h) */
 
@@ -332,7 +383,8 @@ static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
  * it. On success the plan is in s->xbar/ubar and the slacks in s->slack; the active rows warm-start the next. */
 int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info *info)
 {
-    int i, k, flag, iters = 0, soft = 0, need_soft = 0;
+    int i, k, flag, iters = 0, soft = 0, need_soft = 0, have_feasible = 0, budget = 0;
+    q->rounds = 0;
     if (!mmpc_riccati_solve(&q->ric, s))
         return MMPC_QP_NAN;
     /* candidates: the previous active rows (shifted one stage), then what the unconstrained optimum violates */
@@ -344,7 +396,7 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         q->cand_of_w[i] = -1;
     soft = MMPC_SOFT && q->soft_hint;
     for (i = 0; i < q->warm_n; i++) {
-        int st = q->warm_stage[i] - 1, c;
+        int st = warm_stage_map[q->warm_stage[i]], c;
         if (q->warm_type[i] == ROW_U ? st < 0 : st < 1)
             continue;
         c = add_candidate(q, s, q->warm_type[i], st, q->warm_idx[i]);
@@ -361,6 +413,11 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
                     fabs(q->lam[q->row_of_cand[i]]) > MMPC_SLACK_L1 * (1.0 - 1e-9))
                     need_soft = 1;
         if (need_soft) {
+            if (flag > 0) { /* the hard rows' optimum satisfies every row: feasible, if not optimal */
+                memcpy(q->feas_u, q->ric.usol, sizeof(q->feas_u));
+                memcpy(q->feas_z, q->ric.zsol, sizeof(q->feas_z));
+                have_feasible = 1;
+            }
             soft = 1;
             flag = ldp_solve(q, s, 1, &iters);
         }
@@ -368,7 +425,18 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     info->iterations += iters;
     info->qp_status = flag;
     info->qp_soft = soft;
-    if (flag <= 0) {
+    info->qp_rounds = q->rounds;
+    if (flag == OUT_OF_BUDGET) {
+        /* the best the step has: a primal-feasible trajectory when there is one, else the last completed round's
+         * (optimal for a subset of the rows) or the unconstrained optimum; the working set reached warm-starts the
+         * next step, which continues the work */
+        budget = 1;
+        if (have_feasible) {
+            memcpy(q->ric.usol, q->feas_u, sizeof(q->feas_u));
+            memcpy(q->ric.zsol, q->feas_z, sizeof(q->feas_z));
+        }
+        q->soft_hint = soft;
+    } else if (flag <= 0) {
         q->warm_n = 0;
         q->soft_hint = 0;
         if (flag == -1)
@@ -382,8 +450,9 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     /* slacks (soft): s = sigma / sqrt(2 rho2) - rho1 / (2 rho2) >= 0 */
     memset(s->slack, 0, sizeof(s->slack));
     info->max_slack = 0.0;
-    q->soft_hint = 0;
-    if (soft)
+    if (!budget)
+        q->soft_hint = 0;
+    if (soft && !budget)
         for (i = 0; i < q->ncand; i++)
             if (q->cand_type[i] == ROW_W) {
                 double sl = q->v[q->cand_sigma[i]] / sqrt(2.0 * MMPC_SLACK_L2) - MMPC_SLACK_L1 / (2.0 * MMPC_SLACK_L2);
@@ -410,7 +479,8 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     for (k = 1; k <= NH; k++)
         memcpy(s->xbar + k * NX, q->ric.zsol + k * NZ, NX * sizeof(double));
     memcpy(s->ubar, q->ric.usol, sizeof(s->ubar));
-    return MMPC_SUCCESS;
+    residuals(s, q->ric.usol, q->ric.zsol, info->qp_res);
+    return budget ? MMPC_BUDGET_EXHAUSTED : MMPC_SUCCESS;
 }
 
 mmpc_route *mmpc_route_create(mmpc_solver *s)

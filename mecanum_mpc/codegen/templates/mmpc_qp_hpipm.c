@@ -82,9 +82,9 @@ static void hp_set_weights(mmpc_route *q, mmpc_solver *s)
     int k;
     for (k = 0; k <= NH; k++) {
         if (k > 0)
-            d_ocp_qp_set_Q(k, k == NH ? s->QzN : s->Qz, &q->qp);
+            d_ocp_qp_set_Q(k, k == NH ? s->QzN : s->Qzk + k * NZ * NZ, &q->qp);
         if (k < NH) {
-            d_ocp_qp_set_R(k, s->Rz, &q->qp);
+            d_ocp_qp_set_R(k, s->Rzk + k * NU * NU, &q->qp);
             if (k > 0)
                 d_ocp_qp_set_S(k, s->Sz, &q->qp);
         }
@@ -202,7 +202,7 @@ static int hp_status(int hpipm_status)
 /* Solve with HPIPM; on success the solution goes to s->xbar/ubar (x_0 = x_hat) and the slacks to s->slack. */
 int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info *info)
 {
-    int k, i, hstatus = 0, iters = 0, status;
+    int k, i, hstatus = 0, iters = 0, status, budget_binds;
     double res;
     hp_load(q, s);
 #if MMPC_HPIPM_WARM_START
@@ -214,7 +214,17 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         d_ocp_qp_sol_set_x(k, q->xz, &q->sol);
     }
 #endif
+    /* the step's iteration budget caps the interior point's iterations (HPIPM has no deadline of its own) */
+    {
+        int limit = MMPC_HPIPM_ITER_MAX, left = mmpc_budget_iterations_left(s, info->iterations);
+        budget_binds = left < limit;
+        if (budget_binds)
+            limit = left > 0 ? left : 0;
+        d_ocp_qp_ipm_arg_set_iter_max(&limit, &q->arg);
+        q->arg.stat_max = limit > 0 ? limit : 1;
+    }
     d_ocp_qp_ipm_solve(&q->qp, &q->sol, &q->arg, &q->ws);
+    info->qp_rounds = 1;
     d_ocp_qp_ipm_get_status(&q->ws, &hstatus);
     d_ocp_qp_ipm_get_iter(&q->ws, &iters);
     info->qp_status = hstatus;
@@ -228,7 +238,9 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     d_ocp_qp_ipm_get_max_res_comp(&q->ws, &res);
     info->qp_res[3] = res;
     status = hp_status(hstatus);
-    if (status != MMPC_SUCCESS)
+    if (status == MMPC_QP_MAX_ITER && budget_binds)
+        status = MMPC_BUDGET_EXHAUSTED; /* the interior point's last iterate is the best the step has */
+    if (status != MMPC_SUCCESS && status != MMPC_BUDGET_EXHAUSTED)
         return status;
     memcpy(s->xbar, x_hat, NX * sizeof(double));
     for (k = 0; k < NH; k++)
@@ -254,7 +266,7 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
 #else
     (void)i;
 #endif
-    return MMPC_SUCCESS;
+    return status;
 }
 
 /* HPIPM's memory: one block, each part 64-byte aligned (HPIPM/BLASFEO want cache-line alignment). */

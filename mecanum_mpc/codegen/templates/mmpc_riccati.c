@@ -86,7 +86,7 @@ int mmpc_riccati_solve(mmpc_riccati *q, const mmpc_solver *s)
         memcpy(Pb, p, sizeof(Pb));
         gemm_acc(NZ, 1, NZ, P, b, Pb);
         /* Huu = Rz + B' P B, Hux = Sz + B' P A, gu = rz + B' Pb (rz: the input reference's gradient) */
-        memcpy(Huu, s->Rz, sizeof(Huu));
+        memcpy(Huu, s->Rzk + k * NU * NU, sizeof(Huu));
         gemm_acc(NU, NU, NZ, Bt, PB, Huu);
         memcpy(Hux, s->Sz, sizeof(Hux));
         gemm_acc(NU, NZ, NZ, Bt, PA, Hux);
@@ -113,7 +113,7 @@ int mmpc_riccati_solve(mmpc_riccati *q, const mmpc_solver *s)
         if (k > 0) {
             /* P <- Qz + A' P A + Hux' K, p <- qz + A' Pb + Hux' kff */
             transpose(NU, NZ, Hux, Huxt);
-            memcpy(P, s->Qz, sizeof(P));
+            memcpy(P, s->Qzk + k * NZ * NZ, sizeof(P));
             gemm_acc(NZ, NZ, NZ, At, PA, P);
             gemm_acc(NZ, NZ, NU, Huxt, K, P);
             for (j = 0; j < NZ; j++) /* symmetrize */

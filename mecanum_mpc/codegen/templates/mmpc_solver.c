@@ -34,10 +34,18 @@
 #define MMPC_TWO_PI 6.28318530717958647692
 
 /* ---------------------------------------------------------------------------------------------- */
-/* x_next, A = dF/dx, B = dF/du (and, with the observer, E = dF/dd, NULL: not wanted) of the discretized model at
- * (x, u, p) and the wrench estimate d (CasADi-generated). */
-static void linearize(const mmpc_solver *s, const double *x, const double *u, double *xn, double *A, double *B,
-                      double *E)
+const double mmpc_stage_dt[NH] = MMPC_STAGE_DT_INIT;
+const double mmpc_stage_weight[NH] = MMPC_STAGE_WEIGHT_INIT;
+#if !MMPC_UNIFORM
+static const int shift_j[NH + 1] = MMPC_SHIFT_J_INIT;
+static const double shift_w[NH + 1] = MMPC_SHIFT_W_INIT;
+static const int shift_ju[NH] = MMPC_SHIFT_JU_INIT;
+#endif
+
+/* x_next, A = dF/dx, B = dF/du (and, with the observer, E = dF/dd, NULL: not wanted) of the model discretized
+ * over the interval h at (x, u, p) and the wrench estimate d (CasADi-generated). */
+static void linearize(const mmpc_solver *s, const double *x, const double *u, double h, double *xn, double *A,
+                      double *B, double *E)
 {
     const double *arg[mmpc_lin_SZ_ARG + 1];
     double *res[mmpc_lin_SZ_RES + 1];
@@ -52,8 +60,10 @@ static void linearize(const mmpc_solver *s, const double *x, const double *u, do
 #if MMPC_OBSERVER
     arg[3] = s->d;
     res[3] = E;
+    arg[4] = &h;
 #else
     (void)E;
+    arg[3] = &h;
 #endif
     mmpc_lin(arg, res, iw, w, 0);
 }
@@ -72,7 +82,7 @@ static void wheel_jacobian(const double *p, double *J)
 /* The weights in HPIPM's convention (twice ours); the torque-rate weight acts on z = [x; u_{k-1}]. */
 static void set_weights(mmpc_solver *s)
 {
-    int i, j;
+    int i, j, k;
     memset(s->Qz, 0, sizeof(s->Qz));
     memset(s->QzN, 0, sizeof(s->QzN));
     memset(s->Sz, 0, sizeof(s->Sz));
@@ -91,6 +101,20 @@ static void set_weights(mmpc_solver *s)
             s->Sz[i + NU * (NX + j)] = -2.0 * s->S[i + NU * j];
         }
 #endif
+    /* stage k: the tracking and torque weights times h_k / dt, the torque-rate weight as it is */
+    for (k = 0; k < NH; k++) {
+        double wk = mmpc_stage_weight[k], *Qk = s->Qzk + k * NZ * NZ, *Rk = s->Rzk + k * NU * NU;
+        memcpy(Qk, s->Qz, sizeof(s->Qz));
+        memcpy(Rk, s->Rz, sizeof(s->Rz));
+        if (wk == 1.0)
+            continue;
+        for (j = 0; j < NX; j++)
+            for (i = 0; i < NX; i++)
+                Qk[i + NZ * j] *= wk;
+        for (j = 0; j < NU; j++)
+            for (i = 0; i < NU; i++)
+                Rk[i + NU * j] = 2.0 * wk * s->R[i + NU * j] + (MMPC_TORQUE_RATE ? 2.0 * s->S[i + NU * j] : 0.0);
+    }
 }
 
 /* ---------------------------------------------------------------------------------------------- */
@@ -109,6 +133,8 @@ mmpc_solver *mmpc_create(void)
     memcpy(s->Qf, Qf0, sizeof(Qf0));
     memcpy(s->S, S0, sizeof(S0));
     memcpy(s->p, p0, sizeof(p0));
+    s->budget_iter = MMPC_BUDGET_ITER;
+    s->budget_time = MMPC_BUDGET_TIME;
     set_weights(s);
     wheel_jacobian(s->p, s->J);
     s->route = mmpc_route_create(s);
@@ -174,6 +200,15 @@ void mmpc_get_params(const mmpc_solver *s, double p[NP])
     memcpy(p, s->p, sizeof(s->p));
 }
 
+int mmpc_set_budget(mmpc_solver *s, int iterations, double seconds)
+{
+    if (s == NULL || iterations < 0 || !isfinite(seconds) || seconds < 0.0)
+        return MMPC_BAD_ARGUMENT;
+    s->budget_iter = iterations;
+    s->budget_time = seconds;
+    return MMPC_SUCCESS;
+}
+
 /* ---------------------------------------------------------------------------------------------- */
 /* the step */
 
@@ -183,10 +218,25 @@ static void make_guess(mmpc_solver *s)
 {
     if (s->shift_pending) {
         double A[NX * NX], B[NX * NU];
+#if MMPC_UNIFORM
         memcpy(s->xbar, s->xs + NX, NH * NX * sizeof(double));
         memcpy(s->ubar, s->us + NU, (NH - 1) * NU * sizeof(double));
         memcpy(s->ubar + (NH - 1) * NU, s->us + (NH - 1) * NU, NU * sizeof(double));
-        linearize(s, s->xs + NH * NX, s->us + (NH - 1) * NU, s->xbar + NH * NX, A, B, NULL);
+        linearize(s, s->xs + NH * NX, s->us + (NH - 1) * NU, MMPC_DT, s->xbar + NH * NX, A, B, NULL);
+#else
+        /* the plan one period later, interpolated between its stages (mecanum_mpc's shift_map) */
+        double past[NX];
+        int k, i;
+        linearize(s, s->xs + NH * NX, s->us + (NH - 1) * NU, MMPC_DT, past, A, B, NULL);
+        for (k = 0; k <= NH; k++) {
+            const double *a = s->xs + shift_j[k] * NX, *b = shift_j[k] < NH ? a + NX : past;
+            double w = shift_w[k];
+            for (i = 0; i < NX; i++)
+                s->xbar[k * NX + i] = (1.0 - w) * a[i] + w * b[i];
+        }
+        for (k = 0; k < NH; k++)
+            memcpy(s->ubar + k * NU, s->us + shift_ju[k] * NU, NU * sizeof(double));
+#endif
     } else {
         memcpy(s->xbar, s->xs, sizeof(s->xbar));
         memcpy(s->ubar, s->us, sizeof(s->ubar));
@@ -241,6 +291,7 @@ static void input_reference(mmpc_solver *s, const double *d)
     for (k = 0; k < NH; k++) {
         arg[0] = s->ref + k * NX;
         arg[1] = s->ref + (k + 1) * NX + 3;
+        arg[MMPC_OBSERVER ? 4 : 3] = mmpc_stage_dt + k;
         res[0] = s->u_ff + k * NU;
         mmpc_uff(arg, res, iw, w, 0);
     }
@@ -249,7 +300,7 @@ static void input_reference(mmpc_solver *s, const double *d)
             double v = 0.0;
             for (j = 0; j < NU; j++)
                 v += s->R[i + NU * j] * s->u_ff[k * NU + j];
-            s->rz[k * NU + i] = -2.0 * v;
+            s->rz[k * NU + i] = mmpc_stage_weight[k] == 1.0 ? -2.0 * v : -2.0 * mmpc_stage_weight[k] * v;
         }
 }
 #endif
@@ -293,7 +344,8 @@ static void prepare_qp(mmpc_solver *s, const double *x_hat, const double *d_new)
 #if MMPC_OBSERVER
         E = s->E + k * NX * 3;
 #endif
-        linearize(s, s->xbar + k * NX, s->ubar + k * NU, s->f + k * NX, s->A + k * NX * NX, s->B + k * NX * NU, E);
+        linearize(s, s->xbar + k * NX, s->ubar + k * NU, mmpc_stage_dt[k], s->f + k * NX, s->A + k * NX * NX,
+                  s->B + k * NX * NU, E);
     }
     for (k = 0; k < NH; k++) {
         const double *A = s->A + k * NX * NX, *B = s->B + k * NX * NU, *xb = s->xbar + k * NX, *ub = s->ubar + k * NU;
@@ -339,13 +391,14 @@ static void prepare_qp(mmpc_solver *s, const double *x_hat, const double *d_new)
     /* gradients -2 W r_k on the state part (stage 0's is irrelevant: x_0 is fixed) */
     for (k = 0; k <= NH; k++) {
         const double *W = (k == NH) ? s->Qf : s->Q;
+        double wk = (k == NH) ? 1.0 : mmpc_stage_weight[k];
         double *q = s->qz + k * NZ;
         memset(q, 0, NZ * sizeof(double));
         for (i = 0; i < NX; i++) {
             double v = 0.0;
             for (j = 0; j < NX; j++)
                 v += W[i + NX * j] * s->ref[k * NX + j];
-            q[i] = -2.0 * v;
+            q[i] = wk == 1.0 ? -2.0 * v : -2.0 * wk * v;
         }
     }
 #if MMPC_INPUT_REFERENCE
@@ -359,8 +412,7 @@ static void prepare_qp(mmpc_solver *s, const double *x_hat, const double *d_new)
 #endif
 }
 
-/* The step's clock (CLOCK_MONOTONIC), s. */
-static double now_s(void)
+double mmpc_clock_s(void)
 {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -371,7 +423,7 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
               mmpc_info *info_out)
 {
     mmpc_info info;
-    double t0 = now_s(), t1 = t0, t2 = t0;
+    double t0 = mmpc_clock_s(), t1 = t0, t2 = t0;
     double tmax, d_new[3] = {0.0, 0.0, 0.0};
     int status, i, shifted;
     if (s == NULL || x_hat == NULL || ref == NULL || u_out == NULL) {
@@ -380,6 +432,7 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
         return MMPC_BAD_ARGUMENT;
     }
     tmax = s->p[6];
+    s->t_start = t0;
     memset(&info, 0, sizeof(info));
     shifted = s->shift_pending;
     info.first_step = !shifted;
@@ -399,18 +452,22 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
         anchor_reference(s, ref, x_hat[2]);
         turn_guess(s, x_hat[2]);
         prepare_qp(s, x_hat, d_new);
-        t1 = now_s();
+        t1 = mmpc_clock_s();
         status = mmpc_route_solve(s->route, s, x_hat, &info);
-        t2 = now_s();
-        if (status == MMPC_SUCCESS &&
+        t2 = mmpc_clock_s();
+        if ((status == MMPC_SUCCESS || status == MMPC_BUDGET_EXHAUSTED) &&
             (!mmpc_all_finite(s->xbar, (NH + 1) * NX) || !mmpc_all_finite(s->ubar, NH * NU)))
             status = MMPC_QP_NAN;
-        if (status == MMPC_SUCCESS) {
+        if (status == MMPC_SUCCESS || status == MMPC_BUDGET_EXHAUSTED) {
             memcpy(s->xs, s->xbar, sizeof(s->xs));
             memcpy(s->us, s->ubar, sizeof(s->us));
         }
+        if (status == MMPC_BUDGET_EXHAUSTED) /* the plan's inputs within the limits, for the shift and fallbacks */
+            for (i = 0; i < NH * NU; i++)
+                s->us[i] = s->us[i] > tmax ? tmax : (s->us[i] < -tmax ? -tmax : s->us[i]);
     }
-    if (status == MMPC_SUCCESS) {
+    if (status == MMPC_SUCCESS || status == MMPC_BUDGET_EXHAUSTED) {
+        /* solved, or the best the budget allowed: the next step shifts it and continues from it */
         s->shift_pending = 1;
         s->fail_count = 0;
         memcpy(u_out, s->us, NU * sizeof(double));
@@ -429,7 +486,7 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
             memcpy(s->xs, s->xbar, sizeof(s->xs));
             memcpy(s->us, s->ubar, sizeof(s->us));
             s->fail_count++;
-            if (s->fail_count < NH)
+            if (s->fail_count < MMPC_PERIODS)
                 memcpy(u_out, s->us, NU * sizeof(double));
             else
                 memset(u_out, 0, NU * sizeof(double));
@@ -465,7 +522,11 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
     info.status = status;
     info.lin_time_s = t1 - t0;
     info.qp_time_s = t2 - t1;
-    info.solve_time_s = now_s() - t0;
+    info.solve_time_s = mmpc_clock_s() - t0;
+    if (s->budget_iter > 0)
+        info.budget_used = (double)info.iterations / (double)s->budget_iter;
+    if (s->budget_time > 0.0 && info.solve_time_s / s->budget_time > info.budget_used)
+        info.budget_used = info.solve_time_s / s->budget_time;
     s->last = info;
     if (info_out != NULL)
         *info_out = info;
@@ -534,12 +595,22 @@ const char *mmpc_status_string(int status)
     case MMPC_QP_OTHER: return "qp_failed";
     case MMPC_QP_INFEASIBLE: return "qp_infeasible";
     case MMPC_QP_ROWS: return "qp_rows_exhausted";
+    case MMPC_BUDGET_EXHAUSTED: return "budget_exhausted";
     default: return "unknown";
     }
 }
 
 int mmpc_horizon(void) { return NH; }
 double mmpc_dt(void) { return MMPC_DT; }
+void mmpc_get_stage_times(double tau[NH + 1])
+{
+    int k;
+    if (tau == NULL)
+        return;
+    tau[0] = 0.0;
+    for (k = 0; k < NH; k++) /* whole periods: exact multiples of dt, as the Python side samples the reference */
+        tau[k + 1] = MMPC_DT * nearbyint(tau[k] / MMPC_DT + mmpc_stage_dt[k] / MMPC_DT);
+}
 int mmpc_nx(void) { return NX; }
 int mmpc_nu(void) { return NU; }
 int mmpc_np(void) { return NP; }

@@ -33,7 +33,10 @@ enum mmpc_status {
     MMPC_BAD_ARGUMENT = 7,      /* a NULL pointer, or a parameter vector that is not positive and finite */
     MMPC_QP_OTHER = 8,          /* any other QP solver failure: fallback applied */
     MMPC_QP_INFEASIBLE = 9,     /* the QP has no solution (hard wheel-speed limits): fallback applied */
-    MMPC_QP_ROWS = 10           /* "daqp": the active rows do not fit the LDP's bound (MMPC_QP_MAX_ROWS): fallback */
+    MMPC_QP_ROWS = 10,          /* "daqp": the active rows do not fit the LDP's bound (MMPC_QP_MAX_ROWS): fallback */
+    MMPC_BUDGET_EXHAUSTED = 13  /* the step's budget (QP iterations or deadline) ran out before the QP was solved:
+                                   u is the first input of the best trajectory the step had (clamped), see
+                                   docs/codegen.md; the next step continues from it */
 };
 
 /* What one control step did. */
@@ -51,7 +54,12 @@ typedef struct mmpc_info {
     double lin_time_s;     /* shift + linearization + QP update part of it, s */
     double qp_time_s;      /* QP solver part of it, s */
     double max_slack;      /* largest wheel-speed slack of the solution, rad/s (0 with hard limits) */
-    double qp_res[4];      /* QP residuals (stationarity, equality, inequality, complementarity), inf-norm */
+    double qp_res[4];      /* QP residuals (stationarity, equality, inequality, complementarity), inf-norm; "daqp":
+                              [0, equality, largest violation of a torque or wheel-speed row, 0] of the returned
+                              trajectory (the LDP is solved exactly: no stationarity or complementarity error) */
+    double budget_used;    /* the larger of the fractions of the iteration budget and of the deadline this step
+                              used (0 without a budget; >= 1 when it ran out) */
+    int qp_rounds;         /* QP solves of the step (the "daqp" route's rounds of added rows, hard and soft) */
 } mmpc_info;
 
 typedef struct mmpc_solver mmpc_solver;
@@ -75,13 +83,20 @@ int mmpc_set_params(mmpc_solver *s, const double p[MMPC_NP]);
 void mmpc_get_params(const mmpc_solver *s, double p[MMPC_NP]);
 
 /* One real-time iteration at measurement x_hat (6) with reference states ref ((MMPC_N + 1) x 6,
- * stage k at time t + k MMPC_DT; headings may be wrapped: the window is re-anchored to x_hat's
+ * stage k at time t + tau_k, tau_k = k MMPC_DT on a uniform grid, else the sum of the first k intervals of
+ * MMPC_STAGE_DT_INIT; headings may be wrapped: the window is re-anchored to x_hat's
  * heading and unwrapped). With MMPC_INPUT_REFERENCE the torque cost weights u_k - u_ff,k, u_ff the
  * model's feed-forward of the window (computed inside the step); with MMPC_OBSERVER the wrench estimate
  * is first updated from x_hat. Writes the torques to apply to u_out (4, always finite, within
  * +-torque_max) and, if info is not NULL, what happened. Returns the status (MMPC_SUCCESS = 0). */
 int mmpc_step(mmpc_solver *s, const double x_hat[MMPC_NX], const double ref[(MMPC_N + 1) * MMPC_NX],
               double u_out[MMPC_NU], mmpc_info *info);
+
+/* The step's budget from the next step on: at most `iterations` QP iterations over the whole step (every round
+ * and solve) and a deadline of `seconds` on the step's own clock, checked between QP solves (0: none). The
+ * generation-time values are MMPC_BUDGET_ITER and MMPC_BUDGET_TIME. Returns MMPC_SUCCESS, or MMPC_BAD_ARGUMENT
+ * (NULL, a negative or non-finite value; nothing changes). */
+int mmpc_set_budget(mmpc_solver *s, int iterations, double seconds);
 
 /* The current plan: predicted states ((MMPC_N + 1) x 6, x_pred[0] = the last x_hat) and inputs
  * (MMPC_N x 4) of the last successful step, or the shifted plan after a fallback. */
@@ -104,6 +119,8 @@ const char *mmpc_status_string(int status);
 /* Sizes and settings baked in at generation time. */
 int mmpc_horizon(void);
 double mmpc_dt(void);
+/* The stage times tau_0 = 0 < ... < tau_N of the grid, s (N + 1; k MMPC_DT on a uniform grid). */
+void mmpc_get_stage_times(double tau[MMPC_N + 1]);
 int mmpc_nx(void);
 int mmpc_nu(void);
 int mmpc_np(void);

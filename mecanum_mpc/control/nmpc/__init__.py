@@ -6,7 +6,7 @@ docs/nmpc.md explains how they fit."""
 from .controller import NMPC, Plan, QPSolverName, SolverName
 from .estimator import Adaptive, ParameterEstimator
 from .observer import DEFAULT_OBSERVER_GAIN
-from .ocp import DEFAULT_Q, DEFAULT_R, InputReference, TrackingOCP, anchor_reference
+from .ocp import DEFAULT_Q, DEFAULT_R, InputReference, TrackingOCP, anchor_reference, preview_grid
 
 __all__ = [
     "TrackingOCP",
@@ -17,6 +17,7 @@ __all__ = [
     "QPSolverName",
     "Plan",
     "anchor_reference",
+    "preview_grid",
     "DEFAULT_Q",
     "DEFAULT_R",
     "ParameterEstimator",

@@ -16,7 +16,16 @@ import numpy as np
 
 from ..._util import Choice, integer, real
 from ...params import RobotParams
-from ..base import ControlOutput, StepInfo, check_plausible, clamp_torques, implausible, state_limits
+from ..base import (
+    BUDGET_STATUS,
+    ControlOutput,
+    StepBudget,
+    StepInfo,
+    check_plausible,
+    clamp_torques,
+    implausible,
+    state_limits,
+)
 from ._casadi import bind, jit_options, last_line
 from .estimator import ParameterEstimator, resolve_estimator
 from .nlp import NLPBackend
@@ -107,6 +116,12 @@ class NMPC:
         Adaptive MPC: each step feeds the measurement and the previous torques to a ParameterEstimator ("rls":
         one with its defaults) and uses its estimate from the next step on, through set_params (nothing is
         rebuilt); reset starts it again from the model's parameters. docs/identification.md explains it.
+    budget : StepBudget or mapping, optional
+        ``"rti"`` only: a bound on each step's work, QP iterations over the step's Gauss-Newton iterations and
+        a deadline on the step's clock (:class:`~mecanum_mpc.control.base.StepBudget`). With OSQP both cap
+        every QP solve (its ``max_iter`` and ``time_limit``); with HPIPM and DAQP (through casadi) they are
+        checked between the Gauss-Newton iterations. A step whose budget runs out returns the best iterate
+        it has, clamped to the torque limits, with the status ``"budget_exhausted"``. None: unbounded.
 
     Raises
     ------
@@ -146,6 +161,7 @@ class NMPC:
         jit: bool = False,
         disturbance_observer: float | None = None,
         estimator: ParameterEstimator | str | None = None,
+        budget: StepBudget | Mapping[str, Any] | None = None,
     ) -> None:
         if not isinstance(ocp, TrackingOCP):
             raise ValueError(f"ocp={ocp!r} must be a TrackingOCP")
@@ -166,6 +182,9 @@ class NMPC:
             },
         )
         self.rti_iterations = integer(rti_iterations, "rti_iterations", 1)
+        self.budget = StepBudget.parse(budget)
+        if self.budget.bounded and self.solver is not SolverName.RTI:
+            raise ValueError(f"budget applies to solver='rti', not solver={self.solver.value!r}")
         if self.solver is not SolverName.RTI and (self.qp_solver is not QPSolverName.OSQP or self.rti_iterations != 1):
             raise ValueError(f"qp_solver and rti_iterations apply to solver='rti', not solver={self.solver.value!r}")
         if not isinstance(jit, (bool, np.bool_)):
@@ -246,7 +265,10 @@ class NMPC:
         self._plan_index = 0
         self._u_prev = np.zeros(NU)
         self._pending: dict[str, Any] | None = None
-        self._offsets = self.dt * np.arange(self.horizon + 1, dtype=float)
+        self._offsets = ocp.stage_times
+        self._shift_map = None if ocp.uniform else shift_map(ocp.stage_times, ocp.dt)
+        # the stage whose interval holds each control period of the plan (the fallback walks the plan by them)
+        self._stage_of_period = np.repeat(np.arange(self.horizon), ocp.stage_steps)
 
     # -- configuration --------------------------------------------------------------------------------------
     def set_params(self, params: RobotParams) -> None:
@@ -314,6 +336,12 @@ class NMPC:
         self._shift_x[:] = z[lay.x[self.horizon]]
         self._shift_u[:] = z[lay.u[self.horizon - 1]]
         self._shift_buf[1]()
+        if self._shift_map is not None:  # a non-uniform grid: the plan one period later, interpolated
+            j, w, ju = self._shift_map
+            xs = np.vstack([z[lay.x], self._shift_out])  # old stages 0..N and the state one period past N
+            out[lay.x] = (1.0 - w)[:, None] * xs[j] + w[:, None] * xs[j + 1]
+            out[lay.u] = z[lay.u][ju]
+            return out
         out[lay.x[self.horizon]] = self._shift_out
         return out
 
@@ -365,6 +393,7 @@ class NMPC:
         pending = self._pending
         if pending is None:
             raise RuntimeError("feedback(x) needs a preparation first: call prepare(t, reference)")
+        pending["start"] = start
         self._pending = None
         x_hat = np.asarray(x, dtype=float).ravel()
         if x_hat.shape != (NX,):
@@ -389,7 +418,8 @@ class NMPC:
                 outcome = self._solve(x_hat, pending)
 
         tmax = float(self._p[6])
-        if outcome.success:
+        degraded = outcome.status == BUDGET_STATUS and outcome.z is not None and bool(np.all(np.isfinite(outcome.z)))
+        if outcome.success or degraded:  # solved, or the budget's best: the next step continues from it
             self._accept(outcome, pending)
             assert self._plan_u is not None
             u = self._plan_u[0].copy()
@@ -411,11 +441,18 @@ class NMPC:
             status=outcome.status,
             iterations=outcome.iterations,
             solve_time_s=time.perf_counter() - start,
-            x_pred=self._plan.x.copy() if outcome.success and self._plan is not None else None,
+            x_pred=self._plan.x.copy() if (outcome.success or degraded) and self._plan is not None else None,
             fallback=fallback,
             clamped=clamped,
+            budget_used=self._budget_used(outcome.iterations, time.perf_counter() - start),
         )
         return ControlOutput(u, info)
+
+    def _budget_used(self, iterations: int, elapsed: float) -> float:
+        """The larger fraction of the step's budget used (0 without one)."""
+        b = self.budget
+        used = 0.0 if b.iterations is None else iterations / b.iterations
+        return used if b.deadline is None else max(used, elapsed / b.deadline)
 
     def _solve(self, x_hat: np.ndarray, pending: dict[str, Any]) -> Outcome:
         lay = self._layout
@@ -431,7 +468,7 @@ class NMPC:
                 z_guess[lay.x[:, THETA]] += guess_turns
                 self._backend.turn_guess(guess_turns)
             if isinstance(self._backend, RTIBackend):
-                return self._backend.solve(x_hat, turns)
+                return self._backend.solve(x_hat, turns, self.budget, pending.get("start"))
             return self._backend.solve(x_hat, anchored)
         except Exception as exc:  # a solver interface failing must not stop the loop
             logger.debug("solve failed", exc_info=True)
@@ -453,8 +490,8 @@ class NMPC:
             self._x_start = x_hat.copy()  # cold start again, from the latest measurement
         self._backend.reset_duals()
         self._plan_index += 1
-        if self._plan_u is not None and self._plan_index < self._plan_u.shape[0]:
-            return self._plan_u[self._plan_index].copy()
+        if self._plan_u is not None and self._plan_index < self._stage_of_period.size:
+            return self._plan_u[self._stage_of_period[self._plan_index]].copy()
         return np.zeros(NU)
 
     def step(self, t: float, x: np.ndarray, reference: Trajectory) -> ControlOutput:
@@ -485,3 +522,30 @@ class NMPC:
         if self.estimator is not None:
             observer += f", estimator={self.estimator!r}"
         return f"NMPC({self.ocp!r}, solver={self.solver.value!r}, qp_solver={self.qp_solver.value!r}{observer})"
+
+
+def shift_map(stage_times: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each stage of the next step's guess lies on the current plan, one period dt later.
+
+    The new stage k sits at ``tau_k + dt`` of the current plan: between its stages ``j`` and ``j + 1`` with
+    weight ``w`` (``x = (1 - w) x_j + w x_{j+1}``; ``j = N`` and ``w = 1`` stand for the state one period past the
+    plan's end), and its input is that of the current interval ``ju`` holding ``tau_k + dt``. On a uniform grid
+    this is the one-stage shift.
+
+    Returns
+    -------
+    (j, w, ju) : ndarray of int (N + 1,), ndarray of float (N + 1,), ndarray of int (N,)
+    """
+    tau = np.asarray(stage_times, dtype=float)
+    N = tau.size - 1
+    steps = np.round(tau / dt).astype(int)  # stage times in periods (exact multiples of dt)
+    target = steps + 1
+    j = np.searchsorted(steps, target, side="right") - 1
+    j = np.minimum(j, N)
+    w = np.zeros(N + 1)
+    inside = j < N
+    w[inside] = (target[inside] - steps[j[inside]]) / (steps[j[inside] + 1] - steps[j[inside]])
+    past = target > steps[N]
+    j[past], w[past] = N, 1.0  # the state one period past the plan's end (row N + 1 of the stack)
+    ju = np.minimum(np.searchsorted(steps, target[:N], side="right") - 1, N - 1)
+    return j, w, ju

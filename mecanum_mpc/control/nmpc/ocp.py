@@ -30,7 +30,7 @@ import numpy as np
 from ..._util import Choice, integer, nonnegative, positive
 from ...model import MecanumModel
 
-__all__ = ["TrackingOCP", "InputReference", "anchor_reference", "DEFAULT_Q", "DEFAULT_R"]
+__all__ = ["TrackingOCP", "InputReference", "anchor_reference", "preview_grid", "DEFAULT_Q", "DEFAULT_R"]
 
 NX = MecanumModel.nx
 NU = MecanumModel.nu
@@ -108,6 +108,11 @@ class TrackingOCP:
         rho2, the quadratic weight of the slacks, (rad/s)^-2, > 0.
     substeps : int, default 1
         RK4 steps per interval.
+    intervals : sequence of float, optional
+        A non-uniform time grid: the N interval lengths h_0..h_{N-1}, s, each a whole multiple of dt, the first
+        equal to dt (the control period; the plan shifts by it). None (default): every interval is dt. The stage
+        costs are weighted by h_k / dt (a Riemann sum of the same integral), so a grid of a few dozen intervals
+        previews as far as a uniform one of hundreds (:func:`preview_grid`).
     input_reference : {"feedforward", "zero"}
         uff_k of the torque cost ``(u_k - uff_k)' R (u_k - uff_k)``: the model's interval feed-forward of the
         reference window (default; least-norm, unclipped, with the current parameters and, with a disturbance
@@ -132,6 +137,7 @@ class TrackingOCP:
     slack_l2: float = 1e2
     substeps: int = 1
     input_reference: InputReference | str = InputReference.FEEDFORWARD
+    intervals: Any = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, MecanumModel):
@@ -155,6 +161,41 @@ class TrackingOCP:
         object.__setattr__(self, "slack_l1", nonnegative(self.slack_l1, "slack_l1"))
         object.__setattr__(self, "slack_l2", positive(self.slack_l2, "slack_l2"))
         object.__setattr__(self, "input_reference", InputReference.parse(self.input_reference))
+        object.__setattr__(self, "intervals", _intervals(self.intervals, self.horizon, self.dt))
+
+    @property
+    def uniform(self) -> bool:
+        """True when every interval is dt."""
+        return self.intervals is None
+
+    @property
+    def stage_dt(self) -> np.ndarray:
+        """The interval lengths h_0..h_{N-1}, s, shape (N,)."""
+        if self.intervals is None:
+            return np.full(self.horizon, self.dt)
+        return np.array(self.intervals, dtype=float)
+
+    @property
+    def stage_steps(self) -> np.ndarray:
+        """Each interval in control periods, h_k / dt, shape (N,) of int."""
+        if self.intervals is None:
+            return np.ones(self.horizon, dtype=int)
+        return np.array([round(h / self.dt) for h in self.intervals], dtype=int)
+
+    @property
+    def stage_times(self) -> np.ndarray:
+        """The stage times relative to the measurement, 0 = tau_0 < tau_1 < ... < tau_N, s, shape (N + 1,).
+
+        On the uniform grid ``dt * arange(N + 1)``; else ``dt`` times the cumulative sum of the periods per
+        interval (exact multiples of dt, so that the reference can be sampled on the control grid)."""
+        if self.intervals is None:
+            return self.dt * np.arange(self.horizon + 1, dtype=float)
+        return self.dt * np.concatenate([[0], np.cumsum(self.stage_steps)]).astype(float)
+
+    @property
+    def preview(self) -> float:
+        """How far the horizon looks ahead, s (tau_N)."""
+        return float(self.stage_times[-1])
 
     @property
     def S(self) -> np.ndarray:
@@ -177,6 +218,18 @@ class TrackingOCP:
         """F: (x (6), u (4), p (8)) -> x_next (6), ``substeps`` RK4 steps over dt."""
         return self.model.discretize(self.dt, steps=self.substeps, parametric=True)
 
+    def stage_discretizations(self, disturbance: bool = False) -> list[ca.Function]:
+        """F_k for k = 0..N-1: ``substeps`` RK4 steps over h_k, (x, u, p[, d]) -> x_next (one Function per
+        distinct interval, shared by the stages that have it)."""
+        by_length: dict[int, ca.Function] = {}
+        out = []
+        for m, h in zip(self.stage_steps.tolist(), self.stage_dt.tolist()):
+            if m not in by_length:
+                by_length[m] = self.model.discretize(h, steps=self.substeps, parametric=True,
+                                                     disturbance=disturbance)
+            out.append(by_length[m])
+        return out
+
     def __repr__(self) -> str:
         def weight(name: str, m: np.ndarray) -> str:
             d = np.diag(m)
@@ -189,7 +242,63 @@ class TrackingOCP:
         parts += [f"soft_wheel_speed={self.soft_wheel_speed}", f"slack_l1={self.slack_l1}",
                   f"slack_l2={self.slack_l2}", f"substeps={self.substeps}",
                   f"input_reference={InputReference.parse(self.input_reference).value!r}"]
+        if self.intervals is not None:
+            parts.append(f"intervals={list(self.intervals)}")
         return f"TrackingOCP({', '.join(parts)})"
+
+
+def _intervals(value: Any, horizon: int, dt: float) -> tuple[float, ...] | None:
+    """The validated interval lengths (a tuple of N floats, each k dt exactly) or None for the uniform grid."""
+    if value is None:
+        return None
+    try:
+        h = np.array(value, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"intervals={value!r} must be a sequence of {horizon} interval lengths (s)") from None
+    if h.shape != (horizon,):
+        raise ValueError(f"intervals has {h.size} entries, expected horizon={horizon}")
+    if not np.all(np.isfinite(h)) or np.any(h <= 0):
+        raise ValueError(f"intervals={h.tolist()} must be positive and finite")
+    m = np.round(h / dt)
+    if np.any(m < 1) or np.any(np.abs(h - m * dt) > 1e-9 * np.maximum(1.0, h)):
+        bad = h[np.argmax((m < 1) | (np.abs(h - m * dt) > 1e-9 * np.maximum(1.0, h)))]
+        raise ValueError(f"intervals: {bad!r} s is not a whole multiple of dt={dt!r} s")
+    if m[0] != 1:
+        raise ValueError(f"intervals[0]={h[0]!r} s must be dt={dt!r} s, the control period the plan shifts by")
+    if np.all(m == 1):
+        return None
+    return tuple(float(k * dt) for k in m)
+
+
+def preview_grid(dt: float, preview: float, fine: int = 10, block: int = 5, max_ratio: int = 10) -> tuple[float, ...]:
+    """A non-uniform grid that looks ``preview`` seconds ahead with a few dozen intervals.
+
+    ``fine`` intervals of dt first (the control period: the fast feedback and the shift), then blocks of
+    ``block`` intervals, each block's intervals twice the previous block's, up to ``max_ratio`` dt or a tenth of
+    the preview, whichever is shorter; the last interval is cut so that the grid ends at the preview (rounded to
+    a whole number of periods). For dt = 0.01 and a 1 s preview: 10 x 0.01, 5 x 0.02, 5 x 0.04, then 0.08 s
+    intervals, 26 in all.
+
+    Returns
+    -------
+    tuple of float
+        The interval lengths (s), for ``TrackingOCP(..., horizon=len(grid), intervals=grid)``.
+    """
+    dt = positive(dt, "dt", unit="s")
+    preview = positive(preview, "preview", unit="s")
+    fine, block, max_ratio = integer(fine, "fine", 1), integer(block, "block", 1), integer(max_ratio, "max_ratio", 1)
+    total = int(round(preview / dt))
+    if total < 1:
+        raise ValueError(f"preview={preview!r} s is shorter than dt={dt!r} s")
+    cap = max(1, min(max_ratio, total // 10))
+    steps: list[int] = []
+    m, count = 1, 0
+    while sum(steps) < total:
+        steps.append(min(m, total - sum(steps)))
+        count += 1
+        if count == (fine if m == 1 else block) and m < cap:
+            m, count = min(2 * m, cap), 0
+    return tuple(float(k * dt) for k in steps)
 
 
 def anchor_reference(window: np.ndarray, theta: float) -> np.ndarray:

@@ -86,7 +86,10 @@ class Expressions:
     rows : SX
         The constraint rows (ng, :class:`Layout` order; without the initial-state constraint).
     F : Function
-        The discretization, (x, u, p) -> x_next, or (x, u, p, d) -> x_next with a disturbance.
+        The discretization over the control period dt, (x, u, p) -> x_next, or (x, u, p, d) -> x_next with a
+        disturbance.
+    Fs : list of Function
+        The discretization of each stage k = 0..N-1 over its interval h_k (all F on the uniform grid).
     d : SX or None
         The symbol (3) of a constant global-frame wrench [Fx N, Fy N, T N m] in every stage's prediction.
     u_ff : SX or None
@@ -108,6 +111,7 @@ class Expressions:
     d: ca.SX | None
     u_ff: ca.SX | None = None
     feedforward: ca.Function | None = None
+    Fs: list[ca.Function] = dataclasses.field(default_factory=list)
 
     def cost(self) -> ca.SX:
         """The cost with the input reference's value in place of its placeholder (the problem's own cost)."""
@@ -120,21 +124,30 @@ class Expressions:
 def input_reference(ocp: TrackingOCP, disturbance: bool = False) -> ca.Function:
     """``(ref (6 (N+1)), p (8)[, d (3)]) -> u_ff (4 N)``: the input reference of every stage, stage-major.
 
-    ``uff_k`` solves ``F(r_k, uff_k, p[, d])[3:6] = v(r_{k+1})`` with the least-norm, unclipped torques (the
-    interval inverse dynamics of the prediction model, :func:`~mecanum_mpc.control.base.interval_inverse_dynamics`):
-    the torques that keep the model on the reference's velocities. Unclipped, so that it is smooth in the
-    window, p and d (the torque limits are constraints of the problem anyway). One SX function of the whole
-    window: a step evaluates it once.
+    ``uff_k`` solves ``F_k(r_k, uff_k, p[, d])[3:6] = v(r_{k+1})`` with the least-norm, unclipped torques (the
+    interval inverse dynamics of the prediction model over the stage's interval h_k,
+    :func:`~mecanum_mpc.control.base.interval_inverse_dynamics`): the torques that keep the model on the
+    reference's velocities. Unclipped, so that it is smooth in the window, p and d (the torque limits are
+    constraints of the problem anyway). One SX function of the whole window: a step evaluates it once.
     """
     N = ocp.horizon
-    stage, _ = interval_inverse_dynamics(ocp.model, ocp.dt, ocp.substeps, disturbance)
-    mapped = stage.map("input_reference_stages", "serial", N, [2, 3] if disturbance else [2], [])
     ref, p = ca.SX.sym("ref", NX * (N + 1)), ca.SX.sym("p", NP)
     extra = [p] + ([ca.SX.sym("d", 3)] if disturbance else [])
     R = ca.reshape(ref, NX, N + 1)
-    u = mapped(R[:, :N], R[3:6, 1:], *extra)
+    if ocp.uniform:
+        stage, _ = interval_inverse_dynamics(ocp.model, ocp.dt, ocp.substeps, disturbance)
+        mapped = stage.map("input_reference_stages", "serial", N, [2, 3] if disturbance else [2], [])
+        u = ca.reshape(mapped(R[:, :N], R[3:6, 1:], *extra), NU * N, 1)
+    else:
+        stages: dict[float, ca.Function] = {}
+        parts = []
+        for k, h in enumerate(ocp.stage_dt.tolist()):
+            if h not in stages:
+                stages[h] = interval_inverse_dynamics(ocp.model, h, ocp.substeps, disturbance)[0]
+            parts.append(stages[h](R[:, k], R[3:6, k + 1], *extra))
+        u = ca.vertcat(*parts)
     names = ["ref", "p"] + (["d"] if disturbance else [])
-    return ca.Function("input_reference", [ref, *extra], [ca.reshape(u, NU * N, 1)], names, ["u_ff"])
+    return ca.Function("input_reference", [ref, *extra], [u], names, ["u_ff"])
 
 
 def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> Expressions:
@@ -146,6 +159,8 @@ def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> 
     else:
         F = ocp.discretization()
         d = None
+    Fs = [F] * N if ocp.uniform else ocp.stage_discretizations(disturbance)
+    weights = (ocp.stage_dt / ocp.dt).tolist()  # stage cost k times h_k / dt (1 on the uniform grid)
     z = ca.SX.sym("z", layout.nz)
     ref = ca.SX.sym("ref", NX * (N + 1))
     p = ca.SX.sym("p", NP)
@@ -172,7 +187,8 @@ def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> 
     for k in range(N):
         e = X(k) - r(k)
         du_ff = U(k) if u_ff is None else U(k) - u_ff[NU * k : NU * (k + 1)]
-        f += ca.bilin(Q, e, e) + ca.bilin(R, du_ff, du_ff)
+        stage_cost = ca.bilin(Q, e, e) + ca.bilin(R, du_ff, du_ff)
+        f += stage_cost if weights[k] == 1.0 else weights[k] * stage_cost
         if ocp.has_torque_rate:
             du = U(k) - (u_prev if k == 0 else U(k - 1))
             f += ca.bilin(S, du, du)
@@ -185,7 +201,7 @@ def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> 
     J = kinematics.inverse_kinematics_matrix(ocp.model.symbolic_params(p))
     g: list[Any] = [None] * layout.ng
     for k in range(N):
-        pred = F(X(k), U(k), p) if d is None else F(X(k), U(k), p, d)
+        pred = Fs[k](X(k), U(k), p) if d is None else Fs[k](X(k), U(k), p, d)
         gap = X(k + 1) - pred  # written x_{k+1} - F(x_k, u_k) so that fatrop detects the gaps
         for i in range(NX):
             g[layout.gap[k, i]] = gap[i]
@@ -197,7 +213,7 @@ def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> 
     feedforward = input_reference(ocp, disturbance) if u_ff is not None else None
     return Expressions(
         z=z, ref=ref, p=p, u_prev=u_prev, x_hat=x_hat, f=f, rows=ca.vertcat(*g), F=F, d=d, u_ff=u_ff,
-        feedforward=feedforward,
+        feedforward=feedforward, Fs=Fs,
     )
 
 

@@ -14,8 +14,12 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from ..base import BUDGET_STATUS
 from .ocp import NU
 from .problem import Layout
+
+#: OSQP's status values of a solve cut by its iteration or time limit (SolverStatus MAX_ITER / TIME_LIMIT_REACHED).
+_OSQP_LIMIT_STATUS = (7, 8)
 
 _OSQP_DEFAULTS: dict[str, Any] = {
     "verbose": False,
@@ -102,6 +106,7 @@ class OSQPRoute:
             opts["eps_rel"] = _OSQP_EPS_REL_INPUT_REFERENCE
         opts.update(settings)
         self._setup = (sp.triu(H, format="csc"), A0, opts)
+        self._capped = False  # the last solve ran with the budget's limits in OSQP's settings
         self._new_osqp()
 
     def _new_osqp(self) -> None:
@@ -142,14 +147,32 @@ class OSQPRoute:
     def reset_duals(self) -> None:
         self.y_sol[:] = 0.0
 
-    def solve(self, x_hat: np.ndarray, q: np.ndarray, z_bar: np.ndarray) -> tuple[bool, str, int, np.ndarray]:
-        """The QP with ``x_0 = x_hat`` and the linear cost q, warm started at z_bar: (ok, status, iterations, z)."""
+    def solve(
+        self, x_hat: np.ndarray, q: np.ndarray, z_bar: np.ndarray, limits: tuple[int | None, float | None] | None = None
+    ) -> tuple[bool, str, int, np.ndarray]:
+        """The QP with ``x_0 = x_hat`` and the linear cost q, warm started at z_bar: (ok, status, iterations, z).
+
+        ``limits``: what is left of the step's budget, (iterations or None, seconds or None); the solve is cut
+        there, with the status ``"budget_exhausted"`` and ADMM's last iterate."""
         self.l[self.x0_rows] = x_hat
         self.u[self.x0_rows] = x_hat
         self.osqp.update(q=q, l=self.l, u=self.u)
         self.osqp.warm_start(x=z_bar, y=self.y)
+        capped = False
+        if limits is not None or self._capped:
+            max_iter, time_limit = self._setup[2]["max_iter"], 0.0
+            if limits is not None and limits[0] is not None and limits[0] < max_iter:
+                max_iter, capped = int(limits[0]), True
+            if limits is not None and limits[1] is not None:
+                time_limit, capped = float(limits[1]), True
+            self.osqp.update_settings(max_iter=max_iter, time_limit=time_limit)
+            self._capped = capped
         res = self.osqp.solve(raise_error=False)
         status = str(res.info.status)
+        if capped and int(res.info.status_val) in _OSQP_LIMIT_STATUS:
+            z = np.array(res.x, dtype=float)
+            self.y_sol[:] = 0.0
+            return False, BUDGET_STATUS, int(res.info.iter), z
         ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
         z = np.array(res.x, dtype=float)
         if ok and np.all(np.isfinite(z)):
@@ -271,8 +294,14 @@ class ConicRoute:
 
     reset = reset_duals
 
-    def solve(self, x_hat: np.ndarray, q: np.ndarray, z_bar: np.ndarray) -> tuple[bool, str, int, np.ndarray]:
-        """The QP with ``x_0 = x_hat`` and the linear cost q, warm started at z_bar: (ok, status, iterations, z)."""
+    def solve(
+        self, x_hat: np.ndarray, q: np.ndarray, z_bar: np.ndarray, limits: tuple[int | None, float | None] | None = None
+    ) -> tuple[bool, str, int, np.ndarray]:
+        """The QP with ``x_0 = x_hat`` and the linear cost q, warm started at z_bar: (ok, status, iterations, z).
+
+        ``limits`` (the step's budget) is not passed on: casadi's conic interface fixes its options at
+        construction; the budget is checked between Gauss-Newton iterations."""
+        del limits
         x0_pos = self.z_pos[self.layout.x[0]]
         self.lbx[x0_pos] = x_hat
         self.ubx[x0_pos] = x_hat

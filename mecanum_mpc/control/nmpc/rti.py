@@ -3,12 +3,14 @@ shifted previous solution (docs/nmpc.md); the QP goes to one of the routes of :m
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from typing import Any, cast
 
 import casadi as ca
 import numpy as np
 
+from ..base import BUDGET_STATUS, StepBudget
 from ._casadi import bind, constant, sparse_constant
 from .ocp import NP, NU, NX, THETA, TrackingOCP
 from .problem import Expressions, Layout, Outcome, bounds
@@ -73,6 +75,7 @@ class RTIBackend:
         self.has_disturbance = ex.d is not None
 
         stage = stage_linearization(ex.F, jit)
+        self._stage_functions = None if ocp.uniform else self._per_stage(ex.Fs, jit)
         self.spA_k, self.spB_k = stage.sparsity_out(0), stage.sparsity_out(1)
         nA, nB = self.spA_k.nnz(), self.spB_k.nnz()
         self.xbar = np.zeros(NX * N)
@@ -118,23 +121,33 @@ class RTIBackend:
                               [self.Ax_template])  # set_params runs every step of an adaptive MPC
         self.set_params(self.p)
 
+    @staticmethod
+    def _per_stage(Fs: list[ca.Function], jit: Mapping[str, Any] | None) -> list[ca.Function]:
+        """The linearization of each stage's own discretization (one Function per distinct interval)."""
+        made: dict[int, ca.Function] = {}
+        return [made.setdefault(id(F), stage_linearization(F, jit)) for F in Fs]
+
     def _map_stages(self, stage: ca.Function, jit: Mapping[str, Any] | None) -> ca.Function:
         """The stage linearization mapped over the N stages: (Xbar (6, N), Ubar (4, N), p[, d]) -> (A, B, a[, E])."""
         N = self.N
+        Xs, Us = ca.SX.sym("Xbar", NX, N), ca.SX.sym("Ubar", NU, N)
+        p = ca.SX.sym("p", NP)
+        sym_ins = [Xs, Us, p, ca.SX.sym("d", 3)] if self.has_disturbance else [Xs, Us, p]
+        names = (["Xbar", "Ubar", *stage.name_in()[2:]], stage.name_out())
+        if self._stage_functions is not None:  # a non-uniform grid: each stage its own interval
+            outs = [f(Xs[:, k], Us[:, k], *sym_ins[2:]) for k, f in enumerate(self._stage_functions)]
+            joined = [ca.horzcat(*[o[j] for o in outs]) for j in range(stage.n_out())]
+            return ca.Function("rti_stages", sym_ins, joined, *names)
         constant_inputs = [2, 3] if self.has_disturbance else [2]
         mapped = stage.map("rti_stages", "serial", N, constant_inputs, [])
         if jit:
             return mapped
         # flatten into one SX function: fewer virtual-machine instructions than the map
-        Xs, Us = ca.SX.sym("Xbar", NX, N), ca.SX.sym("Ubar", NU, N)
-        p = ca.SX.sym("p", NP)
-        sym_ins = [Xs, Us, p, ca.SX.sym("d", 3)] if self.has_disturbance else [Xs, Us, p]
         return ca.Function(
             "rti_stages",
             sym_ins,
             cast("tuple[ca.SX, ...]", mapped(*sym_ins)),  # several outputs: a tuple (casadi's stub says one SX)
-            ["Xbar", "Ubar", *stage.name_in()[2:]],
-            stage.name_out(),
+            *names,
         )
 
     def _setup_cost(self, ocp: TrackingOCP, ex: Expressions) -> None:
@@ -242,18 +255,38 @@ class RTIBackend:
         self.z_bar[self.layout.x[:, THETA]] += turns
         self._linearize()
 
-    def solve(self, x_hat: np.ndarray, turns: float) -> Outcome:
-        """The QP(s) for the measured state; ``turns`` = 2 pi m by which the reference was re-anchored."""
+    def solve(
+        self, x_hat: np.ndarray, turns: float, budget: StepBudget | None = None, start: float | None = None
+    ) -> Outcome:
+        """The QP(s) for the measured state; ``turns`` = 2 pi m by which the reference was re-anchored.
+
+        ``budget`` bounds the QP iterations of all Gauss-Newton iterations together and the time since
+        ``start`` (``time.perf_counter()``); when it runs out the outcome has the status ``"budget_exhausted"``
+        and the best iterate (the cut QP's, or the last completed iteration's; None before any)."""
         q = self.q_prep + turns * self.dq_theta if turns else self.q_prep
+        bounded = budget is not None and budget.bounded
+        t0 = time.perf_counter() if start is None else start
         total_iterations = 0
         status = ""
         z = self.z_bar
+        best: np.ndarray | None = None
         for it in range(self.iterations):
+            limits = None
+            if bounded:
+                assert budget is not None
+                left_i = None if budget.iterations is None else budget.iterations - total_iterations
+                left_t = None if budget.deadline is None else budget.deadline - (time.perf_counter() - t0)
+                if (left_i is not None and left_i <= 0) or (left_t is not None and left_t <= 0):
+                    return Outcome(False, BUDGET_STATUS, total_iterations, best)
+                limits = (left_i, left_t)
             if it > 0:
                 self.z_bar[:] = z
                 self._linearize()
-            ok, status, n, z = self.qp.solve(x_hat, q, self.z_bar)
+            ok, status, n, z = self.qp.solve(x_hat, q, self.z_bar, limits)
             total_iterations += n
+            if status == BUDGET_STATUS:
+                return Outcome(False, status, total_iterations, z if np.all(np.isfinite(z)) else best)
             if not ok:
                 return Outcome(False, status, total_iterations, None)
+            best = z
         return Outcome(True, status, total_iterations, z)
