@@ -8,6 +8,9 @@ Four sections, each optional; a key left out keeps its default (``mecanum-mpc co
     [observer]   gain: the disturbance observer's gain in (0, 1] (none by default)
     [pi]         CascadedPI's keyword arguments: dt, anti_windup, pose_integral, feedforward, ...;
                  [pi.gains]: PIGains fields that replace those of the default gains
+    [codegen]    the generated solver (``mecanum-mpc codegen --config``): route ("daqp" or "hpipm"), preview (s: the
+                 default non-uniform grid of that preview), [codegen.budget] iterations and deadline,
+                 [codegen.qp_options] the route's options
 
 The accepted keys are read from ``dataclasses.fields(TrackingOCP)``, ``inspect.signature(NMPC.__init__)`` and
 ``inspect.signature(CascadedPI.__init__)``, so a keyword those classes gain is a key here without a change to this
@@ -51,7 +54,7 @@ __all__ = [
     "run_settings",
 ]
 
-SECTIONS = ("ocp", "solver", "observer", "pi")
+SECTIONS = ("ocp", "solver", "observer", "pi", "codegen")
 #: [ocp]: the TrackingOCP fields a file may set.
 OCP_KEYS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(TrackingOCP) if f.init and f.name != "model")
 _NMPC_PARAMETERS = {
@@ -69,6 +72,9 @@ PI_KEYS: tuple[str, ...] = tuple(_PI_PARAMETERS)
 #: [pi.gains]: the PIGains fields.
 GAIN_KEYS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(PIGains))
 OBSERVER_KEYS: tuple[str, ...] = ("gain",)
+#: [codegen]: the generated solver's QP route, its options, its step budget and the preview of its grid.
+CODEGEN_KEYS: tuple[str, ...] = ("route", "qp_options", "budget", "preview")
+_CODEGEN_HINTS: dict[str, Any] = {"route": str, "qp_options": Mapping, "budget": Mapping, "preview": float}
 
 
 # -- type hints of the accepted keys ------------------------------------------------------------------------------
@@ -160,6 +166,8 @@ class ControllerConfig:
         CascadedPI keywords; ``"gains"`` a dict of PIGains fields.
     source : str
         The file it came from.
+    codegen : dict
+        The generated solver's settings: ``route``, ``qp_options``, ``budget``, ``preview``.
     """
 
     ocp: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -167,6 +175,7 @@ class ControllerConfig:
     observer: dict[str, Any] = dataclasses.field(default_factory=dict)
     pi: dict[str, Any] = dataclasses.field(default_factory=dict)
     source: str = "<defaults>"
+    codegen: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def case_fields(self) -> dict[str, Any]:
         """The :class:`~mecanum_mpc.sweep.Case` fields this configuration sets."""
@@ -246,6 +255,7 @@ def parse(data: Mapping[str, Any], source: str = "<config>") -> ControllerConfig
     _check_keys(tables["ocp"], _OCP_HINTS, OCP_KEYS, source, "ocp")
     _check_keys(tables["solver"], _SOLVER_HINTS, SOLVER_KEYS, source, "solver")
     _check_keys(tables["observer"], {"gain": float}, OBSERVER_KEYS, source, "observer")
+    _check_keys(tables["codegen"], _CODEGEN_HINTS, CODEGEN_KEYS, source, "codegen")
     gains = tables["pi"].pop("gains", None)
     _check_keys(tables["pi"], _PI_HINTS, PI_KEYS, source, "pi")
     if gains is not None:
@@ -255,7 +265,8 @@ def parse(data: Mapping[str, Any], source: str = "<config>") -> ControllerConfig
         _check_keys(gains, hints, GAIN_KEYS, source, "pi.gains")
         if gains:
             tables["pi"]["gains"] = gains
-    config = ControllerConfig(tables["ocp"], tables["solver"], tables["observer"], tables["pi"], source)
+    config = ControllerConfig(tables["ocp"], tables["solver"], tables["observer"], tables["pi"], source,
+                              tables["codegen"])
     _check_values(config)
     return config
 
@@ -285,12 +296,30 @@ def _check_values(config: ControllerConfig) -> None:
     gain = config.observer.get("gain")
     if gain is not None and not (0.0 < gain <= 1.0 and math.isfinite(gain)):
         raise ValueError(f"{config.source}: [observer] gain = {gain!r}: expected a number in (0, 1]")
+    _check_codegen(config)
     if "gains" in config.pi:
         dt = config.pi.get("dt", _PI_PARAMETERS["dt"].default)
         try:
             default_gains(model, dt).replace(**config.pi["gains"])
         except ValueError as exc:
             raise ValueError(f"{config.source}: [pi.gains]: {exc}") from None
+
+
+def _check_codegen(config: ControllerConfig) -> None:
+    """The [codegen] section's values: a known route, a valid budget, a positive preview."""
+    from .control.base import StepBudget
+
+    table = config.codegen
+    route = table.get("route")
+    if route is not None and route not in ("daqp", "hpipm"):
+        raise ValueError(f"{config.source}: [codegen] route = {route!r}: expected one of: daqp, hpipm")
+    try:
+        StepBudget.parse(table.get("budget"))
+    except ValueError as exc:
+        raise ValueError(f"{config.source}: [codegen.budget]: {exc}") from None
+    preview = table.get("preview")
+    if preview is not None and not (math.isfinite(preview) and preview > 0):
+        raise ValueError(f"{config.source}: [codegen] preview = {preview!r}: expected a positive number of seconds")
 
 
 def checked_controller(case: Case, config: ControllerConfig | None = None) -> Controller:
@@ -446,6 +475,17 @@ def default_toml() -> str:
               "# gain (float in (0, 1]): the disturbance observer's gain (offset-free MPC; a generated solver's is the",
               "# one it was generated with, codegen --config takes it from here).",
               "# gain =    (default: none)", "", "[pi]"]
+    codegen_lines = ["", "[codegen]",
+                     "# route (str): the generated solver's QP route, \"daqp\" (default) or \"hpipm\".",
+                     "route = \"daqp\"",
+                     "# preview (float): look this far ahead, s, on the default non-uniform grid of the period [ocp] dt",
+                     "# (codegen --preview); default: none, the uniform grid of [ocp] horizon.",
+                     "# preview =    (default: none)",
+                     "# budget: the step's bound, a table [codegen.budget] of iterations (QP iterations over the step)",
+                     "# and deadline (s on the step's clock); default: none (with a preview, a deadline of 0.4 dt).",
+                     "# [codegen.budget]",
+                     "# qp_options: the route's options, a table [codegen.qp_options]; default: none",
+                     "# [codegen.qp_options]"]
     docs = _parameter_docs(CascadedPI)
     for name, parameter in _PI_PARAMETERS.items():
         if name != "gains":
@@ -458,4 +498,5 @@ def default_toml() -> str:
     for key in GAIN_KEYS:
         lines.append(f"# {key} {docs.get(key, '')}")
         lines.append(f"# {key} = {_toml_value(_plain(getattr(reference, key)))}")
+    lines += codegen_lines
     return "\n".join(lines) + "\n"

@@ -15,7 +15,7 @@ Definitions (the fields of the command line's JSON output, see the README):
   solver's own C clock, the wall time of the whole step for the Python controllers); ``step_time_ms`` is the
   wall time of each ``controller.step`` call through Python as the simulator measures it, the same clock for
   every controller (``None`` for a result without it).
-- ``steps_over_budget`` counts the steps whose budget ran out (``StepInfo.budget_used >= 1``: status
+- ``steps_over_budget`` counts the steps whose budget ran out before their problem was solved (status
   ``"budget_exhausted"``), ``steps_over_period`` those whose ``solve_time_s`` exceeded the control period.
 - A metric with no samples is ``None``.
 """
@@ -26,6 +26,8 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from .control.base import BUDGET_STATUS
 
 if TYPE_CHECKING:
     from .sim import SimResult
@@ -148,7 +150,7 @@ def summarize(result: "SimResult") -> dict[str, Any]:
         "failures": int(result.failures),
         "fallbacks": int(result.fallbacks),
         "clamps": int(result.clamps),
-        "steps_over_budget": int(np.count_nonzero(np.asarray(result.info.budget_used) >= 1.0)),
+        "steps_over_budget": int(sum(status == BUDGET_STATUS for status in result.info.status)),
         "steps_over_period": int(np.count_nonzero(np.asarray(result.info.solve_time_s) > dt_c)),
         "steps": int(u.shape[0]),
         "duration": float(result.t[-1]),

@@ -23,6 +23,8 @@ __all__ = [
     "Parser",
     "positive_float",
     "horizon",
+    "nonnegative_float",
+    "nonnegative_count",
     "count",
     "generated_solver",
     "check_output",
@@ -89,6 +91,36 @@ def count(name: str) -> Any:
 
 #: An argparse type: the MPC horizon, an integer >= 1.
 horizon = count("horizon")
+
+
+def nonnegative_float(name: str) -> Any:
+    """An argparse type: a finite number of seconds >= 0 (0: none), the error naming the option."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
+        if not math.isfinite(value) or value < 0:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} must be a number of seconds >= 0 (0: none)")
+        return value
+
+    return parse
+
+
+def nonnegative_count(name: str) -> Any:
+    """An argparse type: an integer >= 0 (0: none), the error naming the option."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} must be an integer >= 0 (0: none)")
+        return value
+
+    return parse
 
 
 def generated_solver(path: Path, horizon: int | None = None, dt: float | None = None,

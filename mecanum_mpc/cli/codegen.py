@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ._common import UsageError, horizon, load_params, positive_float
+from ._common import UsageError, horizon, load_params, nonnegative_count, nonnegative_float, positive_float
 
 __all__ = ["add_parser", "run"]
 
@@ -23,6 +23,18 @@ def add_parser(sub: Any) -> None:
     cg.add_argument("--dt", type=positive_float("dt"), default=None,
                     help="interval and control period, s (default 0.05; overrides the config's [ocp] dt; e.g. "
                     "0.01 or 0.005 with a longer horizon for 100-200 Hz)")
+    cg.add_argument("--preview", type=positive_float("preview"), default=None,
+                    help="look this far ahead, s, on the default non-uniform grid: --dt intervals first, longer ones "
+                    "later (e.g. --dt 0.01 --preview 1.0: 27 intervals); with it, a step deadline of 0.4 dt unless "
+                    "--budget-time says otherwise. Without it, --horizon intervals of --dt")
+    cg.add_argument("--route", choices=("daqp", "hpipm"), default=None,
+                    help="the QP route (default daqp; overrides the config's [codegen] route)")
+    cg.add_argument("--qp-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="a QP option of the route (repeatable), e.g. daqp_iter_limit=500 or iter_max=30")
+    cg.add_argument("--budget-iterations", type=nonnegative_count("budget-iterations"), default=None, metavar="N",
+                    help="at most N QP iterations over the whole step (every round and solve); 0: none")
+    cg.add_argument("--budget-time", type=nonnegative_float("budget-time"), default=None, metavar="S",
+                    help="a deadline of S seconds on the step's own clock, checked between QP solves; 0: none")
     cg.add_argument("--params", type=Path, default=None, help="robot parameters, TOML")
     cg.add_argument("--config", type=Path, default=None,
                     help="controller configuration, TOML: its [ocp] section is the generated problem, its [observer] "
@@ -42,18 +54,58 @@ def _missing_parents(path: Path) -> list[Path]:
     return missing[::-1]
 
 
+def _option_value(text: str) -> Any:
+    """A --qp-option value: an integer, a number, true/false, or the text."""
+    lowered = text.lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 def run(args: argparse.Namespace) -> int:
     """Generate the solver into ``--out`` (and build it with ``--build``)."""
     from .. import codegen
     from ..config import ControllerConfig, load
     from ..control.base import check_period
+    from ..control.nmpc import TrackingOCP, preview_grid
     from ..model import MecanumModel
 
     if args.out.exists() and not args.overwrite:
         raise UsageError(f"--out {str(args.out)!r} already exists: add --overwrite to replace its generated files")
     config = load(args.config) if args.config is not None else ControllerConfig()
-    flags = {"horizon": args.horizon, "dt": args.dt}
+    settings = config.codegen
+    preview = args.preview if args.preview is not None else settings.get("preview")
+    if preview is not None and args.horizon is not None:
+        raise UsageError("--horizon and --preview both set the grid: --horizon N gives N intervals of --dt, "
+                         "--preview S the default non-uniform grid that looks S seconds ahead")
+    flags: dict[str, Any] = {"horizon": args.horizon, "dt": args.dt}
+    if preview is not None:
+        dt = args.dt if args.dt is not None else config.ocp.get("dt", TrackingOCP.dt)
+        try:
+            grid = preview_grid(dt, preview)
+        except ValueError as exc:
+            raise UsageError(f"--preview {preview!r}: {exc}") from None
+        flags.update(horizon=len(grid), intervals=grid)
     ocp = config.tracking_ocp(MecanumModel(load_params(args.params)), **{k: v for k, v in flags.items() if v is not None})
+    budget = dict(settings.get("budget", {}))
+    if preview is not None and "deadline" not in budget:
+        budget["deadline"] = 0.4 * ocp.dt
+    if args.budget_iterations is not None:
+        budget["iterations"] = args.budget_iterations or None
+    if args.budget_time is not None:
+        budget["deadline"] = args.budget_time or None
+    qp_options = dict(settings.get("qp_options", {}))
+    for item in args.qp_option:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--qp-option {item!r}: expected KEY=VALUE")
+        qp_options[key.strip()] = _option_value(value.strip())
+    route = args.route or settings.get("route", "daqp")
     warning = check_period(ocp.dt, ocp.model.params, "control period (--dt)")
     if warning is not None:
         sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")
@@ -62,7 +114,9 @@ def run(args: argparse.Namespace) -> int:
         directory.mkdir()
     try:
         out = codegen.generate(ocp, args.out, overwrite=args.overwrite, target=args.target,
-                               qp_lib=args.qp_lib, disturbance_observer=config.observer.get("gain"))
+                               qp_lib=args.qp_lib, disturbance_observer=config.observer.get("gain"),
+                               qp_solver=route, qp_options=qp_options or None,
+                               budget={k: v for k, v in budget.items() if v is not None})
     except BaseException:
         for directory in reversed(created):  # nothing half-made remains
             directory.rmdir()

@@ -55,6 +55,7 @@ class _Info(ctypes.Structure):
         ("qp_res", ctypes.c_double * 4),
         ("budget_used", ctypes.c_double),
         ("qp_rounds", ctypes.c_int),
+        ("cpu_time_s", ctypes.c_double),
     ]
 
 
@@ -345,6 +346,7 @@ class CompiledNMPC:
             "qp_res": [float(v) for v in i.qp_res],
             "budget_used": float(i.budget_used),
             "qp_rounds": int(i.qp_rounds),
+            "cpu_time_s": float(i.cpu_time_s),
         }
 
     def set_budget(self, budget: StepBudget | Mapping[str, Any] | None) -> None:

@@ -66,8 +66,9 @@ struct mmpc_solver {
 extern const double mmpc_stage_dt[NH];
 extern const double mmpc_stage_weight[NH];
 
-/* The step's clock (CLOCK_MONOTONIC), s. */
+/* The step's clock (CLOCK_MONOTONIC), s, and the thread's CPU time (CLOCK_THREAD_CPUTIME_ID), s. */
 double mmpc_clock_s(void);
+double mmpc_cpu_clock_s(void);
 
 /* What remains of the step's budget: QP iterations (a large number when there is no iteration budget), and
  * whether the deadline has passed. */

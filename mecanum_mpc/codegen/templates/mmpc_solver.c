@@ -412,6 +412,13 @@ static void prepare_qp(mmpc_solver *s, const double *x_hat, const double *d_new)
 #endif
 }
 
+double mmpc_cpu_clock_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
 double mmpc_clock_s(void)
 {
     struct timespec ts;
@@ -423,7 +430,7 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
               mmpc_info *info_out)
 {
     mmpc_info info;
-    double t0 = mmpc_clock_s(), t1 = t0, t2 = t0;
+    double t0 = mmpc_clock_s(), t1 = t0, t2 = t0, c0 = mmpc_cpu_clock_s();
     double tmax, d_new[3] = {0.0, 0.0, 0.0};
     int status, i, shifted;
     if (s == NULL || x_hat == NULL || ref == NULL || u_out == NULL) {
@@ -523,6 +530,7 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
     info.lin_time_s = t1 - t0;
     info.qp_time_s = t2 - t1;
     info.solve_time_s = mmpc_clock_s() - t0;
+    info.cpu_time_s = mmpc_cpu_clock_s() - c0;
     if (s->budget_iter > 0)
         info.budget_used = (double)info.iterations / (double)s->budget_iter;
     if (s->budget_time > 0.0 && info.solve_time_s / s->budget_time > info.budget_used)

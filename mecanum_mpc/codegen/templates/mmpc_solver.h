@@ -60,6 +60,8 @@ typedef struct mmpc_info {
     double budget_used;    /* the larger of the fractions of the iteration budget and of the deadline this step
                               used (0 without a budget; >= 1 when it ran out) */
     int qp_rounds;         /* QP solves of the step (the "daqp" route's rounds of added rows, hard and soft) */
+    double cpu_time_s;     /* the step's thread CPU time (CLOCK_THREAD_CPUTIME_ID), s: what it cost, without the
+                              time the thread was preempted */
 } mmpc_info;
 
 typedef struct mmpc_solver mmpc_solver;

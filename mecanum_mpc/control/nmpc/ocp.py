@@ -261,10 +261,10 @@ def _intervals(value: Any, horizon: int, dt: float) -> tuple[float, ...] | None:
         raise ValueError(f"intervals={h.tolist()} must be positive and finite")
     m = np.round(h / dt)
     if np.any(m < 1) or np.any(np.abs(h - m * dt) > 1e-9 * np.maximum(1.0, h)):
-        bad = h[np.argmax((m < 1) | (np.abs(h - m * dt) > 1e-9 * np.maximum(1.0, h)))]
+        bad = float(h[np.argmax((m < 1) | (np.abs(h - m * dt) > 1e-9 * np.maximum(1.0, h)))])
         raise ValueError(f"intervals: {bad!r} s is not a whole multiple of dt={dt!r} s")
     if m[0] != 1:
-        raise ValueError(f"intervals[0]={h[0]!r} s must be dt={dt!r} s, the control period the plan shifts by")
+        raise ValueError(f"intervals[0]={float(h[0])!r} s must be dt={dt!r} s, the control period the plan shifts by")
     if np.all(m == 1):
         return None
     return tuple(float(k * dt) for k in m)

@@ -20,6 +20,8 @@ from .problem import Layout
 
 #: OSQP's status values of a solve cut by its iteration or time limit (SolverStatus MAX_ITER / TIME_LIMIT_REACHED).
 _OSQP_LIMIT_STATUS = (7, 8)
+#: OSQP's default time limit, s (OSQP takes none as "no limit": it must be positive)
+_OSQP_NO_TIME_LIMIT = 1e10
 
 _OSQP_DEFAULTS: dict[str, Any] = {
     "verbose": False,
@@ -160,11 +162,11 @@ class OSQPRoute:
         self.osqp.warm_start(x=z_bar, y=self.y)
         capped = False
         if limits is not None or self._capped:
-            max_iter, time_limit = self._setup[2]["max_iter"], 0.0
+            max_iter, time_limit = self._setup[2]["max_iter"], _OSQP_NO_TIME_LIMIT
             if limits is not None and limits[0] is not None and limits[0] < max_iter:
                 max_iter, capped = int(limits[0]), True
             if limits is not None and limits[1] is not None:
-                time_limit, capped = float(limits[1]), True
+                time_limit, capped = max(float(limits[1]), 1e-9), True
             self.osqp.update_settings(max_iter=max_iter, time_limit=time_limit)
             self._capped = capped
         res = self.osqp.solve(raise_error=False)
