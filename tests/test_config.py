@@ -119,7 +119,7 @@ def test_a_generated_solvers_problem_is_compared_key_by_key(default_config):
 @pytest.mark.parametrize(
     "text, message",
     [
-        ("[ocpp]\nhorizon = 3\n", "c.toml: unknown section [ocpp] (expected: ocp, solver, observer, pi)"),
+        ("[ocpp]\nhorizon = 3\n", "c.toml: unknown section [ocpp] (expected: ocp, solver, observer, pi, codegen)"),
         ("[ocp]\nhorizon_ = 3\n", "c.toml: [ocp] unknown key 'horizon_' (expected: horizon, dt, Q"),
         ("[ocp]\nhorizon = 2.5\n", "c.toml: [ocp] horizon = 2.5: expected an integer"),
         ("[ocp]\nsoft_wheel_speed = 1\n", "c.toml: [ocp] soft_wheel_speed = 1: expected true or false"),
@@ -162,6 +162,21 @@ def test_an_option_the_solver_refuses_names_the_file_and_section(tmp_path):
         config.checked_controller(Case(controller="mpc", **cfg.case_fields()), cfg)
 
 
-def test_the_default_file_is_valid_toml_with_the_four_sections():
+def test_the_default_file_is_valid_toml_with_the_five_sections():
     data = tomllib.loads(config.default_toml())
-    assert set(data) == {"ocp", "solver", "observer", "pi"}
+    assert set(data) == {"ocp", "solver", "observer", "pi", "codegen"}
+
+
+def test_the_codegen_section(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('[codegen]\nroute = "hpipm"\npreview = 1.0\n[codegen.budget]\niterations = 50\n'
+                    '[codegen.qp_options]\niter_max = 30\n')
+    cfg = config.load(path)
+    assert cfg.codegen == {"route": "hpipm", "preview": 1.0, "budget": {"iterations": 50},
+                           "qp_options": {"iter_max": 30}}
+    for text, message in (('[codegen]\nroute = "osqp"\n', r"\[codegen\] route = 'osqp': expected one of: daqp"),
+                          ("[codegen.budget]\nsteps = 3\n", r"\[codegen.budget\]: budget key 'steps'"),
+                          ("[codegen]\npreview = -1.0\n", r"\[codegen\] preview = -1.0")):
+        path.write_text(text)
+        with pytest.raises(ValueError, match=message):
+            config.load(path)
