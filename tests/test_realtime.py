@@ -154,6 +154,17 @@ def test_generated_budget_exhausted_is_never_success(built: Path) -> None:
 
 
 @needs_cc
+def test_generated_deadline_not_reached_changes_nothing(built: Path) -> None:
+    """With a deadline DAQP runs in chunks of iterations, the clock read between them: a deadline never reached
+    gives the unbounded closed loop bit for bit (the solve resumes where each chunk stopped)."""
+    cg = codegen.load(built)
+    free = simulate(cg, REF, start(1.0), duration=3.0, dt=DT)
+    cg.set_budget(StepBudget(deadline=1e3))
+    chunked = simulate(cg, REF, start(1.0), duration=3.0, dt=DT)
+    assert np.array_equal(free.u, chunked.u) and chunked.failures == 0
+
+
+@needs_cc
 def test_generated_deadline_zero_time_left(built: Path) -> None:
     """A deadline already passed when the QP starts (1 ns): every step that needs DAQP says so; none succeeds."""
     cg = codegen.load(built)

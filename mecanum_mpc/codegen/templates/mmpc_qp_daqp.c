@@ -39,7 +39,7 @@
 #define NO_ROOM (-100)               /* ldp_solve: a violated row found no room among the candidates */
 #define OUT_OF_BUDGET (-200)         /* ldp_solve: the step's budget ran out (usol, zsol: the best so far) */
 #define DAQP_ITER_LIMIT_FLAG (-4)    /* DAQP's exit flag when it hits its iteration limit */
-#define MIN_ROUND_ITER 10            /* with a deadline, the step's first round runs at least this many iterations */
+#define DEADLINE_CHUNK 10            /* with a deadline, DAQP runs this many iterations between clock readings */
 
 /* the new stage of an old stage's active rows after the shift by one period (-1: none; k - 1 when uniform) */
 static const int warm_stage_map[NH + 1] = MMPC_WARM_STAGE_INIT;
@@ -68,10 +68,9 @@ struct mmpc_route {
     /* a primal-feasible solution of the step (the hard rows' optimum when the soft problem is solved next) */
     double feas_u[NH * NU], feas_z[(NH + 1) * NZ];
     int rounds; /* DAQP solves of the step */
-    /* what a round costs on this machine, s: its set-up (assembly, the warm working set's factorization) and
-     * one DAQP iteration; the largest seen, decaying across steps. With a deadline, a round's iterations are
-     * capped so that it ends by then (the estimates stand in for a certified bound) */
-    double est_setup, est_iter;
+    /* what a round's set-up (assembly, the warm working set's factorization) costs on this machine, s: the
+     * largest seen, decaying across steps; with a deadline, a new round starts only when it fits */
+    double est_setup;
     DAQPProblem dq;
     DAQPWorkspace dw;
     DAQPResult dr;
@@ -266,10 +265,10 @@ static void ldp_assemble(mmpc_route *q, int soft, int *n_out, int *m_out)
 
 /* One DAQP solve of the candidate rows, warm-started from q->act (and, soft, the slack bounds at their
  * minimum). Reads the active sides back into q->act. Returns DAQP's exit flag. */
-static int daqp_round(mmpc_route *q, int soft, int *iters)
+static int daqp_round(mmpc_route *q, const mmpc_solver *s, int soft, int left, int *iters, int *cut)
 {
-    int c, j, flag, n, m, nact = 0;
-    double t_a = mmpc_cpu_clock_s(), t_b, t_c, per_iter;
+    int c, j, flag, n, m, nact = 0, used = 0;
+    double t_a = mmpc_cpu_clock_s();
     ldp_assemble(q, soft, &n, &m);
     q->dq.n = q->dw.n = n;
     q->dq.m = q->dw.m = m;
@@ -296,16 +295,25 @@ static int daqp_round(mmpc_route *q, int soft, int *iters)
             q->dw.sense[j] &= ~(ACTIVE | LOWER);
         reset_daqp_workspace(&q->dw);
     }
-    t_b = mmpc_cpu_clock_s();
-    daqp_solve(&q->dr, &q->dw);
-    t_c = mmpc_cpu_clock_s();
-    flag = q->dr.exitflag;
-    *iters += q->dr.iter;
-    if (t_b - t_a > q->est_setup)
-        q->est_setup = t_b - t_a;
-    per_iter = (t_c - t_b) / (double)(q->dr.iter > 0 ? q->dr.iter : 1);
-    if (per_iter > q->est_iter)
-        q->est_iter = per_iter;
+    if (mmpc_cpu_clock_s() - t_a > q->est_setup)
+        q->est_setup = mmpc_cpu_clock_s() - t_a;
+    /* DAQP's iterations, in chunks when there is a deadline: its workspace keeps the working set and its
+     * factorization between calls, so the solve resumes where it stopped, and the clock is read between chunks */
+    *cut = 0;
+    for (;;) {
+        int chunk = s->budget_time > 0.0 ? DEADLINE_CHUNK : left;
+        q->dw.settings->iter_limit = chunk < left - used ? chunk : left - used;
+        daqp_solve(&q->dr, &q->dw);
+        used += q->dr.iter;
+        flag = q->dr.exitflag;
+        if (flag != DAQP_ITER_LIMIT_FLAG)
+            break;
+        if (used >= left || (s->budget_time > 0.0 && mmpc_budget_time_up(s))) {
+            *cut = used >= left ? left < MMPC_DAQP_ITER_LIMIT : 1; /* the budget's limit, not DAQP's own */
+            break;
+        }
+    }
+    *iters += used;
     for (c = 0; c < q->ncand; c++) {
         int r = q->row_of_cand[c];
         if (soft && q->cand_type[c] == ROW_W)
@@ -320,7 +328,7 @@ static int daqp_round(mmpc_route *q, int soft, int *iters)
  * exit flag (> 0: optimal), or 0 when the rounds ran out. */
 static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
 {
-    int round, flag = 1, added, left;
+    int round, flag = 1, added, left, cut;
     memcpy(q->ric.usol, q->ric.uu, sizeof(q->ric.usol));
     memcpy(q->ric.zsol, q->ric.zu, sizeof(q->ric.zsol));
     if (soft && q->nwheel > MSIG) {
@@ -334,25 +342,17 @@ static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
         /* the step's budget covers every round: what is left of it caps this solve, the deadline is checked
          * before it (usol, zsol keep the last completed round's trajectory, or the unconstrained optimum) */
         left = mmpc_budget_iterations_left(s, *iters);
-        if (s->budget_time > 0.0) {
-            /* what fits before the deadline at the costs seen so far (thread CPU time: what the work costs,
-             * without preemption); the step's first round always runs, with at least MIN_ROUND_ITER iterations,
-             * so that every step makes progress */
-            double t_left = s->budget_time - (mmpc_clock_s() - s->t_start) - q->est_setup;
-            int fit = t_left <= 0.0 ? 0 : (q->est_iter > 0.0 ? (int)fmin(t_left / q->est_iter, 1e9) : left);
-            if (q->rounds == 0 && fit < MIN_ROUND_ITER)
-                fit = MIN_ROUND_ITER;
-            if (fit <= 0)
-                return OUT_OF_BUDGET;
-            if (fit < left)
-                left = fit;
-        }
+        /* a new round only when its set-up (the largest seen, in thread CPU time: what the work costs without
+         * preemption) fits before the deadline; the step's first round always runs, so that every step makes
+         * progress */
+        if (q->rounds > 0 && s->budget_time > 0.0 &&
+            s->budget_time - (mmpc_clock_s() - s->t_start) <= q->est_setup)
+            return OUT_OF_BUDGET;
         if (left <= 0)
             return OUT_OF_BUDGET;
-        q->dw.settings->iter_limit = left < MMPC_DAQP_ITER_LIMIT ? left : MMPC_DAQP_ITER_LIMIT;
-        flag = daqp_round(q, soft, iters);
+        flag = daqp_round(q, s, soft, left < MMPC_DAQP_ITER_LIMIT ? left : MMPC_DAQP_ITER_LIMIT, iters, &cut);
         q->rounds++;
-        if (flag == DAQP_ITER_LIMIT_FLAG && left < MMPC_DAQP_ITER_LIMIT)
+        if (cut)
             return OUT_OF_BUDGET;
         if (flag <= 0)
             return flag;
@@ -411,8 +411,7 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
 {
     int i, k, flag, iters = 0, soft = 0, need_soft = 0, have_feasible = 0, budget = 0;
     q->rounds = 0;
-    q->est_setup *= 0.95; /* costs seen long ago count less: the estimates follow the machine */
-    q->est_iter *= 0.95;
+    q->est_setup *= 0.95; /* costs seen long ago count less: the estimate follows the machine */
     if (!mmpc_riccati_solve(&q->ric, s))
         return MMPC_QP_NAN;
     /* candidates: the previous active rows (shifted one stage), then what the unconstrained optimum violates */
