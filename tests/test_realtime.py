@@ -192,3 +192,20 @@ def test_cli_codegen_grid_flags(tmp_path: Path) -> None:
                            "--preview", "1.0", "--horizon", "20"], capture_output=True, text=True)
     assert proc.returncode == 2 and not out.exists()
     assert proc.stderr.count("\n") == 1 and "--horizon and --preview" in proc.stderr
+
+
+@needs_cc
+def test_warm_start_solves_the_start_before_the_loop(built: Path, ocp: TrackingOCP) -> None:
+    """mmpc_warm_start solves the cold start before the loop: the first step then linearizes at that plan, which is
+    the Python rti backend's second Gauss-Newton iteration of the same start (1e-9 N m), and needs fewer QP
+    iterations than the cold first step."""
+    x0 = start(1.0)
+    cg = codegen.load(built)
+    cg.reset(x0)
+    cold = cg.step(0.0, x0, REF)
+    assert cg.warm_start(x0, REF) == "success"
+    warm = cg.step(0.0, x0, REF)
+    assert warm.info.success and warm.info.iterations < cold.info.iterations
+    py = NMPC(ocp, solver="rti", qp_solver="daqp", rti_iterations=2)
+    py.reset(x0)
+    assert np.max(np.abs(py.step(0.0, x0, REF).u - warm.u)) < PARITY_LOOP

@@ -94,7 +94,7 @@ _API = (
     "mmpc_get_prediction", "mmpc_get_inputs", "mmpc_get_reference", "mmpc_get_info",
     "mmpc_last_status", "mmpc_last_iterations", "mmpc_last_solve_time", "mmpc_status_string",
     "mmpc_horizon", "mmpc_dt", "mmpc_info_size", "mmpc_memory_bytes", "mmpc_get_disturbance",
-    "mmpc_set_budget", "mmpc_get_stage_times",
+    "mmpc_set_budget", "mmpc_get_stage_times", "mmpc_warm_start",
 )
 
 

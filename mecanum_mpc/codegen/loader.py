@@ -82,6 +82,7 @@ def _bind(lib: ctypes.CDLL) -> None:
         "mmpc_memory_bytes": (sz, [vp]),
         "mmpc_get_disturbance": (None, [vp, vp]),
         "mmpc_set_budget": (i, [vp, i, d]),
+        "mmpc_warm_start": (i, [vp, vp, vp]),
         "mmpc_get_stage_times": (None, [vp]),
     }
     for name, (restype, argtypes) in signatures.items():
@@ -190,6 +191,18 @@ class CompiledNMPC:
         self._x[:] = x0
         self._lib.mmpc_reset(self._check(), self._px)
         self._cache = None
+
+    def warm_start(self, x0: np.ndarray, reference: Trajectory, t: float = 0.0) -> str:
+        """Start a new run from x0 with its plan already solved for time t (s) on ``reference``, before the loop:
+        ``mmpc_warm_start`` (a reset, then one step with no budget whose plan the first step continues from
+        unshifted). Returns the status text ("success", or what failed: the solver is then as after reset)."""
+        x0 = check_plausible(x0, self.params, "x0")
+        self._x[:] = x0
+        self._cache = None
+        pref = self._window(float(t), reference)
+        status = int(self._lib.mmpc_warm_start(self._check(), self._px, pref))
+        self._cache = None
+        return STATUS_TEXT.get(status) or f"status_{status}"
 
     def step(self, t: float, x: np.ndarray, reference: Trajectory) -> ControlOutput:
         """One real-time iteration at time t (s) from the measured state x (6,) along ``reference``."""

@@ -104,6 +104,9 @@ size_t mmpc_route_memory_bytes(const mmpc_route *q);
 void mmpc_route_set_params(mmpc_route *q, mmpc_solver *s);
 /* A new guess (reset, or a cold restart): the previous step's solution no longer warm-starts the next. */
 void mmpc_route_new_guess(mmpc_route *q);
+/* The plan was solved for the time of the next step (mmpc_warm_start): its active rows warm-start the next solve
+ * at their own stages, not shifted. */
+void mmpc_route_same_time(mmpc_route *q);
 /* The step failed (no solve, or a failed one): forget everything carried over from the previous solution. */
 void mmpc_route_step_failed(mmpc_route *q);
 /* Solve the step's QP (s->Az, Bz, bz, qz, rz, z0 and the weights) within the step's budget. On MMPC_SUCCESS the

@@ -67,7 +67,8 @@ struct mmpc_route {
     int warm_type[MCAND], warm_stage[MCAND], warm_idx[MCAND], warm_lower[MCAND];
     /* a primal-feasible solution of the step (the hard rows' optimum when the soft problem is solved next) */
     double feas_u[NH * NU], feas_z[(NH + 1) * NZ];
-    int rounds; /* DAQP solves of the step */
+    int rounds;    /* DAQP solves of the step */
+    int same_time; /* the warm rows belong to the next solve's own stages (mmpc_warm_start) */
     /* what a round's set-up (assembly, the warm working set's factorization) costs on this machine, s: the
      * largest seen, decaying across steps; with a deadline, a new round starts only when it fits */
     double est_setup;
@@ -423,12 +424,13 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         q->cand_of_w[i] = -1;
     soft = MMPC_SOFT && q->soft_hint;
     for (i = 0; i < q->warm_n; i++) {
-        int st = warm_stage_map[q->warm_stage[i]], c;
+        int st = q->same_time ? q->warm_stage[i] : warm_stage_map[q->warm_stage[i]], c;
         if (q->warm_type[i] == ROW_U ? st < 0 : st < 1)
             continue;
         c = add_candidate(q, s, q->warm_type[i], st, q->warm_idx[i]);
         q->act[c] = q->warm_lower[i] ? -1 : 1;
     }
+    q->same_time = 0;
     flag = add_violated(q, s, q->ric.uu, q->ric.zu, soft) == NO_ROOM ? NO_ROOM : ldp_solve(q, s, soft, &iters);
     if (MMPC_SOFT && !soft) {
         /* exact penalty: with hard rows feasible and every wheel-row multiplier <= rho1 the slacks are 0 */
@@ -543,6 +545,8 @@ void mmpc_route_set_params(mmpc_route *q, mmpc_solver *s)
 }
 
 void mmpc_route_new_guess(mmpc_route *q) { q->warm_n = 0; }
+
+void mmpc_route_same_time(mmpc_route *q) { q->same_time = 1; }
 
 void mmpc_route_step_failed(mmpc_route *q)
 {

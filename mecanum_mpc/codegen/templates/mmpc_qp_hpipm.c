@@ -343,4 +343,6 @@ size_t mmpc_route_memory_bytes(const mmpc_route *q) { return q->bytes; }
 /* HPIPM keeps no state between steps beyond what each solve sets. */
 void mmpc_route_new_guess(mmpc_route *q) { (void)q; }
 
+void mmpc_route_same_time(mmpc_route *q) { (void)q; /* HPIPM warm-starts from the guess itself */ }
+
 void mmpc_route_step_failed(mmpc_route *q) { (void)q; }

@@ -181,6 +181,35 @@ int mmpc_reset(mmpc_solver *s, const double x0[NX])
     return MMPC_SUCCESS;
 }
 
+int mmpc_warm_start(mmpc_solver *s, const double x0[NX], const double ref[(NH + 1) * NX])
+{
+    double u[NU];
+    int status, budget_iter, i;
+    double budget_time;
+    if (s == NULL || ref == NULL || mmpc_reset(s, x0) != MMPC_SUCCESS)
+        return MMPC_BAD_ARGUMENT;
+    budget_iter = s->budget_iter;
+    budget_time = s->budget_time;
+    s->budget_iter = 0;
+    s->budget_time = 0.0;
+    status = mmpc_step(s, x0, ref, u, NULL);
+    s->budget_iter = budget_iter;
+    s->budget_time = budget_time;
+    if (status != MMPC_SUCCESS) {
+        mmpc_reset(s, x0);
+        return status;
+    }
+    s->shift_pending = 0; /* the plan is for the next step's own time */
+    mmpc_route_same_time(s->route);
+    for (i = 0; i < NU; i++)
+        s->u_prev[i] = 0.0; /* nothing was applied */
+#if MMPC_OBSERVER
+    memset(s->d, 0, sizeof(s->d));
+    s->obs_valid = 0;
+#endif
+    return MMPC_SUCCESS;
+}
+
 int mmpc_set_params(mmpc_solver *s, const double p[NP])
 {
     int i;

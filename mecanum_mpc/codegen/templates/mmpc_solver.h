@@ -78,6 +78,13 @@ void mmpc_free(mmpc_solver *s);
  * Returns MMPC_SUCCESS, or MMPC_BAD_ARGUMENT (NULL or non-finite x0; nothing changes). */
 int mmpc_reset(mmpc_solver *s, const double x0[MMPC_NX]);
 
+/* Start a new run from state x0 with the plan already solved: mmpc_reset, then one step at x0 on the
+ * reference window ref with no budget, whose result is kept as the next step's guess (unshifted: the same
+ * time) and whose active rows warm-start it. For before the control loop starts: the cold start's work is not
+ * charged to the first period. Nothing is applied (the previous input stays 0). Returns the step's status
+ * (MMPC_SUCCESS when the plan was solved; otherwise the solver is as after mmpc_reset), or MMPC_BAD_ARGUMENT. */
+int mmpc_warm_start(mmpc_solver *s, const double x0[MMPC_NX], const double ref[(MMPC_N + 1) * MMPC_NX]);
+
 /* Set the model parameters p (8) used from the next step on (dynamics, torque and wheel-speed
  * limits). Returns MMPC_SUCCESS, or MMPC_BAD_ARGUMENT if an entry is not positive and finite. */
 int mmpc_set_params(mmpc_solver *s, const double p[MMPC_NP]);
