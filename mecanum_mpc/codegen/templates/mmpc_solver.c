@@ -455,6 +455,78 @@ double mmpc_clock_s(void)
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+/* The degraded input of a step whose budget ran out, kept within the wheel-speed limits at the next sample: u is
+ * moved toward the torque that holds the measured velocity (least norm, clamped), u_safe, just far enough that no
+ * wheel's predicted speed at stage 1 (the step's linearization) exceeds the limit, or what u_safe leaves (a robot
+ * already over the limit is not pushed further). Both ends are within the torque limits, so the result is. */
+static void wheel_guard(const mmpc_solver *s, double *u)
+{
+    const double *A = s->Az, *B = s->Bz, *b = s->bz, *z0 = s->z0;
+    double v0[3], Bv[3 * NU], M[9], r[3], y[3], safe[NU], w0[NW], dw[NW], alpha = 1.0, tmax = s->p[6];
+    int i, j, k;
+    for (i = 0; i < 3; i++) { /* v_1 = v0 + Bv u (the velocity rows 3..5 of stage 0) */
+        double v = b[3 + i];
+        for (j = 0; j < NZ; j++)
+            v += A[(3 + i) + NZ * j] * z0[j];
+        v0[i] = v;
+        for (j = 0; j < NU; j++)
+            Bv[i + 3 * j] = B[(3 + i) + NZ * j];
+        r[i] = z0[3 + i] - v; /* the change that holds the measured velocity */
+    }
+    for (i = 0; i < 3; i++) /* M = Bv Bv' */
+        for (j = 0; j < 3; j++) {
+            double v = 0.0;
+            for (k = 0; k < NU; k++)
+                v += Bv[i + 3 * k] * Bv[j + 3 * k];
+            M[i + 3 * j] = v;
+        }
+    { /* y = M^-1 r by Cramer's rule (M is 3 x 3, positive definite for a mecanum base) */
+        double det = M[0] * (M[4] * M[8] - M[7] * M[5]) - M[3] * (M[1] * M[8] - M[7] * M[2]) +
+                     M[6] * (M[1] * M[5] - M[4] * M[2]);
+        if (!(fabs(det) > 0.0) || !isfinite(det))
+            return;
+        for (k = 0; k < 3; k++) {
+            double C[9];
+            memcpy(C, M, sizeof(C));
+            for (i = 0; i < 3; i++)
+                C[i + 3 * k] = r[i];
+            y[k] = (C[0] * (C[4] * C[8] - C[7] * C[5]) - C[3] * (C[1] * C[8] - C[7] * C[2]) +
+                    C[6] * (C[1] * C[5] - C[4] * C[2])) / det;
+        }
+    }
+    for (j = 0; j < NU; j++) { /* u_safe = Bv' y, clamped */
+        double v = 0.0;
+        for (i = 0; i < 3; i++)
+            v += Bv[i + 3 * j] * y[i];
+        safe[j] = v > tmax ? tmax : (v < -tmax ? -tmax : v);
+    }
+    for (i = 0; i < NW; i++) { /* wheel speeds at stage 1: w0 at u_safe, dw per unit of (u - u_safe) */
+        double a = 0.0, d = 0.0;
+        for (k = 0; k < 3; k++) {
+            double bs = 0.0, bd = 0.0;
+            for (j = 0; j < NU; j++) {
+                bs += Bv[k + 3 * j] * safe[j];
+                bd += Bv[k + 3 * j] * (u[j] - safe[j]);
+            }
+            a += s->J[i + NW * k] * (v0[k] + bs);
+            d += s->J[i + NW * k] * bd;
+        }
+        w0[i] = a;
+        dw[i] = d;
+    }
+    for (i = 0; i < NW; i++) {
+        double lim = fabs(w0[i]) > s->p[7] ? fabs(w0[i]) : s->p[7];
+        if (w0[i] + alpha * dw[i] > lim)
+            alpha = (lim - w0[i]) / dw[i];
+        if (w0[i] + alpha * dw[i] < -lim)
+            alpha = (-lim - w0[i]) / dw[i];
+    }
+    if (!(alpha >= 0.0))
+        alpha = 0.0;
+    for (j = 0; j < NU; j++)
+        u[j] = safe[j] + alpha * (u[j] - safe[j]);
+}
+
 int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) * NX], double u_out[NU],
               mmpc_info *info_out)
 {
@@ -498,9 +570,11 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
             memcpy(s->xs, s->xbar, sizeof(s->xs));
             memcpy(s->us, s->ubar, sizeof(s->us));
         }
-        if (status == MMPC_BUDGET_EXHAUSTED) /* the plan's inputs within the limits, for the shift and fallbacks */
+        if (status == MMPC_BUDGET_EXHAUSTED) { /* the plan's inputs within the limits, for the shift and fallbacks */
             for (i = 0; i < NH * NU; i++)
                 s->us[i] = s->us[i] > tmax ? tmax : (s->us[i] < -tmax ? -tmax : s->us[i]);
+            wheel_guard(s, s->us);
+        }
     }
     if (status == MMPC_SUCCESS || status == MMPC_BUDGET_EXHAUSTED) {
         /* solved, or the best the budget allowed: the next step shifts it and continues from it */
