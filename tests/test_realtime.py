@@ -145,6 +145,8 @@ def test_generated_budget_exhausted_is_never_success(built: Path) -> None:
     m = metrics.summarize(res)
     assert m["steps_over_budget"] == sum(s == BUDGET_STATUS for s in res.info.status)
     assert m["rmse_position_settled"] < 1e-3
+    # the degraded input is held within the wheel-speed limit at the next sample (1 % over at most on the plant)
+    assert m["wheel_speed_violation"] <= 0.01 * cg.params.wheel_speed_max
     # the same budget, not binding: the unbounded closed loop exactly
     cg.set_budget(StepBudget(iterations=100000))
     bounded = simulate(cg, REF, start(0.3), duration=2.0, dt=DT)
