@@ -262,7 +262,13 @@ def test_start_above_the_wheel_speed_limit_and_off_the_path(ocp, lemniscate, sol
     # 1 m off the path, moving at 2.4 m/s (48 rad/s on every wheel, the limit is 40)
     x0 = np.array([1.0, 0.0, 0.0, 2.4, 0.0, 0.0])
     res = simulate(NMPC(ocp, solver), lemniscate, x0, duration=3.0)
-    assert res.failures == 0
+    if solver == "rti":
+        # OSQP's cold first QP stops at max_iter with "solved inaccurate": a failed step of its own, which brakes
+        # (no plan yet): full reverse torque on every wheel against the forward motion
+        assert [(k, i.status) for k, i in enumerate(res.info) if not i.success] == [(0, "solved inaccurate")]
+        np.testing.assert_allclose(res.u[0], np.full(4, -TMAX), rtol=1e-12)
+    else:
+        assert res.failures == 0
     assert np.max(np.abs(res.wheel_speeds[0])) > WMAX + 5
     # full braking takes 48 -> 40 rad/s in about two steps; from the fourth sample on the limit holds
     assert np.max(np.abs(res.wheel_speeds[4:])) <= WMAX + 1e-3
@@ -289,7 +295,7 @@ def test_nan_measurement_is_a_failed_step_not_an_exception(ocp, lemniscate, solv
     assert again.info.success and not again.info.fallback
 
 
-def test_solver_exception_applies_the_shifted_plan_then_zero(ocp, lemniscate, monkeypatch):
+def test_solver_exception_applies_the_shifted_plan_then_brakes(ocp, lemniscate, monkeypatch):
     ctrl = NMPC(ocp, "rti")
     res = simulate(ctrl, lemniscate, X0, duration=0.5, dt=0.05)
     assert res.failures == 0
@@ -304,7 +310,7 @@ def test_solver_exception_applies_the_shifted_plan_then_zero(ocp, lemniscate, mo
         out = ctrl.step(0.5 + 0.05 * j, x, lemniscate)
         assert not out.info.success and out.info.fallback
         assert "injected" in out.info.status
-        expected = plan[j] if j < ocp.horizon else np.zeros(4)
+        expected = plan[j] if j < ocp.horizon else ctrl.braking_input(x)  # tests/test_fallback.py checks it
         np.testing.assert_allclose(out.u, np.clip(expected, -TMAX, TMAX))
         assert out.info.x_pred is None
 

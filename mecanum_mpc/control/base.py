@@ -35,6 +35,9 @@ __all__ = [
     "fastest_time_constant",
     "check_period",
     "STEPS_PER_TIME_CONSTANT",
+    "STEP_FAILURES",
+    "braking_function",
+    "scale_to_limit",
 ]
 
 #: |X|, |Y| (m) and |theta| (rad) beyond this are far outside anything a robot drives: refused, never solved for.
@@ -44,6 +47,11 @@ SPEED_FACTOR = 100.0
 #: Control steps per fastest mechanical time constant below which a period is warned about: the usual rule for
 #: digital control, which samples a system several times per time constant.
 STEPS_PER_TIME_CONSTANT = 10
+#: Exceptions a control step turns into a failed step (a status, a safe input, a WARNING with the traceback):
+#: what a numerical solver interface raises when it cannot solve (CasADi's and OSQP's RuntimeError, arithmetic
+#: errors, a singular matrix). Any other exception (TypeError, AttributeError, IndexError, KeyError, a plain
+#: ValueError, ...) is a programming error and propagates (docs/limits.md, "Exceptions in a control step").
+STEP_FAILURES: tuple[type[BaseException], ...] = (RuntimeError, ArithmeticError, np.linalg.LinAlgError)
 _STATE_NAMES = (("X", "m"), ("Y", "m"), ("theta", "rad"), ("vx", "m/s"), ("vy", "m/s"), ("omega", "rad/s"))
 
 
@@ -180,6 +188,30 @@ def clamp_torques(u: np.ndarray, torque_max: float) -> tuple[np.ndarray, bool]:
     out = np.clip(finite, -torque_max, torque_max)
     changed = bool(not np.all(np.isfinite(u)) or np.max(np.abs(out - u)) > 1e-9)
     return out, changed
+
+
+def scale_to_limit(u: np.ndarray, torque_max: float) -> np.ndarray:
+    """u scaled down as a whole (direction kept) so that max |u_i| <= torque_max; zeros if u is not finite."""
+    u = np.asarray(u, dtype=float).ravel()
+    if not np.all(np.isfinite(u)):
+        return np.zeros_like(u)
+    peak = float(np.max(np.abs(u))) if u.size else 0.0
+    return u * (torque_max / peak) if peak > torque_max else u
+
+
+def braking_function(model: "MecanumModel", dt: float, substeps: int = 1, disturbance: bool = False) -> ca.Function:
+    """The braking input of a fallback: ``brake(x (6), p (8)[, d (3)]) -> u (4)``, the least-norm torques that take
+    the discretized model from x to rest (zero body velocities) in one period dt, unclipped.
+
+    It is :func:`interval_inverse_dynamics` with a zero target velocity. Scaled down as a whole to the torque
+    limit (:func:`scale_to_limit`) the body's wrench still opposes every velocity component, so the kinetic
+    energy falls at every step and the wheel speeds go to zero (docs/nmpc.md, "When a solve fails").
+    """
+    inverse, _ = interval_inverse_dynamics(model, dt, substeps, disturbance)
+    x, p = ca.SX.sym("x", 6), ca.SX.sym("p", model.n_params)
+    extra = [ca.SX.sym("d", 3)] if disturbance else []
+    u = inverse(x, ca.SX.zeros(3), p, *extra)
+    return ca.Function("brake", [x, p, *extra], [u], ["x", "p", "d"][: 2 + len(extra)], ["u"])
 
 
 class FeedforwardMode(Choice, option="mode"):

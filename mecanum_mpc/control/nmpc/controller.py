@@ -16,7 +16,17 @@ import numpy as np
 
 from ..._util import Choice, integer, real
 from ...params import RobotParams
-from ..base import ControlOutput, StepInfo, check_plausible, clamp_torques, implausible, state_limits
+from ..base import (
+    STEP_FAILURES,
+    ControlOutput,
+    StepInfo,
+    braking_function,
+    check_plausible,
+    clamp_torques,
+    implausible,
+    scale_to_limit,
+    state_limits,
+)
 from ._casadi import bind, jit_options, last_line
 from .estimator import ParameterEstimator, resolve_estimator
 from .nlp import NLPBackend
@@ -228,6 +238,7 @@ class NMPC:
         else:
             self._backend = NLPBackend(ocp, self._layout, ex, self.solver.value, options, jit)
         self._F = ex.F
+        self._brake = braking_function(ocp.model, ocp.dt, ocp.substeps, disturbance=self.disturbance_observer is not None)
         self._observer = (
             None if self.disturbance_observer is None else DisturbanceObserver(ex.F, self.disturbance_observer, self._p)
         )
@@ -348,8 +359,8 @@ class NMPC:
         pending["z"] = z
         try:
             self._backend.prepare(z, warm, pending["window"], self._u_prev)
-        except Exception as exc:  # a solver interface failing must not stop the loop
-            logger.debug("preparation failed", exc_info=True)
+        except STEP_FAILURES as exc:  # a solver interface failing must not stop the loop; anything else is a bug
+            logger.warning("NMPC preparation failed", exc_info=True)
             pending["error"] = f"preparation failed: {type(exc).__name__}: {exc}"
 
     def feedback(self, x: np.ndarray) -> ControlOutput:
@@ -433,8 +444,8 @@ class NMPC:
             if isinstance(self._backend, RTIBackend):
                 return self._backend.solve(x_hat, turns)
             return self._backend.solve(x_hat, anchored)
-        except Exception as exc:  # a solver interface failing must not stop the loop
-            logger.debug("solve failed", exc_info=True)
+        except STEP_FAILURES as exc:  # a solver interface failing must not stop the loop; anything else is a bug
+            logger.warning("NMPC solve failed", exc_info=True)
             return Outcome(False, f"solver raised {type(exc).__name__}: {exc}", 0, None)
 
     def _accept(self, outcome: Outcome, pending: dict[str, Any]) -> None:
@@ -446,7 +457,8 @@ class NMPC:
         self._plan_index = 0
 
     def _reject(self, pending: dict[str, Any], x_hat: np.ndarray) -> np.ndarray:
-        """Bookkeeping of a failed step; returns the fallback input (the previous plan's next one, or zero)."""
+        """Bookkeeping of a failed step; returns the fallback input: the previous plan's next one, else (the plan
+        used up, or none yet) the braking input at x_hat, else (x_hat not finite or not plausible) zero."""
         if self._z is not None and pending.get("z") is not None:
             self._z = pending["z"]  # the next step shifts the guess once more
         elif self._z is None and np.all(np.isfinite(x_hat)):
@@ -455,7 +467,18 @@ class NMPC:
         self._plan_index += 1
         if self._plan_u is not None and self._plan_index < self._plan_u.shape[0]:
             return self._plan_u[self._plan_index].copy()
-        return np.zeros(NU)
+        return self.braking_input(x_hat)
+
+    def braking_input(self, x: np.ndarray) -> np.ndarray:
+        """The torques (4,) N m that take the model from the state x (6,) to rest in one period, scaled down as a
+        whole to the torque limit (:func:`~mecanum_mpc.control.base.braking_function`); zeros for a state that is
+        not finite or beyond :func:`~mecanum_mpc.control.base.state_limits` (nothing to brake from)."""
+        x = np.asarray(x, dtype=float).ravel()
+        if x.shape != (NX,) or not np.all(np.isfinite(x)) or implausible(x, self._limits) is not None:
+            return np.zeros(NU)
+        args = [x, self._p] + ([self._observer.estimate] if self._observer is not None else [])
+        u = np.asarray(self._brake(*args), dtype=float).ravel()
+        return scale_to_limit(u, float(self._p[6]))
 
     def step(self, t: float, x: np.ndarray, reference: Trajectory) -> ControlOutput:
         """One control step: :meth:`prepare` then :meth:`feedback`.

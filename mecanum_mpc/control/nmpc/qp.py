@@ -150,7 +150,8 @@ class OSQPRoute:
         self.osqp.warm_start(x=z_bar, y=self.y)
         res = self.osqp.solve(raise_error=False)
         status = str(res.info.status)
-        ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
+        # only "solved": "solved inaccurate" (tolerances not met) is a failed step with that status of its own
+        ok = res.info.status_val == 1
         z = np.array(res.x, dtype=float)
         if ok and np.all(np.isfinite(z)):
             self.y_sol = np.array(res.y, dtype=float)

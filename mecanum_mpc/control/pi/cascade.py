@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 
 from ..._util import integer, positive
-from ..base import ControlOutput, Feedforward, check_state
+from ..base import STEP_FAILURES, ControlOutput, Feedforward, check_state
 from .gains import PIGains, default_gains
 from .loops import AntiWindup, GlobalSpeedController, _fallback, _output, logger
 
@@ -185,8 +185,9 @@ class CascadedPI:
     def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:
         """Controller protocol: the wheel torques (4,) N m to hold over [t, t + dt].
 
-        A non-finite measured state (or any internal error) gives zero torque with ``success=False``,
-        ``fallback=True``; the integrators are left untouched.
+        A non-finite measured state (or a numerical failure, :data:`~mecanum_mpc.control.base.STEP_FAILURES`) gives
+        zero torque with ``success=False``, ``fallback=True``; the integrators are left untouched. Any other
+        exception is a programming error and propagates.
         """
         start = time.perf_counter()
         try:
@@ -203,7 +204,7 @@ class CascadedPI:
                     self._int_pos[0] += ex * self.dt
                     self._int_pos[1] += ey * self.dt
                     self._int_heading += eth * self.dt
-        except Exception as exc:  # never raise in a control step
-            logger.warning("CascadedPI step at t=%r failed: %s", t, exc)
+        except STEP_FAILURES as exc:  # a numerical failure is a failed step; anything else is a bug and propagates
+            logger.warning("CascadedPI step at t=%r failed: %s", t, exc, exc_info=True)
             return _fallback(start, f"error: {exc}")
         return _output(start, u, self._torque_max)

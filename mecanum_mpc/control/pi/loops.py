@@ -18,7 +18,7 @@ import numpy as np
 
 from ... import kinematics
 from ..._util import Choice, positive
-from ..base import ControlOutput, StepInfo, check_state, clamp_torques
+from ..base import STEP_FAILURES, ControlOutput, StepInfo, check_state, clamp_torques
 from .gains import PIGains, default_gains, wheel_modes
 
 if TYPE_CHECKING:
@@ -300,15 +300,16 @@ def _velocity(reference: Any, t: float, attribute: str) -> np.ndarray:
 
 
 def _guarded(controller: Any, t: float, x: Any, law: Callable[[np.ndarray], np.ndarray]) -> ControlOutput:
-    """Run ``law(x)`` with the Controller protocol's guarantees: a non-finite x or any error gives zero torque."""
+    """Run ``law(x)`` with the Controller protocol's guarantees: a non-finite x or a numerical failure
+    (:data:`~mecanum_mpc.control.base.STEP_FAILURES`) gives zero torque; any other exception propagates."""
     start = time.perf_counter()
     try:
         xx = np.asarray(x, dtype=float).reshape(6)
         if not np.isfinite(xx).all():
             return _fallback(start, "invalid measurement")
         u = law(xx)
-    except Exception as exc:  # never raise in a control step
-        logger.warning("%s step at t=%r failed: %s", type(controller).__name__, t, exc)
+    except STEP_FAILURES as exc:  # a numerical failure is a failed step; anything else is a bug and propagates
+        logger.warning("%s step at t=%r failed: %s", type(controller).__name__, t, exc, exc_info=True)
         return _fallback(start, f"error: {exc}")
     return _output(start, u, controller.model.params.torque_max)
 
