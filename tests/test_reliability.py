@@ -2,6 +2,7 @@
 closed-loop fault matrix over every controller. A controller that crashes, or lies, under bad input is worse than
 none."""
 
+import dataclasses
 import math
 import os
 import stat
@@ -90,8 +91,10 @@ def test_codegen_output_under_a_file_is_refused(tmp_path):
 # -- closed-loop fault matrix -------------------------------------------------------------------
 # Every controller under every fault, 2.5 s from the reference problem's offset start: it must keep the torques
 # within the limits, the wheels within theirs, and track. The bounds come from the physics of the robot and of the
-# fault (below), not from the runs; the do-nothing controller fails them (test_a_do_nothing_controller_fails...).
-CONTROLLERS = ["ipopt", "sqp", "fatrop", "rti", "pi"]
+# fault and from two stated requirements (FLOOR, LOOP_RATE), not from the runs; docs/limits.md derives each. The real
+# controllers (the generated C solver included) pass every cell; four degraded ones fail the cells listed in
+# ADVERSARY_FAILURES, exactly.
+CONTROLLERS = ["ipopt", "sqp", "fatrop", "rti", "pi", "codegen"]
 REF = trajectory.lemniscate()
 X0 = REF.sample(0.0).state + np.array([0.3, -0.3, 0.2, 0, 0, 0])
 DURATION = 2.5
@@ -101,8 +104,12 @@ PULSE = np.array([15.0, -10.0, 1.0])  # the force pulses' wrench (N, N, N m), 0.
 PULSE_LENGTH = 0.2
 
 
+#: When the NaN burst blinds the loop (s).
+BURST = (1.0, 1.3)
+
+
 def _nan_burst(t, x):
-    return np.full(6, np.nan) if 1.0 <= t < 1.3 else x
+    return np.full(6, np.nan) if BURST[0] <= t < BURST[1] else x
 
 
 FAULTS = {
@@ -116,17 +123,21 @@ FAULTS = {
     "above_wheel_limit": dict(x0=np.array([0.0, 0.0, 0.0, 2.5, 0.0, 0.0])),
 }
 
+#: The matrix: the fault-free run and every fault.
+MATRIX = ["nominal", *FAULTS]
+
 # The reference's scales over the run: top speed (0.89 m/s), top acceleration (0.42 m/s^2), top yaw rate.
 _S = REF.sample(np.linspace(0.0, DURATION, 501))
 V_REF = float(np.linalg.norm(_S.velocity_global[:, :2], axis=1).max())
 A_REF = float(np.linalg.norm(_S.acceleration_global[:, :2], axis=1).max())
 W_REF = float(np.abs(_S.velocity_global[:, 2]).max())
-#: Settled error of a fault that leaves the steady state alone: at least five times the nominal runs' (1.1e-5 m for
-#: the MPC, 3e-8 m for the PI; test_nominal_runs_settle_within_a_fifth_of_the_floor holds that).
-FLOOR = 1e-4
-#: A loop that settles within the 2 s before the settled window has a natural frequency of at least 2 rad/s, and
-#: holds an unmodelled acceleration da to within da / LOOP_RATE^2.
-LOOP_RATE = 2.0
+#: Settled error of the nominal run (m): the precision asked of a controller on its own model. Both families settle
+#: below 4e-7 m (the MPC, through its input reference) and 4e-8 m (the PI): docs/limits.md, "The fault matrix".
+FLOOR = 1e-6
+#: The closed-loop natural frequency asked of a controller (rad/s): a critically damped loop at 5 rad/s settles
+#: to 1 % in 1.3 s, well inside the 2 s before the settled window. It holds an unmodelled acceleration da to within
+#: da / LOOP_RATE^2, and an error e0 left at t0 decays to e0 (1 + LOOP_RATE t) exp(-LOOP_RATE t) at t0 + t.
+LOOP_RATE = 5.0
 #: Wheel-speed excess the soft limit may leave (rad/s), as elsewhere in the tests.
 WHEEL_TOL = 1e-3
 
@@ -164,6 +175,12 @@ def bounds(fault, ctrl_dt):
         allowance += 0.5 * np.linalg.norm(PULSE[:2]) / q.mass * PULSE_LENGTH**2
     elif fault == "one_step_delay":
         allowance += V_REF * ctrl_dt  # a command one period late: the reference's travel in that period
+    elif fault == "nan_burst":
+        # blind for the burst (a coasting robot against an accelerating reference, friction included), then the
+        # loop decays that error from the burst's end to the settled window
+        blind = BURST[1] - BURST[0]
+        drift = 0.5 * (A_REF + q.viscous_friction / q.mass * V_REF) * blind**2
+        allowance += drift * _decay(SETTLED_FROM - BURST[1])
     # the start: the offset, plus the distance the relative velocity needs to be cancelled at the acceleration the
     # torques guarantee (less what the reference asks for itself)
     start = REF.sample(0.0)
@@ -174,7 +191,15 @@ def bounds(fault, ctrl_dt):
     excess = WHEEL_TOL + (wheel_accel * ctrl_dt if fault == "one_step_delay" else 0.0)
     w0 = np.abs(kinematics.inverse_kinematics_matrix(q) @ x0[3:6]).max()
     from_t = max(0.0, w0 - q.wheel_speed_max) * q.wheel_radius / a_min + ctrl_dt
+    if fault == "above_wheel_limit":
+        # the start's extra error (beyond the nominal start's), decayed from the end of the braking on
+        allowance += (max_error - bounds("nominal", ctrl_dt)[1]) * _decay(SETTLED_FROM - from_t)
     return allowance, max_error, excess, from_t
+
+
+def _decay(t):
+    """What is left after t s of an error of a critically damped loop at LOOP_RATE (from rest at its peak)."""
+    return (1.0 + LOOP_RATE * t) * math.exp(-LOOP_RATE * t)
 
 
 def violations(res, fault, ctrl_dt):
@@ -203,11 +228,23 @@ def _run(ctrl, fault):
 
 
 @pytest.fixture(scope="module")
-def controllers():
-    return {name: CascadedPI(MODEL) if name == "pi" else NMPC(TrackingOCP(MODEL), solver=name) for name in CONTROLLERS}
+def generated(tmp_path_factory):
+    """The generated C solver of the default problem (N = 20, dt = 0.05 s), built once for the module."""
+    out = tmp_path_factory.mktemp("codegen") / "solver"
+    codegen.generate(TrackingOCP(MODEL, horizon=20, dt=0.05), out)
+    codegen.build(out)
+    return out
 
 
-@pytest.mark.parametrize("fault", list(FAULTS))
+@pytest.fixture(scope="module")
+def controllers(generated):
+    made = {name: CascadedPI(MODEL) if name == "pi" else NMPC(TrackingOCP(MODEL), solver=name)
+            for name in CONTROLLERS if name != "codegen"}
+    made["codegen"] = codegen.load(generated)
+    return made
+
+
+@pytest.mark.parametrize("fault", MATRIX)
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_fault_matrix(controllers, name, fault):
     ctrl = controllers[name]
@@ -215,23 +252,19 @@ def test_fault_matrix(controllers, name, fault):
     assert violations(res, fault, ctrl.dt) == []
     assert np.all(np.isfinite(res.x))
     if fault == "nan_burst":  # every NaN measurement is a failed step with a fallback, and the loop recovers
-        bad = (res.t_u >= 1.0) & (res.t_u < 1.3)
+        bad = (res.t_u >= BURST[0]) & (res.t_u < BURST[1])
         assert np.all(~res.info.success[bad]) and np.all(res.info.fallback[bad])
         assert np.all(res.info.success[res.t_u >= 1.6])
     else:
         assert res.failures == 0
     if fault == "above_wheel_limit":
         assert np.abs(res.wheel_speeds[0]).max() > 40.0  # the fault is real: the start is above the limit
-
-
-def test_nominal_runs_settle_within_a_fifth_of_the_floor(controllers):
-    for name, ctrl in controllers.items():
-        res = _run(ctrl, "nominal")
-        assert violations(res, "nominal", ctrl.dt) == [], name
+    if fault == "nominal":
         err = np.hypot(*(res.x[:, :2] - res.reference[:, :2]).T)
-        assert err[res.t >= SETTLED_FROM].max() <= FLOOR / 5, name
+        assert err[res.t >= SETTLED_FROM].max() <= FLOOR / 2  # the floor leaves a margin of two at least
 
 
+# -- adversaries: degraded controllers the matrix must catch ---------------------------------------------------------
 class DoNothing:
     """Zero torque, reported as a success: the controller the fault matrix must not pass."""
 
@@ -247,7 +280,71 @@ class DoNothing:
         return ControlOutput(np.zeros(4), StepInfo(success=True, status="ok"))
 
 
-def test_a_do_nothing_controller_fails_the_fault_matrix():
-    ctrl = DoNothing(MODEL)
-    failed = [fault for fault in FAULTS if violations(_run(ctrl, fault), fault, ctrl.dt)]
-    assert len(failed) >= 7, failed
+class _PoseOnly:
+    """A reference with its velocities and accelerations zeroed: what a pure feedback loop is told."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def sample(self, t):
+        s = self.inner.sample(t)
+        zero = np.zeros_like(s.pose)
+        return dataclasses.replace(s, velocity_global=zero, velocity_body=zero, acceleration_global=zero)
+
+
+class FeedbackOnlyPI:
+    """The cascaded PI without any feed-forward: no inverse-dynamics torques, no reference velocity (the pose
+    error alone drives it)."""
+
+    def __init__(self, model):
+        self.inner = CascadedPI(model, feedforward=False)
+        self.dt, self.model = self.inner.dt, model
+
+    def reset(self, x0):
+        self.inner.reset(x0)
+
+    def step(self, t, x, reference):
+        return self.inner.step(t, x, _PoseOnly(reference))
+
+
+class OnePeriodLate:
+    """A controller whose every command reaches the plant one control period late (zero torque first)."""
+
+    def __init__(self, inner):
+        self.inner, self.dt, self.model = inner, inner.dt, inner.model
+        self._held = np.zeros(4)
+
+    def reset(self, x0):
+        self.inner.reset(x0)
+        self._held = np.zeros(4)
+
+    def step(self, t, x, reference):
+        out = self.inner.step(t, x, reference)
+        u, self._held = self._held, np.array(out.u, dtype=float)
+        return ControlOutput(u, out.info)
+
+
+#: What each adversary must fail, exactly (docs/limits.md says why each fails what it does).
+ADVERSARY_FAILURES = {
+    "do-nothing": set(MATRIX),
+    "pi-feedback-only": set(MATRIX),
+    "mpc-Q/100": {"nominal", "mass+30%", "mass-30%", "rigid_body", "force_pulses", "above_wheel_limit"},
+    "codegen-one-period-late": set(MATRIX),
+}
+
+
+# the do-nothing controller is cheap; the three others run 27 closed loops: slow
+@pytest.mark.parametrize("name", [n if n == "do-nothing" else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in ADVERSARY_FAILURES])
+def test_the_fault_matrix_catches_degraded_controllers(controllers, name):
+    if name == "do-nothing":
+        ctrl = DoNothing(MODEL)
+    elif name == "pi-feedback-only":
+        ctrl = FeedbackOnlyPI(MODEL)
+    elif name == "mpc-Q/100":
+        ctrl = NMPC(TrackingOCP(MODEL, Q=TrackingOCP(MODEL).Q / 100), solver="rti")
+    else:
+        ctrl = OnePeriodLate(controllers["codegen"])
+    failed = {fault for fault in MATRIX if violations(_run(ctrl, fault), fault, ctrl.dt)}
+    assert failed == ADVERSARY_FAILURES[name]
+    assert len(failed) >= 5
