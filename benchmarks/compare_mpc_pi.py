@@ -15,10 +15,17 @@ runs them on the Python backend. Every run lasts ``--duration`` (23 s): the fini
 end at 20 s and hold their last pose, so both controllers face the stop the reference makes (the MPC previews it
 and slows before it, the PI overshoots after it); the settled window is t >= 5 s to the end of the run.
 
-Writes benchmarks/results/mpc_vs_pi.md (every metric of the JSON contract, where each controller wins, the
-matrix's own wall time), benchmarks/results/mpc_vs_pi.json, and figures of a few scenarios.
+The noise condition runs ``--noise-seeds`` times (its seed the only difference): the tables give the mean over the
+seeds, the counts compare the means and the report states the spread. The counts count each distinct scenario
+once (``DUPLICATES``: a condition that reproduces another is reported, not counted again) and call a practical tie
+a tie (``TIE_FLOOR``, ``TIE_RATIO``).
 
-    python benchmarks/compare_mpc_pi.py [--workers 2] [--duration 23] [--solver codegen|rti]
+Writes benchmarks/results/mpc_vs_pi.md (every metric of the JSON contract, where each controller wins, the
+matrix's own wall time), benchmarks/results/mpc_vs_pi.json, and figures of a few scenarios. ``--report-only``
+writes the report again from the JSON, without running anything.
+
+    python benchmarks/compare_mpc_pi.py [--workers 2] [--duration 23] [--solver codegen|rti] [--noise-seeds 5]
+    python benchmarks/compare_mpc_pi.py --report-only
 """
 
 from __future__ import annotations
@@ -49,6 +56,14 @@ FAST_N, FAST_DT = 50, 0.01
 FAST_GAIN = round(1.0 - (1.0 - DEFAULT_OBSERVER_GAIN) ** (FAST_DT / 0.05), 2)
 #: Conditions where the plant differs from the model: the adaptive MPCs run there.
 ADAPTIVE_CONDITIONS = ("rigid_body_plant", "mass+30%_inertia-20%")
+#: Conditions that reproduce another by construction (the delay compensation predicts over the commands in flight
+#: exactly, so the loop is the undelayed one): reported, not counted as scenarios of their own.
+DUPLICATES = {"delay_0.05s_compensated": "nominal"}
+#: A practical tie: both settled RMSEs below TIE_FLOOR (m), or within TIE_RATIO of each other.
+TIE_FLOOR = 1e-6
+TIE_RATIO = 1.1
+#: The condition run over several seeds.
+SEEDED_CONDITION = "noise"
 #: The controllers' row names (see ``name``), in the tables' order.
 COLUMN_ORDER = ("mpc", "mpc+obs", "mpc+rls", "mpc-fast", "mpc-fast+rls", "pi")
 COLUMNS = (
@@ -85,8 +100,9 @@ def generated(folder: Path, horizon: int, dt: float, gain: float | None) -> str:
     return f"codegen:{out}"
 
 
-def matrix(folder: Path, solver: str, duration: float) -> list[sweep.Case]:
-    """Every trajectory x condition for the four controllers, labelled by ``name``."""
+def matrix(folder: Path, solver: str, duration: float, noise_seeds: int = 1) -> list[sweep.Case]:
+    """Every trajectory x condition for the four controllers, labelled by ``name``; the noise condition once per
+    seed 0 .. noise_seeds - 1."""
     slow = {g: generated(folder, 20, 0.05, g) if solver == "codegen" else solver for g in (None, DEFAULT_OBSERVER_GAIN)}
     fast = generated(folder, FAST_N, FAST_DT, FAST_GAIN)
     cases = sweep.matrix(duration=duration, controllers=("mpc", "pi"))
@@ -101,7 +117,7 @@ def matrix(folder: Path, solver: str, duration: float) -> list[sweep.Case]:
         out += [obs, quick]
         if c.label in ADAPTIVE_CONDITIONS:
             out += [dataclasses.replace(obs, estimator="rls"), dataclasses.replace(quick, estimator="rls")]
-    return out
+    return [dataclasses.replace(c, seed=k) for c in out for k in range(noise_seeds if c.label == SEEDED_CONDITION else 1)]
 
 
 def name(case: sweep.Case) -> str:
@@ -120,11 +136,19 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--duration", type=float, default=23.0)
     ap.add_argument("--solver", default="codegen", help="the 20 Hz rows: codegen (default) or a Python backend")
+    ap.add_argument("--noise-seeds", type=int, default=5, help="runs of the noise condition, one per seed")
+    ap.add_argument("--report-only", action="store_true", help="write the report again from the JSON")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
+    if args.report_only:
+        data = json.loads((RESULTS / "mpc_vs_pi.json").read_text())
+        text = report(data["rows"], data, data["wall_time_s"], tuple(data["load_average"]))
+        (RESULTS / "mpc_vs_pi.md").write_text(text)
+        print(text[: text.index("## lemniscate")], flush=True)
+        return
     load = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
-        cases = matrix(Path(tmp), args.solver, args.duration)
+        cases = matrix(Path(tmp), args.solver, args.duration, args.noise_seeds)
         print(f"{len(cases)} runs on {args.workers} workers; CPU: {cpu_model()}; load {load[0]:.2f}", flush=True)
         start = time.perf_counter()
         with ProcessPoolExecutor(args.workers) as pool:
@@ -132,34 +156,52 @@ def main() -> None:
         wall = time.perf_counter() - start
         for case, row in zip(cases, rows):
             row["name"] = name(case)
-        (RESULTS / "mpc_vs_pi.json").write_text(json.dumps(
-            {"wall_time_s": wall, "workers": args.workers, "load_average": load, "rows": rows}, indent=1, default=str))
-        text = report(rows, args, wall, load)
+        data = {"wall_time_s": wall, "workers": args.workers, "load_average": load, "date": str(datetime.date.today()),
+                "cpu": cpu_model(), "version": __version__, "casadi": casadi.__version__, "solver": args.solver,
+                "duration": args.duration, "noise_seeds": args.noise_seeds}
+        (RESULTS / "mpc_vs_pi.json").write_text(json.dumps({**data, "rows": rows}, indent=1, default=str))
+        text = report(rows, data, wall, load)
         (RESULTS / "mpc_vs_pi.md").write_text(text)
         print(text[: text.index("## lemniscate")], flush=True)
         for traj, cond in (("lemniscate", "nominal"), ("fast_lemniscate", "nominal"), ("square", "force_pulse"),
                            ("lemniscate", "mass+30%_inertia-20%")):
-            runs = {name(c): sweep.simulate_case(c) for c in cases
-                    if c.trajectory == traj and c.label == cond and name(c) in ("mpc", "mpc-fast", "mpc-fast+rls", "pi")}
+            runs = {name(c): sweep.simulate_case(c) for c in cases if c.trajectory == traj and c.label == cond
+                    and c.seed == 0 and name(c) in ("mpc", "mpc-fast", "mpc-fast+rls", "pi")}
             path = RESULTS / f"mpc_vs_pi_{traj}_{cond.replace('%', '').replace('+', '_')}.png"
             plotting.save_figure(plotting.comparison_figure(runs), path, dpi=70)
 
 
-def report(rows: list[dict], args: argparse.Namespace, wall: float, load: tuple[float, ...]) -> str:
-    by_key = {(r["trajectory"], r["label"], r["name"]): r for r in rows}
+def outcome(a: float, b: float) -> str:
+    """"win" when a settles lower than b, "loss" when higher, "tie" when practically equal (both below TIE_FLOOR,
+    or within TIE_RATIO)."""
+    if (a < TIE_FLOOR and b < TIE_FLOOR) or max(a, b) <= TIE_RATIO * min(a, b):
+        return "tie"
+    return "win" if a < b else "loss"
+
+
+def report(rows: list[dict], run: dict, wall: float, load: tuple[float, ...]) -> str:
+    groups: dict[tuple[str, str, str], list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["trajectory"], r["label"], r["name"]), []).append(r)
+    by_key = {k: v[0] for k, v in groups.items()}  # the detailed tables: seed 0
     scenarios = [(t, c) for t in sweep.TRAJECTORIES for c in sweep.CONDITIONS]
-    settled = {k: by_key[k]["rmse_position_settled"] for k in by_key}
+    distinct = [(t, c) for t, c in scenarios if c not in DUPLICATES]
+    runs_of = {k: [r["rmse_position_settled"] for r in v] for k, v in groups.items()}
+    settled = {k: sum(v) / len(v) for k, v in runs_of.items()}
+    seeds = max(len(runs_of[k]) for k in runs_of if k[1] == SEEDED_CONDITION)
+    solver = run.get("solver", "codegen")
     lines = [
         "# MPC vs PI: the scenario matrix",
         "",
-        f"mecanum_mpc {__version__}, casadi {casadi.__version__}, {datetime.date.today()}, CPU: {cpu_model()}, "
-        f"{args.workers} worker processes, load average {load[0]:.2f} at the start. The matrix ({len(rows)} runs) "
+        f"mecanum_mpc {run.get('version', __version__)}, casadi {run.get('casadi', casadi.__version__)}, "
+        f"{run['date']}, CPU: {run['cpu']}, "
+        f"{run['workers']} worker processes, load average {load[0]:.2f} at the start. The matrix ({len(rows)} runs) "
         f"took **{wall:.1f} s** of wall time (solve times are per control step, measured inside the run).",
         "",
         f"- `mpc`: the NMPC at 20 Hz, N = 20, dt = 0.05 s, with the input reference (the default problem); "
         f"`mpc+obs`: the same with its disturbance observer (gain {DEFAULT_OBSERVER_GAIN}). Both on "
         + ("the generated solver (the rti backend's algorithm in C, equal to the Python rti backend with DAQP to "
-           "rounding)." if args.solver == "codegen" else f"the Python `{args.solver}` backend."),
+           "rounding)." if solver == "codegen" else f"the Python `{solver}` backend."),
         f"- `mpc-fast`: the generated solver at {1 / FAST_DT:.0f} Hz, N = {FAST_N}, dt = {FAST_DT} s (a "
         f"{FAST_N * FAST_DT:g} s preview), with the input reference and the disturbance observer (gain {FAST_GAIN}: "
         "the gain is per step, the observer's time constant -dt / ln(1 - g); this one keeps the 20 Hz default's, "
@@ -169,7 +211,7 @@ def report(rows: list[dict], args: argparse.Namespace, wall: float, load: tuple[
         "squares on 1/M, b/M, 1/I, beta/I, `estimator=\"rls\"`), under " + ", ".join(f"`{c}`" for c in
                                                                                    ADAPTIVE_CONDITIONS) + " only.",
         "- Same plant, same limits (|T| <= 0.5 N m, |w| <= 40 rad/s), same start (reference start + (0.3 m, -0.3 m, "
-        f"0.2 rad)), {args.duration:g} s. The finite references (square, s_curve) end at 20 s and hold their last "
+        f"0.2 rad)), {run['duration']:g} s. The finite references (square, s_curve) end at 20 s and hold their last "
         "pose: every run goes on past the end, so both controllers face the stop (the MPC's preview sees it and "
         "slows before it, the PI, which sees no future, overshoots after it). Settled: t >= 5 s to the end.",
         "",
@@ -179,25 +221,51 @@ def report(rows: list[dict], args: argparse.Namespace, wall: float, load: tuple[
         "",
         "## Where each controller wins",
         "",
+        f"Each distinct scenario counts once: " + "; ".join(f"`{d}` reproduces `{o}` by construction and is reported "
+                                                           "below, not counted" for d, o in DUPLICATES.items())
+        + f". A tie: both settled RMSEs below {TIE_FLOOR:g} m, or within {round((TIE_RATIO - 1) * 100)} % of each "
+        f"other. `{SEEDED_CONDITION}`: the mean over {seeds} seed{'s' if seeds != 1 else ''}"
+        + (" (the spread below)." if seeds > 1 else " (one seed: no spread measured)."),
+        "",
     ]
     for ctrl in (k for k in COLUMN_ORDER if k != "pi"):
-        runs = [(t, c) for t, c in scenarios if (t, c, ctrl) in settled]
-        wins = sum(1 for t, c in runs if settled[t, c, ctrl] < settled[t, c, "pi"])
-        within = sum(1 for t, c in runs if settled[t, c, ctrl] <= 2 * settled[t, c, "pi"])
-        lines.append(f"- `{ctrl}` settles lower than the PI in {wins} of {len(runs)} scenarios, within 2x of it "
-                     f"in {within}.")
+        runs = [(t, c) for t, c in distinct if (t, c, ctrl) in settled]
+        got = [outcome(settled[t, c, ctrl], settled[t, c, "pi"]) for t, c in runs]
+        lines.append(f"- `{ctrl}` against the PI over {len(runs)} distinct scenarios: wins {got.count('win')}, "
+                     f"ties {got.count('tie')}, losses {got.count('loss')}.")
+    for dup, orig in DUPLICATES.items():
+        same = [t for t in sweep.TRAJECTORIES
+                if all(outcome(settled[t, dup, k], settled[t, dup, "pi"]) == outcome(settled[t, orig, k],
+                                                                                      settled[t, orig, "pi"])
+                       for k in COLUMN_ORDER if k != "pi" and (t, dup, k) in settled)]
+        lines.append(f"- `{dup}` gives the outcomes of `{orig}` on {len(same)} of {len(sweep.TRAJECTORIES)} "
+                     "trajectories" + ("." if len(same) == len(sweep.TRAJECTORIES) else
+                                       " (" + ", ".join(t for t in sweep.TRAJECTORIES if t not in same) + " differ)."))
+    if seeds > 1:
+        lines.append(f"- `{SEEDED_CONDITION}`, settled RMSE over the seeds (mean, min–max) [m]:")
+        for t in sweep.TRAJECTORIES:
+            lines.append(f"  - {t}: " + "; ".join(
+                f"{k} {settled[t, SEEDED_CONDITION, k]:.2e} ({min(runs_of[t, SEEDED_CONDITION, k]):.2e}–"
+                f"{max(runs_of[t, SEEDED_CONDITION, k]):.2e})" for k in COLUMN_ORDER
+                if (t, SEEDED_CONDITION, k) in runs_of))
     best = {}
     for t, c in scenarios:
-        best[t, c] = min((k for k in COLUMN_ORDER if (t, c, k) in settled), key=lambda k: settled[t, c, k])
-    lines.append("- Lowest settled RMSE, by condition (trajectories: " + ", ".join(sweep.TRAJECTORIES) + "):")
+        ranked = sorted((k for k in COLUMN_ORDER if (t, c, k) in settled), key=lambda k: settled[t, c, k])
+        tied = [k for k in ranked if outcome(settled[t, c, ranked[0]], settled[t, c, k]) == "tie"]
+        best[t, c] = tied
+    lines.append("- Lowest settled RMSE, by condition (trajectories: " + ", ".join(sweep.TRAJECTORIES) + "; a tie "
+                 "names every controller tied with the lowest):")
     for cond in sweep.CONDITIONS:
-        lines.append(f"  - `{cond}`: " + ", ".join(f"{t} {best[t, cond]}" for t in sweep.TRAJECTORIES))
-    lines += ["", "Settled RMSE [m] (t >= 5 s), all scenarios:", "",
+        lines.append(f"  - `{cond}`: " + ", ".join(
+            f"{t} {best[t, cond][0]}" if len(best[t, cond]) == 1 else f"{t} tie ({' = '.join(best[t, cond])})"
+            for t in sweep.TRAJECTORIES))
+    lines += ["", f"Settled RMSE [m] (t >= 5 s), all scenarios (`{SEEDED_CONDITION}`: the mean over the seeds; bold: "
+              "the lowest and every controller tied with it):", "",
               "| trajectory | condition | " + " | ".join(COLUMN_ORDER) + " |", "|---|---|" + "---|" * len(COLUMN_ORDER)]
     for t, c in scenarios:
         lines.append(f"| {t} | {c} | " + " | ".join(
             "—" if (t, c, k) not in settled else
-            ("**" if best[t, c] == k else "") + fmt(settled[t, c, k], "{:.2e}") + ("**" if best[t, c] == k else "")
+            ("**" if k in best[t, c] else "") + fmt(settled[t, c, k], "{:.2e}") + ("**" if k in best[t, c] else "")
             for k in COLUMN_ORDER) + " |")
     notes = []
     for t, c in scenarios:
@@ -213,7 +281,7 @@ def report(rows: list[dict], args: argparse.Namespace, wall: float, load: tuple[
     lines += [f"- {n}" for n in notes] if notes else ["- No failures and no wheel-speed violations above 1e-3 rad/s."]
     lines.append("")
     for traj in sweep.TRAJECTORIES:
-        lines += [f"## {traj}", "", "| condition | ctrl | " + " | ".join(c[1] for c in COLUMNS) + " |",
+        lines += [f"## {traj}", "", f"(`{SEEDED_CONDITION}`: seed 0)", "", "| condition | ctrl | " + " | ".join(c[1] for c in COLUMNS) + " |",
                   "|---|---|" + "---|" * len(COLUMNS)]
         for cond in sweep.CONDITIONS:
             for ctrl in (k for k in COLUMN_ORDER if (traj, cond, k) in by_key):

@@ -168,14 +168,35 @@ def test_the_lemniscate_table_is_the_results_file():
 
 
 def test_the_win_counts_are_the_results_file():
-    # README: "Over the 35 scenarios `mpc` settles lower than the PI in 15 and `mpc-fast` in 19; the adaptive
-    # `mpc-fast+rls` in 6 of the 10 where the plant differs from the model"
-    found = _search(r"Over the (\d+) scenarios `mpc` settles lower than the PI in (\d+) and `mpc-fast` in (\d+); the "
-                    r"adaptive\s+`mpc-fast\+rls` in (\d+)\s+of the (\d+)", MATRIX_SECTION)
-    n, mpc, fast, rls, m = found.groups()
-    assert f"- `mpc` settles lower than the PI in {mpc} of {n} scenarios" in MATRIX
-    assert f"- `mpc-fast` settles lower than the PI in {fast} of {n} scenarios" in MATRIX
-    assert f"- `mpc-fast+rls` settles lower than the PI in {rls} of {m} scenarios" in MATRIX
+    # README: "Over the 30 distinct scenarios `mpc` against the PI wins 12, ties 5 and loses 13, and `mpc-fast` wins
+    # 14, ties 5 and loses 11; the adaptive `mpc-fast+rls` wins 6, ties 1 and loses 3 of the 10"
+    found = _search(r"Over the (\d+) distinct scenarios `mpc` against the PI wins (\d+), ties (\d+) and loses\s+(\d+), "
+                    r"and `mpc-fast` wins (\d+), ties (\d+) and loses (\d+); the adaptive `mpc-fast\+rls` wins (\d+), "
+                    r"ties (\d+) and loses (\d+) of the (\d+)", MATRIX_SECTION)
+    n, w, t, l, fw, ft, fl, rw, rt, rl, m = found.groups()
+    assert f"- `mpc` against the PI over {n} distinct scenarios: wins {w}, ties {t}, losses {l}." in MATRIX
+    assert f"- `mpc-fast` against the PI over {n} distinct scenarios: wins {fw}, ties {ft}, losses {fl}." in MATRIX
+    assert f"- `mpc-fast+rls` against the PI over {m} distinct scenarios: wins {rw}, ties {rt}, losses {rl}." in MATRIX
+    # each distinct scenario once: the duplicated condition is left out of the count, and said to be
+    assert int(n) == len(sweep.TRAJECTORIES) * (len(sweep.CONDITIONS) - 1)
+    assert "`delay_0.05s_compensated` reproduces `nominal` by construction and is reported below, not counted" in MATRIX
+    assert "`delay_0.05s_compensated` gives the outcomes of `nominal` on 5 of 5 trajectories." in MATRIX
+    # the tie rule the README states is the results file's
+    assert "both settled errors below 1 µm, or within 10 % of each other" in MATRIX_SECTION
+    assert "A tie: both settled RMSEs below 1e-06 m, or within 10 % of each other." in MATRIX
+    # and the counts follow from the results file's own table with that rule (an independent recount)
+    header = [c.strip() for c in _results_row("mpc_vs_pi.md", "| trajectory | condition |")]
+    tally = {"mpc": [0, 0, 0], "mpc-fast": [0, 0, 0]}
+    for line in MATRIX.splitlines():
+        cells = [c.strip().strip("*") for c in line.strip().strip("|").split("|")]
+        if len(cells) != len(header) or cells[0] not in sweep.TRAJECTORIES or cells[1] == "delay_0.05s_compensated":
+            continue
+        pi = float(cells[header.index("pi")])
+        for ctrl, counts in tally.items():
+            a = float(cells[header.index(ctrl)])
+            tie = (a < 1e-6 and pi < 1e-6) or max(a, pi) <= 1.1 * min(a, pi)
+            counts[1 if tie else 0 if a < pi else 2] += 1
+    assert tally == {"mpc": [int(w), int(t), int(l)], "mpc-fast": [int(fw), int(ft), int(fl)]}
 
 
 def _settled(trajectory: str, condition: str, controller: str) -> float:
@@ -200,7 +221,7 @@ def test_every_figure_of_the_matrix_prose_is_pinned():
     # the numbers of the MPC-vs-PI section outside its table, each pinned above or a setting of the matrix that
     # benchmarks/compare_mpc_pi.py states in the results file
     settings = {"5", "7", "30", "20", "0.05", "23", "1", "100", "50", "72", "0.13", "0.5", "200", "03"}
-    pinned = {"35", "15", "19", "6", "10"}
+    pinned = {"30", "12", "5", "13", "14", "11", "6", "1", "3", "10"}
     prose = "\n".join(line for line in MATRIX_SECTION.splitlines() if not line.startswith("|"))
     prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)", "", prose)
     numbers = set(re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e-?\d+)?", prose))
