@@ -1,10 +1,12 @@
 """Every figure the README states, pinned at the level it states it; each test names the README line it reads.
 
 The figures are read from the README itself, so a changed figure is checked as soon as it is written. Results are
-recomputed (the reference problem's closed loops, the scenarios of the MPC-vs-PI prose) and compared with
-independent values where there are some (the peers' RMSE in docs/reference_problem.md). Timings and sizes that
-depend on the machine or the encoder are not measured here: they must equal, at the README's rounding, the
-benchmarks/results/ file the README names. Figures pinned by other tests are listed in ELSEWHERE.
+recomputed (the reference problem's closed loops, the scenarios of the MPC-vs-PI prose) and compared with each
+other (the converged backends agree, the real-time ones agree). Timings and sizes that depend on the machine or the
+encoder are not measured here: they must equal, at the README's rounding, the benchmarks/results/ file the README
+names, and a speed ratio must be the one that file's run measured (never a ratio of two runs). Other tools'
+figures are external measurements (docs/reference_problem.md), never an oracle here. Figures pinned by other tests
+are listed in ELSEWHERE.
 """
 
 from __future__ import annotations
@@ -113,11 +115,7 @@ def test_the_results_table_position_rmse(reference_runs):
         actual = metrics.summarize(reference_runs[ROWS[label]])["rmse_position"]
         assert _at_level(actual, stated), (label, actual, stated)
         assert reference_runs[ROWS[label]].failures == 0, label
-    # independent: the peers measured on the same problem (docs/reference_problem.md) give 0.057847 m for IPOPT-based
-    # tools (do-mpc, rockit) and 0.057837 m for acados' SQP-RTI; the converged and the real-time backends agree
-    peers = (ROOT / "docs" / "reference_problem.md").read_text(encoding="utf-8")
-    assert "| do-mpc + IPOPT | 7.6 ms | 0.057847 m |" in peers
-    assert "0.057837 m |" in peers.split("acados SQP-RTI, HPIPM (SPEED_ABS)", 1)[1].splitlines()[0]
+    # the converged backends solve the same NLP, the real-time ones the same QP sequence: each group agrees
     stated = {ROWS[label]: rmse for label, rmse, *_ in _table()}
     assert stated["ipopt"] == stated["sqp"] == stated["fatrop"] == "0.057847 m"
     assert stated["rti"] == stated["rti-daqp"] == stated["codegen"] == "0.057837 m"
@@ -252,16 +250,23 @@ def _results_row(file: str, first_cells: str) -> list[str]:
     raise AssertionError(f"benchmarks/results/{file} has no row {first_cells!r}")
 
 
-#: Where each row's time comes from: (file, the row's first cells, column, factor to ms).
+#: Where each row's time comes from: (file, the row's first cells, column, factor to ms, the run letter), and its
+#: speed-up over IPOPT as that same run measured it: (column, or None when the run has no IPOPT on that clock).
 TIME_SOURCES = {
-    "ipopt": ("solve_time.md", "| ipopt |", 1, 1.0),
-    "sqp": ("solve_time.md", "| sqp (PIQP) |", 1, 1.0),
-    "fatrop": ("solve_time.md", "| fatrop |", 1, 1.0),
-    "rti": ("solve_time.md", "| rti (OSQP) |", 1, 1.0),
-    "rti-daqp": ("solve_time.md", "| rti (DAQP) |", 1, 1.0),
-    "codegen, through Python": ("codegen.md", "| 20 | mpc-codegen (daqp) |", 2, 1e-3),
-    "codegen, its own clock": ("codegen.md", "| 20 | daqp |", 2, 1e-3),
-    "pi": ("mpc_vs_pi.md", "| nominal | pi |", 11, 1.0),  # the first such row is the lemniscate's
+    "ipopt": ("solve_time.md", "| ipopt |", 1, 1.0, "A", 10),
+    "sqp": ("solve_time.md", "| sqp (PIQP) |", 1, 1.0, "A", 10),
+    "fatrop": ("solve_time.md", "| fatrop |", 1, 1.0, "A", 10),
+    "rti": ("solve_time.md", "| rti (OSQP) |", 1, 1.0, "A", 10),
+    "rti-daqp": ("solve_time.md", "| rti (DAQP) |", 1, 1.0, "A", 10),
+    "codegen, through Python": ("codegen.md", "| 20 | mpc-codegen (daqp) |", 2, 1e-3, "B", 6),
+    "codegen, its own clock": ("codegen.md", "| 20 | daqp |", 2, 1e-3, "B", None),
+    "pi": ("mpc_vs_pi.md", "| nominal | pi |", 11, 1.0, "C", None),  # the first such row is the lemniscate's
+}
+#: The runs the table names: (results file, what the README says of it, what the file says of it).
+RUNS = {
+    "A": ("solve_time.md", "2026-12-12, AMD EPYC", ("date: 2026-12-12", "CPU: AMD EPYC")),
+    "B": ("codegen.md", "2026-12-15, Intel Xeon", ("Intel(R) Xeon(R) Processor",)),
+    "C": ("mpc_vs_pi.md", "2026-12-15, Intel Xeon", ("2026-12-15", "CPU: Intel(R) Xeon(R) Processor")),
 }
 
 
@@ -273,33 +278,43 @@ def _stated_ms(cell: str) -> tuple[float, float]:
 
 
 def test_the_results_table_times_are_the_results_files():
-    times = {}
-    for label, _, cell, *_ in _table():
+    for label, _, cell, _, ratio, run in _table():
         key = ROWS[label] if ROWS[label] != "codegen" else f"codegen, {label.split('), ')[1]}"
-        file, first, column, factor = TIME_SOURCES[key]
-        recorded = float(_results_row(file, first)[column]) * factor
+        file, first, column, factor, letter, ratio_column = TIME_SOURCES[key]
+        assert run == letter, (label, run)
+        row = _results_row(file, first)
+        recorded = float(row[column]) * factor
         low, high = _stated_ms(cell)
         if low == high:  # a single figure: the file's, as the README rounds it
             assert _at_level(recorded, re.search(r"\d+(?:\.\d+)?", cell).group(0)), (label, recorded, cell)
         else:  # a range (several runs): it holds the file's
             assert low <= recorded <= high, (label, recorded, cell)
-        times[label] = (low, high)
-    # "vs IPOPT": IPOPT's time over the row's, within the rounding of both (15 %)
-    ipopt = times["NMPC `ipopt`"][0]
-    for label, _, _, _, ratio in _table():
-        if ratio == "—":
-            continue
-        stated = [float(v) for v in re.findall(r"\d+(?:\.\d+)?", ratio)]
-        low, high = times[label]
-        for value, time in zip(stated, (high, low) if len(stated) == 2 else (low,)):
-            assert abs(value / (ipopt / time) - 1) <= 0.15, (label, ratio, ipopt / time)
+        # "vs IPOPT, same run": the ratio that run's file records beside the time, at the README's rounding
+        if ratio_column is None:
+            assert ratio == "—", (label, ratio)
+        else:
+            stated = ratio.removesuffix("×")
+            assert _at_level(float(row[ratio_column].removesuffix("x")), stated), (label, row[ratio_column], ratio)
 
 
-def test_the_peer_timing_is_the_reference_problem_pages():
-    # README: "acados SQP-RTI with HPIPM takes 160–260 µs per step at the C level on this machine kind"
-    stated = _search(r"acados SQP-RTI with HPIPM takes\s+(\S+ µs) per step at the C level").group(1)
+def test_the_table_names_each_run_s_machine_and_date():
+    for letter, (file, says, recorded) in RUNS.items():
+        assert f"- run {letter}: `benchmarks/results/{file}`" in RESULTS_SECTION
+        line = RESULTS_SECTION.split(f"- run {letter}: ", 1)[1].split("\n- run", 1)[0].replace("\n  ", " ")
+        date, machine = says.split(", ")
+        assert date in line and machine in line, (letter, line)
+        text = (RESULTS / file).read_text(encoding="utf-8")
+        assert all(r in text for r in recorded), (file, recorded)
+
+
+def test_no_peer_figure_in_the_readme():
+    # other tools' speed is stated once, dated, in docs/reference_problem.md; the README only points there
+    for peer in ("acados", "do-mpc", "rockit"):
+        for line in README.splitlines():
+            if peer in line:
+                assert not re.search(r"\d\s*(µs|ms)\b", line), line
     peers = (ROOT / "docs" / "reference_problem.md").read_text(encoding="utf-8")
-    assert f"| acados SQP-RTI, HPIPM (SPEED_ABS), shifted warm start | {stated} (C level) |" in peers
+    assert "## Peer tools on the same problem: external measurements" in peers and "December 2026" in peers
 
 
 def test_the_animation_sizes_are_the_results_files():
@@ -315,8 +330,8 @@ def test_every_figure_of_the_results_prose_is_pinned():
     # the numbers of the results section outside its table, each pinned by a test above or named in ELSEWHERE;
     # a new figure fails here until it has a test
     pinned = {"0.3", "0.2", "20", "0.05", "400", "1e-13", "5", "200", "3e-7", "3e-8", "8e-6",
-              "160", "260",
-              "2", "03"}  # "2-vCPU" (the machine), "notebook 03" (a name)
+              "2026-12-12", "2026-12-15", "2026", "12", "15",  # the runs' dates (test_the_table_names_each_run...)
+              "2", "03"}  # "2 vCPU" (the machine), "notebook 03" (a name)
     prose = "\n".join(line for line in RESULTS_SECTION.splitlines() if not line.startswith("|"))
     prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)", "", prose)  # code spans and links name files, not figures
     numbers = set(re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e-?\d+)?", prose))
