@@ -503,6 +503,65 @@ def test_bad_measurement_falls_back_like_python(built: Path, python_rti: NMPC) -
     np.testing.assert_allclose(a.u, b.u, atol=PARITY_U)
 
 
+class _Vanishing:
+    """The lemniscate until t_bad, a non-finite window after it (a failed step with a plausible measurement)."""
+
+    def __init__(self, t_bad: float, horizon: int) -> None:
+        self.inner, self.t_bad, self.n = trajectory.lemniscate(), t_bad, horizon + 1
+
+    def sample(self, t: Any) -> Any:
+        t0 = float(np.min(np.atleast_1d(t)))
+        return self.window(t0, DT, self.n)
+
+    def window(self, t0: float, dt: float, n: int) -> Any:
+        state = np.array(self.inner.sample(t0 + dt * np.arange(n)).state, dtype=float)
+        if t0 >= self.t_bad:
+            state[:] = np.nan
+        return _Sample(state)
+
+
+def test_the_fallback_brakes_like_python(built: Path, python_rti: NMPC, ocp: TrackingOCP) -> None:
+    # once the plan is used up (and before there is one), C and Python brake alike: the least-norm torques to
+    # rest in one period, scaled to the limit (tests/test_fallback.py checks Python's against the closed form)
+    compiled = codegen.load(built)
+    x = np.array([0.31, -0.29, 0.21, 0.05, 0.02, -0.1])
+    fast = np.array([0.31, -0.29, 0.21, 1.5, -0.8, 3.0])  # a brake beyond the torque limit: scaled
+    for start in (x, fast):
+        compiled.reset(start)
+        python_rti.reset(start)
+        ref = _Vanishing(0.0, ocp.horizon)  # no plan yet
+        a, b = compiled.step(0.0, start, ref), python_rti.step(0.0, start, ref)
+        assert a.info.status == "bad_reference" and a.info.fallback and not a.info.success
+        np.testing.assert_allclose(b.u, python_rti.braking_input(start), atol=1e-12)
+        np.testing.assert_allclose(a.u, b.u, atol=1e-9)
+    compiled.reset(X0)
+    python_rti.reset(X0)
+    ref = _Vanishing(DT, ocp.horizon)
+    for k in range(ocp.horizon + 2):
+        xk = X0 if k == 0 else x
+        a, b = compiled.step(DT * k, xk, ref), python_rti.step(DT * k, xk, ref)
+        assert a.info.success == b.info.success == (k == 0)
+        np.testing.assert_allclose(a.u, b.u, atol=PARITY_U)
+    np.testing.assert_allclose(a.u, python_rti.braking_input(x), atol=1e-9)
+
+
+def test_implausible_input_is_a_status_of_its_own(built: Path) -> None:
+    compiled = codegen.load(built)
+    ref = trajectory.lemniscate()
+    compiled.reset(X0)
+    assert compiled.step(0.0, X0, ref).info.success
+    for k, bad in enumerate(([0, 0, 0, 1e200, 0, 0], [2e6, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 501.0]), start=1):
+        out = compiled.step(DT * k, np.array(bad, dtype=float), ref)
+        assert out.info.status == "implausible_measurement" and not out.info.success and out.info.fallback
+        assert np.all(np.isfinite(out.u)) and np.all(np.abs(out.u) <= 0.5)
+    huge = FixedWindow(np.tile([1e7, 0, 0, 0, 0, 0], (compiled.horizon + 1, 1)))
+    out = compiled.step(0.5, X0, huge)
+    assert out.info.status == "implausible_reference" and not out.info.success
+    with pytest.raises(ValueError, match="implausible_params"):
+        compiled.set_params(RobotParams(mass=1e12).to_vector())
+    assert compiled.params == RobotParams()  # nothing changed
+
+
 def test_set_params_matches_python(built: Path, ocp: TrackingOCP) -> None:
     compiled = codegen.load(built)
     py = NMPC(ocp, solver="rti", qp_solver="daqp")

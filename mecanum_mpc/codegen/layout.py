@@ -188,6 +188,9 @@ STATUS_TEXT: dict[int, str] = {
     8: "qp_failed",
     9: "qp_infeasible",
     10: "qp_rows_exhausted",
+    11: "implausible_measurement",
+    12: "implausible_reference",
+    14: "implausible_params",
 }
 
 

@@ -91,8 +91,9 @@ class CompiledNMPC:
     the measurement to ``mmpc_step`` and returns
     the same :class:`~mecanum_mpc.control.base.StepInfo` as the Python ``NMPC``: ``solve_time_s`` is the C
     step's own ``CLOCK_MONOTONIC`` time, ``x_pred`` the C solver's plan, ``status`` the text of
-    :data:`STATUS_TEXT`. A failed QP or a non-finite measurement gives the shifted previous plan's next input
-    (zero when there is none) with ``success=False, fallback=True`` and ``x_pred=None``, as the Python backend;
+    :data:`STATUS_TEXT`. A failed QP or a non-finite or implausible measurement gives the shifted previous plan's
+    next input (the braking input once it is used up, or when there is none) with ``success=False, fallback=True``
+    and ``x_pred=None``, as the Python backend;
     ``step`` never raises on them. :meth:`info_record` has every field of the C step's record.
 
     A :class:`~mecanum_mpc.trajectory.Trajectory` is sampled for a block of control times at once, and its
@@ -248,8 +249,10 @@ class CompiledNMPC:
                 raise ValueError(f"parameter vector has shape {p.shape}, expected ({NP},)")
             RobotParams.from_vector(p, self.manifest["torque_mapping"])  # validates, naming the bad entry
         buf = np.ascontiguousarray(p, dtype=float)
-        if self._lib.mmpc_set_params(self._check(), buf.ctypes.data) != 0:
-            raise ValueError(f"parameters {p.tolist()} were refused by the solver")
+        status = self._lib.mmpc_set_params(self._check(), buf.ctypes.data)
+        if status != 0:
+            raise ValueError(f"parameters {p.tolist()} were refused by the solver "
+                             f"({STATUS_TEXT.get(status, status)}: each must lie in [1e-09, 1e+09])")
 
     @property
     def params(self) -> RobotParams:

@@ -14,6 +14,7 @@
  */
 #define _POSIX_C_SOURCE 199309L
 
+#include <limits.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -109,20 +110,24 @@ int main(int argc, char **argv)
             return 2;
         }
     }
-    if (steps < 1 || repeats < 1) {
-        fprintf(stderr, "error: -n and -r need positive integers\n");
+    if (steps < 1 || repeats < 1 || steps > INT_MAX / repeats) {
+        fprintf(stderr, "error: -n and -r need positive integers whose product fits an int\n");
         return 2;
     }
     times = (double *)malloc(sizeof(double) * (size_t)steps * (size_t)repeats);
     sorted = (double *)malloc(sizeof(double) * (size_t)steps * (size_t)repeats);
     if (times == NULL || sorted == NULL) {
         fprintf(stderr, "error: out of memory\n");
+        free(times);
+        free(sorted);
         return 1;
     }
     if (out_path != NULL) {
         out = fopen(out_path, "w");
         if (out == NULL) {
             fprintf(stderr, "error: cannot write %s\n", out_path);
+            free(times);
+            free(sorted);
             return 1;
         }
         fprintf(out, "k,t,X,Y,theta,vx,vy,omega,T1,T2,T3,T4,step_us,status\n");
@@ -133,6 +138,10 @@ int main(int argc, char **argv)
     t_create = now_s() - t_create;
     if (s == NULL) {
         fprintf(stderr, "error: mmpc_create failed\n");
+        if (out != NULL)
+            fclose(out);
+        free(times);
+        free(sorted);
         return 1;
     }
     mmpc_get_params(s, p);

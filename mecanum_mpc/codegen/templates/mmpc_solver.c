@@ -69,6 +69,37 @@ static void wheel_jacobian(const double *p, double *J)
     mmpc_wheel_jac(arg, res, iw, w, 0);
 }
 
+/* Whether the n states x (stage-major) are plausible: every |X|, |Y|, |theta| <= MMPC_POSITION_LIMIT and every
+ * velocity within MMPC_SPEED_FACTOR times the largest it can have alone with every wheel at wheel_speed_max (from
+ * the wheel Jacobian J of the current parameters), as the Python side's state_limits. NaN fails too. */
+static int plausible_states(const mmpc_solver *s, const double *x, int n)
+{
+    double lim[NX];
+    int i, k;
+    for (i = 0; i < 3; i++) {
+        double top = 0.0;
+        for (k = 0; k < NW; k++)
+            top = fmax(top, fabs(s->J[k + NW * i]));
+        lim[i] = MMPC_POSITION_LIMIT;
+        lim[3 + i] = MMPC_SPEED_FACTOR * s->p[7] / top;
+    }
+    for (k = 0; k < n; k++)
+        for (i = 0; i < NX; i++)
+            if (!(fabs(x[k * NX + i]) <= lim[i]))
+                return 0;
+    return 1;
+}
+
+/* Whether the parameters p are plausible: every entry within [MMPC_PARAM_MIN, MMPC_PARAM_MAX] (NaN fails). */
+static int plausible_params(const double *p)
+{
+    int i;
+    for (i = 0; i < NP; i++)
+        if (!(p[i] >= MMPC_PARAM_MIN && p[i] <= MMPC_PARAM_MAX))
+            return 0;
+    return 1;
+}
+
 /* The weights in HPIPM's convention (twice ours); the torque-rate weight acts on z = [x; u_{k-1}]. */
 static void set_weights(mmpc_solver *s)
 {
@@ -145,6 +176,8 @@ int mmpc_reset(mmpc_solver *s, const double x0[NX])
 {
     if (s == NULL || x0 == NULL || !mmpc_all_finite(x0, NX))
         return MMPC_BAD_ARGUMENT;
+    if (!plausible_states(s, x0, 1))
+        return MMPC_IMPLAUSIBLE_MEASUREMENT;
     mmpc_reset_guess(s, x0);
     memset(s->u_prev, 0, sizeof(s->u_prev));
     memset(&s->last, 0, sizeof(s->last));
@@ -163,6 +196,8 @@ int mmpc_set_params(mmpc_solver *s, const double p[NP])
     for (i = 0; i < NP; i++)
         if (!isfinite(p[i]) || p[i] <= 0.0)
             return MMPC_BAD_ARGUMENT;
+    if (!plausible_params(p))
+        return MMPC_IMPLAUSIBLE_PARAMS;
     memcpy(s->p, p, sizeof(s->p));
     wheel_jacobian(s->p, s->J);
     mmpc_route_set_params(s->route, s);
@@ -171,6 +206,8 @@ int mmpc_set_params(mmpc_solver *s, const double p[NP])
 
 void mmpc_get_params(const mmpc_solver *s, double p[NP])
 {
+    if (s == NULL || p == NULL)
+        return;
     memcpy(p, s->p, sizeof(s->p));
 }
 
@@ -359,6 +396,63 @@ static void prepare_qp(mmpc_solver *s, const double *x_hat, const double *d_new)
 #endif
 }
 
+/* The fallback once the plan is used up (or when there is none): the least-norm torques that take the model from
+ * x_hat to rest (zero body velocities) in one period, by Gauss-Newton on the linearized step from u = 0 (with the
+ * wrench estimate d), scaled down as a whole to +-torque_max -- the Python NMPC's braking_input. Zero torque when
+ * x_hat is not finite or not plausible (nothing to brake from). */
+static void brake(mmpc_solver *s, const double *x_hat, const double *d, double *u)
+{
+    double xn[NX], A[NX * NX], B[NX * NU], peak = 0.0;
+    int it, i, j;
+#if MMPC_OBSERVER
+    double d_keep[3];
+    memcpy(d_keep, s->d, sizeof(d_keep));
+    memcpy(s->d, d, sizeof(d_keep));
+#else
+    (void)d;
+#endif
+    memset(u, 0, NU * sizeof(double));
+    if (mmpc_all_finite(x_hat, NX) && plausible_states(s, x_hat, 1))
+        for (it = 0; it < 4; it++) {
+            double M[9], y[3], det;
+            linearize(s, x_hat, u, xn, A, B, NULL);
+            /* M = Bv Bv' with Bv the velocity rows 3..5 of B; y = M^-1 v_next (Cramer's rule: M is 3 x 3) */
+            for (i = 0; i < 3; i++)
+                for (j = 0; j < 3; j++) {
+                    double v = 0.0;
+                    int k;
+                    for (k = 0; k < NU; k++)
+                        v += B[(3 + i) + NX * k] * B[(3 + j) + NX * k];
+                    M[i + 3 * j] = v;
+                }
+            det = M[0] * (M[4] * M[8] - M[7] * M[5]) - M[3] * (M[1] * M[8] - M[7] * M[2]) +
+                  M[6] * (M[1] * M[5] - M[4] * M[2]);
+            if (!(fabs(det) > 0.0) || !isfinite(det))
+                break;
+            for (i = 0; i < 3; i++) {
+                double Mi[9];
+                memcpy(Mi, M, sizeof(Mi));
+                for (j = 0; j < 3; j++)
+                    Mi[j + 3 * i] = xn[3 + j];
+                y[i] = (Mi[0] * (Mi[4] * Mi[8] - Mi[7] * Mi[5]) - Mi[3] * (Mi[1] * Mi[8] - Mi[7] * Mi[2]) +
+                        Mi[6] * (Mi[1] * Mi[5] - Mi[4] * Mi[2])) / det;
+            }
+            for (j = 0; j < NU; j++)
+                for (i = 0; i < 3; i++)
+                    u[j] -= B[(3 + i) + NX * j] * y[i];
+        }
+#if MMPC_OBSERVER
+    memcpy(s->d, d_keep, sizeof(d_keep));
+#endif
+    for (j = 0; j < NU; j++)
+        peak = fmax(peak, fabs(u[j]));
+    if (!isfinite(peak) || !mmpc_all_finite(u, NU))
+        memset(u, 0, NU * sizeof(double));
+    else if (peak > s->p[6])
+        for (j = 0; j < NU; j++)
+            u[j] *= s->p[6] / peak;
+}
+
 /* The step's clock (CLOCK_MONOTONIC), s. */
 static double now_s(void)
 {
@@ -386,7 +480,7 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
 
     make_guess(s);
 #if MMPC_OBSERVER
-    if (mmpc_all_finite(x_hat, NX))
+    if (mmpc_all_finite(x_hat, NX) && plausible_states(s, x_hat, 1))
         observer_update(s, x_hat, d_new);
     else
         memcpy(d_new, s->d, sizeof(d_new));
@@ -395,6 +489,10 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
         status = MMPC_BAD_MEASUREMENT;
     } else if (!mmpc_all_finite(ref, (NH + 1) * NX)) {
         status = MMPC_BAD_REFERENCE;
+    } else if (!plausible_states(s, x_hat, 1)) {
+        status = MMPC_IMPLAUSIBLE_MEASUREMENT;
+    } else if (!plausible_states(s, ref, NH + 1)) {
+        status = MMPC_IMPLAUSIBLE_REFERENCE;
     } else {
         anchor_reference(s, ref, x_hat[2]);
         turn_guess(s, x_hat[2]);
@@ -432,11 +530,11 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
             if (s->fail_count < NH)
                 memcpy(u_out, s->us, NU * sizeof(double));
             else
-                memset(u_out, 0, NU * sizeof(double));
+                brake(s, x_hat, d_new, u_out);
         } else {
-            if (mmpc_all_finite(x_hat, NX))
+            if (mmpc_all_finite(x_hat, NX) && plausible_states(s, x_hat, 1))
                 mmpc_reset_guess(s, x_hat);
-            memset(u_out, 0, NU * sizeof(double));
+            brake(s, x_hat, d_new, u_out);
         }
     }
     for (i = 0; i < NU; i++) {
@@ -477,47 +575,56 @@ int mmpc_step(mmpc_solver *s, const double x_hat[NX], const double ref[(NH + 1) 
 
 void mmpc_get_prediction(const mmpc_solver *s, double x_pred[(NH + 1) * NX])
 {
-    memcpy(x_pred, s->xs, sizeof(s->xs));
+    if (s != NULL && x_pred != NULL)
+        memcpy(x_pred, s->xs, sizeof(s->xs));
 }
 
 void mmpc_get_inputs(const mmpc_solver *s, double u_pred[NH * NU])
 {
-    memcpy(u_pred, s->us, sizeof(s->us));
+    if (s != NULL && u_pred != NULL)
+        memcpy(u_pred, s->us, sizeof(s->us));
 }
 
 void mmpc_get_reference(const mmpc_solver *s, double ref[(NH + 1) * NX])
 {
-    memcpy(ref, s->ref, sizeof(s->ref));
+    if (s != NULL && ref != NULL)
+        memcpy(ref, s->ref, sizeof(s->ref));
 }
 
 void mmpc_get_disturbance(const mmpc_solver *s, double d[3])
 {
+    if (d == NULL)
+        return;
 #if MMPC_OBSERVER
-    memcpy(d, s->d, sizeof(s->d));
+    if (s != NULL) {
+        memcpy(d, s->d, sizeof(s->d));
+        return;
+    }
 #else
     (void)s;
-    d[0] = d[1] = d[2] = 0.0;
 #endif
+    d[0] = d[1] = d[2] = 0.0;
 }
 
 void mmpc_get_info(const mmpc_solver *s, mmpc_info *info)
 {
-    *info = s->last;
+    if (s != NULL && info != NULL)
+        *info = s->last;
 }
 
 int mmpc_last_status(const mmpc_solver *s)
 {
-    return s->last.status;
+    return s == NULL ? MMPC_BAD_ARGUMENT : s->last.status;
 }
 
 int mmpc_last_iterations(const mmpc_solver *s)
 {
-    return s->last.iterations;
+    return s == NULL ? 0 : s->last.iterations;
 }
 
 double mmpc_last_solve_time(const mmpc_solver *s)
 {
-    return s->last.solve_time_s;
+    return s == NULL ? 0.0 : s->last.solve_time_s;
 }
 
 const char *mmpc_status_string(int status)
@@ -534,6 +641,9 @@ const char *mmpc_status_string(int status)
     case MMPC_QP_OTHER: return "qp_failed";
     case MMPC_QP_INFEASIBLE: return "qp_infeasible";
     case MMPC_QP_ROWS: return "qp_rows_exhausted";
+    case MMPC_IMPLAUSIBLE_MEASUREMENT: return "implausible_measurement";
+    case MMPC_IMPLAUSIBLE_REFERENCE: return "implausible_reference";
+    case MMPC_IMPLAUSIBLE_PARAMS: return "implausible_params";
     default: return "unknown";
     }
 }
@@ -544,5 +654,8 @@ int mmpc_nx(void) { return NX; }
 int mmpc_nu(void) { return NU; }
 int mmpc_np(void) { return NP; }
 size_t mmpc_info_size(void) { return sizeof(mmpc_info); }
-size_t mmpc_memory_bytes(const mmpc_solver *s) { return sizeof(mmpc_solver) + mmpc_route_memory_bytes(s->route); }
+size_t mmpc_memory_bytes(const mmpc_solver *s)
+{
+    return s == NULL ? 0 : sizeof(mmpc_solver) + mmpc_route_memory_bytes(s->route);
+}
 const char *mmpc_qp_solver_name(void) { return MMPC_QP_SOLVER_NAME; }

@@ -33,8 +33,24 @@ enum mmpc_status {
     MMPC_BAD_ARGUMENT = 7,      /* a NULL pointer, or a parameter vector that is not positive and finite */
     MMPC_QP_OTHER = 8,          /* any other QP solver failure: fallback applied */
     MMPC_QP_INFEASIBLE = 9,     /* the QP has no solution (hard wheel-speed limits): fallback applied */
-    MMPC_QP_ROWS = 10           /* "daqp": the active rows do not fit the LDP's bound (MMPC_QP_MAX_ROWS): fallback */
+    MMPC_QP_ROWS = 10,          /* "daqp": the active rows do not fit the LDP's bound (MMPC_QP_MAX_ROWS): fallback */
+    /* 13 is reserved */
+    MMPC_IMPLAUSIBLE_MEASUREMENT = 11, /* x_hat (or mmpc_reset's x0) is finite but beyond the plausibility limits
+                                          below: fallback applied, no solve (mmpc_reset: nothing changes) */
+    MMPC_IMPLAUSIBLE_REFERENCE = 12,   /* a stage of ref is finite but beyond the limits: fallback, no solve */
+    MMPC_IMPLAUSIBLE_PARAMS = 14       /* mmpc_set_params: an entry outside [MMPC_PARAM_MIN, MMPC_PARAM_MAX];
+                                          nothing changes */
 };
+
+/* Plausibility limits (the Python side's mecanum_mpc.control.base.state_limits): a state whose |X|, |Y| or |theta|
+ * exceeds MMPC_POSITION_LIMIT (m, rad), or whose velocity exceeds MMPC_SPEED_FACTOR times the largest it can have
+ * alone with every wheel at wheel_speed_max (R w_max for vx, vy; R w_max / (2 L) for omega), is far outside anything
+ * a robot does: a unit mistake or a corrupted value, never solved for. Parameters must lie within
+ * [MMPC_PARAM_MIN, MMPC_PARAM_MAX] (in their SI units). */
+#define MMPC_POSITION_LIMIT 1e6
+#define MMPC_SPEED_FACTOR 100.0
+#define MMPC_PARAM_MIN 1e-9
+#define MMPC_PARAM_MAX 1e9
 
 /* What one control step did. */
 typedef struct mmpc_info {
@@ -42,8 +58,12 @@ typedef struct mmpc_info {
     int qp_status;         /* the QP solver's own status code (HPIPM: 0 success, 1 max iter, 2 min step, 3 NaN,
                               4 inconsistent; DAQP: 1 optimal, < 0 failure) */
     int iterations;        /* QP solver iterations */
-    int fallback;          /* 1: the input is the previous plan's next input (0 N m when there is none) */
-    int clamped;           /* 1: the final clamp to +-torque_max moved the input by more than 1e-9 N m */
+    int fallback;          /* 1: the input is the previous plan's next input, or, once that plan is used up (or
+                              when there is none), the braking input: the least-norm torques that take the model
+                              from x_hat to rest in one period, scaled as a whole to +-torque_max (0 N m when
+                              x_hat is not finite or not plausible) */
+    int clamped;           /* 1: the final clamp acted: an entry was not finite, or beyond +-torque_max by more than
+                              1e-6 relative (a solution a rounding error beyond a bound is clipped, not counted) */
     int first_step;        /* 1: this step linearized at the guess left by mmpc_reset() */
     int qp_soft;           /* "daqp" route: 1 when the step was solved with wheel-speed slack variables (the hard
                               rows were infeasible or a multiplier exceeded rho1), 0 otherwise */
@@ -65,13 +85,17 @@ void mmpc_free(mmpc_solver *s);
 /* Start a new run from state x0 (6): the next step linearizes at x0 repeated with zero torques,
  * the previous input (for the torque-rate weight) becomes 0, the plan is forgotten and the disturbance
  * observer's estimate (MMPC_OBSERVER) is 0.
- * Returns MMPC_SUCCESS, or MMPC_BAD_ARGUMENT (NULL or non-finite x0; nothing changes). */
+ * Returns MMPC_SUCCESS, MMPC_BAD_ARGUMENT (NULL or non-finite x0) or MMPC_IMPLAUSIBLE_MEASUREMENT (x0 beyond the
+ * plausibility limits); on an error nothing changes. */
 int mmpc_reset(mmpc_solver *s, const double x0[MMPC_NX]);
 
 /* Set the model parameters p (8) used from the next step on (dynamics, torque and wheel-speed
- * limits). Returns MMPC_SUCCESS, or MMPC_BAD_ARGUMENT if an entry is not positive and finite. */
+ * limits). Returns MMPC_SUCCESS, MMPC_BAD_ARGUMENT (NULL, or an entry not positive and finite) or
+ * MMPC_IMPLAUSIBLE_PARAMS (an entry outside [MMPC_PARAM_MIN, MMPC_PARAM_MAX]); on an error nothing changes. */
 int mmpc_set_params(mmpc_solver *s, const double p[MMPC_NP]);
-/* The current parameter vector (8). */
+/* The accessors below do nothing (write nothing) when s or the output is NULL; mmpc_last_status(NULL) is
+ * MMPC_BAD_ARGUMENT, mmpc_last_iterations(NULL) 0, mmpc_last_solve_time(NULL) 0.0, mmpc_memory_bytes(NULL) 0.
+ * The current parameter vector (8). */
 void mmpc_get_params(const mmpc_solver *s, double p[MMPC_NP]);
 
 /* One real-time iteration at measurement x_hat (6) with reference states ref ((MMPC_N + 1) x 6,
@@ -79,7 +103,9 @@ void mmpc_get_params(const mmpc_solver *s, double p[MMPC_NP]);
  * heading and unwrapped). With MMPC_INPUT_REFERENCE the torque cost weights u_k - u_ff,k, u_ff the
  * model's feed-forward of the window (computed inside the step); with MMPC_OBSERVER the wrench estimate
  * is first updated from x_hat. Writes the torques to apply to u_out (4, always finite, within
- * +-torque_max) and, if info is not NULL, what happened. Returns the status (MMPC_SUCCESS = 0). */
+ * +-torque_max) and, if info is not NULL, what happened. Returns the status (MMPC_SUCCESS = 0); a NULL s, x_hat, ref
+ * or u_out is MMPC_BAD_ARGUMENT (u_out, when given, is 0 N m). A non-finite x_hat or ref, or one beyond the
+ * plausibility limits, is never solved for: its status is the fallback's (5, 6, 11, 12), never MMPC_SUCCESS. */
 int mmpc_step(mmpc_solver *s, const double x_hat[MMPC_NX], const double ref[(MMPC_N + 1) * MMPC_NX],
               double u_out[MMPC_NU], mmpc_info *info);
 

@@ -382,7 +382,8 @@ class NMPC:
             raise ValueError(f"x has {x_hat.size} entries, expected 6 [X, Y, theta, vx, vy, omega]")
         finite = bool(np.all(np.isfinite(x_hat)))
         adapted = self.estimator is not None and self.estimator.update(x_hat, self._u_prev, self.dt)
-        if finite and self._observer is not None and self._observer.update(x_hat):
+        plausible = finite and implausible(x_hat, self._limits) is None
+        if plausible and self._observer is not None and self._observer.update(x_hat):
             self._backend.set_disturbance(self._observer.estimate)
         if pending["error"] is not None:
             outcome = Outcome(False, pending["error"], 0, None)
@@ -461,8 +462,8 @@ class NMPC:
         used up, or none yet) the braking input at x_hat, else (x_hat not finite or not plausible) zero."""
         if self._z is not None and pending.get("z") is not None:
             self._z = pending["z"]  # the next step shifts the guess once more
-        elif self._z is None and np.all(np.isfinite(x_hat)):
-            self._x_start = x_hat.copy()  # cold start again, from the latest measurement
+        elif self._z is None and np.all(np.isfinite(x_hat)) and implausible(x_hat, self._limits) is None:
+            self._x_start = x_hat.copy()  # cold start again, from the latest plausible measurement
         self._backend.reset_duals()
         self._plan_index += 1
         if self._plan_u is not None and self._plan_index < self._plan_u.shape[0]:
