@@ -287,10 +287,12 @@ def test_bad_measurement_is_a_safe_failed_step(model):
     ctrl.reset(np.zeros(6))
     ctrl.step(0.0, np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0]), ref)
     z = ctrl.speed.robot.wheel.integrator
-    for bad in ([0.0, np.nan, 0.0, 0.0, 0.0, 0.0], [np.inf] * 6, [1.0, 2.0]):
+    for bad in ([0.0, np.nan, 0.0, 0.0, 0.0, 0.0], [np.inf] * 6):
         out = ctrl.step(0.005, np.array(bad), ref)
         assert not out.info.success and out.info.fallback
         assert np.all(np.isfinite(out.u)) and np.all(np.abs(out.u) <= 0.5)
+    with pytest.raises(ValueError, match="x has 2 entries, expected 6"):  # a programming error, as in the NMPC
+        ctrl.step(0.005, np.array([1.0, 2.0]), ref)
     np.testing.assert_array_equal(ctrl.speed.robot.wheel.integrator, z)  # the integrators held
     for layer in (WheelPI(model, DT), GlobalSpeedController(model, DT)):
         out = layer.step(0.0, np.full(6, np.nan), np.zeros(4 if isinstance(layer, WheelPI) else 3))

@@ -12,7 +12,7 @@ import numpy as np
 from ..._util import integer, positive
 from ..base import STEP_FAILURES, ControlOutput, Feedforward, check_state
 from .gains import PIGains, default_gains
-from .loops import AntiWindup, GlobalSpeedController, _fallback, _output, logger
+from .loops import AntiWindup, GlobalSpeedController, _fallback, _measurement, _output, logger
 
 if TYPE_CHECKING:
     from ...model import MecanumModel
@@ -187,11 +187,11 @@ class CascadedPI:
 
         A non-finite measured state (or a numerical failure, :data:`~mecanum_mpc.control.base.STEP_FAILURES`) gives
         zero torque with ``success=False``, ``fallback=True``; the integrators are left untouched. Any other
-        exception is a programming error and propagates.
+        exception is a programming error and propagates (so does a measurement without 6 entries: ValueError).
         """
         start = time.perf_counter()
+        xx = _measurement(x)
         try:
-            xx = np.asarray(x, dtype=float).reshape(6)
             if not np.isfinite(xx).all():
                 return _fallback(start, "invalid measurement")
             pose_ref, vel_ref, u_ff = self.reference_at(float(t), reference)

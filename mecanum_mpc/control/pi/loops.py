@@ -299,12 +299,21 @@ def _velocity(reference: Any, t: float, attribute: str) -> np.ndarray:
     return np.asarray(reference, dtype=float).reshape(3)
 
 
+def _measurement(x: Any) -> np.ndarray:
+    """The measured state as a float array (6,); ValueError (a programming error, as in the NMPC) for another
+    number of entries."""
+    xx = np.asarray(x, dtype=float).ravel()
+    if xx.size != 6:
+        raise ValueError(f"x has {xx.size} entries, expected 6 [X, Y, theta, vx, vy, omega]")
+    return xx
+
+
 def _guarded(controller: Any, t: float, x: Any, law: Callable[[np.ndarray], np.ndarray]) -> ControlOutput:
     """Run ``law(x)`` with the Controller protocol's guarantees: a non-finite x or a numerical failure
     (:data:`~mecanum_mpc.control.base.STEP_FAILURES`) gives zero torque; any other exception propagates."""
     start = time.perf_counter()
+    xx = _measurement(x)
     try:
-        xx = np.asarray(x, dtype=float).reshape(6)
         if not np.isfinite(xx).all():
             return _fallback(start, "invalid measurement")
         u = law(xx)
