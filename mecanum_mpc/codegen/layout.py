@@ -188,7 +188,10 @@ STATUS_TEXT: dict[int, str] = {
     8: "qp_failed",
     9: "qp_infeasible",
     10: "qp_rows_exhausted",
+    11: "implausible_measurement",
+    12: "implausible_reference",
     13: "budget_exhausted",
+    14: "implausible_params",
 }
 
 

@@ -175,7 +175,8 @@ class OSQPRoute:
             z = np.array(res.x, dtype=float)
             self.y_sol[:] = 0.0
             return False, BUDGET_STATUS, int(res.info.iter), z
-        ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
+        # only "solved": "solved inaccurate" (tolerances not met) is a failed step with that status of its own
+        ok = res.info.status_val == 1
         z = np.array(res.x, dtype=float)
         if ok and np.all(np.isfinite(z)):
             self.y_sol = np.array(res.y, dtype=float)

@@ -10,9 +10,9 @@ import casadi as ca
 import numpy as np
 
 from ..._util import integer, positive
-from ..base import ControlOutput, Feedforward, check_state
+from ..base import STEP_FAILURES, ControlOutput, Feedforward, check_state
 from .gains import PIGains, default_gains
-from .loops import AntiWindup, GlobalSpeedController, _fallback, _output, logger
+from .loops import AntiWindup, GlobalSpeedController, _fallback, _measurement, _output, logger
 
 if TYPE_CHECKING:
     from ...model import MecanumModel
@@ -185,12 +185,13 @@ class CascadedPI:
     def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:
         """Controller protocol: the wheel torques (4,) N m to hold over [t, t + dt].
 
-        A non-finite measured state (or any internal error) gives zero torque with ``success=False``,
-        ``fallback=True``; the integrators are left untouched.
+        A non-finite measured state (or a numerical failure, :data:`~mecanum_mpc.control.base.STEP_FAILURES`) gives
+        zero torque with ``success=False``, ``fallback=True``; the integrators are left untouched. Any other
+        exception is a programming error and propagates (so does a measurement without 6 entries: ValueError).
         """
         start = time.perf_counter()
+        xx = _measurement(x)
         try:
-            xx = np.asarray(x, dtype=float).reshape(6)
             if not np.isfinite(xx).all():
                 return _fallback(start, "invalid measurement")
             pose_ref, vel_ref, u_ff = self.reference_at(float(t), reference)
@@ -203,7 +204,7 @@ class CascadedPI:
                     self._int_pos[0] += ex * self.dt
                     self._int_pos[1] += ey * self.dt
                     self._int_heading += eth * self.dt
-        except Exception as exc:  # never raise in a control step
-            logger.warning("CascadedPI step at t=%r failed: %s", t, exc)
+        except STEP_FAILURES as exc:  # a numerical failure is a failed step; anything else is a bug and propagates
+            logger.warning("CascadedPI step at t=%r failed: %s", t, exc, exc_info=True)
             return _fallback(start, f"error: {exc}")
         return _output(start, u, self._torque_max)
