@@ -8,14 +8,16 @@ C solver.
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from . import kinematics, metrics
 from ._version import __version__
-from .control.base import Controller, ControlOutput, DelayCompensation, Feedforward, StepInfo
-from .model import MecanumModel
-from .params import RobotParams
-from .sim import SimResult, simulate
+
+if TYPE_CHECKING:
+    from . import kinematics, metrics
+    from .control.base import Controller, ControlOutput, DelayCompensation, Feedforward, StepInfo
+    from .model import MecanumModel
+    from .params import RobotParams
+    from .sim import SimResult, simulate
 
 __all__ = [
     "__version__",
@@ -46,8 +48,20 @@ __all__ = [
     "ParameterEstimator",
 ]
 
-# Heavier parts load on first use, so that `import mecanum_mpc` and `mecanum-mpc --help` stay fast.
+# Everything loads on first use: `import mecanum_mpc` imports neither numpy nor CasADi, so that the command line
+# takes Ctrl-C before they load (see cli/entry.py) and `mecanum-mpc --help` stays fast.
 _LAZY = {
+    "kinematics": ("mecanum_mpc.kinematics", None),
+    "metrics": ("mecanum_mpc.metrics", None),
+    "Controller": ("mecanum_mpc.control.base", "Controller"),
+    "ControlOutput": ("mecanum_mpc.control.base", "ControlOutput"),
+    "DelayCompensation": ("mecanum_mpc.control.base", "DelayCompensation"),
+    "Feedforward": ("mecanum_mpc.control.base", "Feedforward"),
+    "StepInfo": ("mecanum_mpc.control.base", "StepInfo"),
+    "MecanumModel": ("mecanum_mpc.model", "MecanumModel"),
+    "RobotParams": ("mecanum_mpc.params", "RobotParams"),
+    "SimResult": ("mecanum_mpc.sim", "SimResult"),
+    "simulate": ("mecanum_mpc.sim", "simulate"),
     "TrackingOCP": ("mecanum_mpc.control.nmpc", "TrackingOCP"),
     "NMPC": ("mecanum_mpc.control.nmpc", "NMPC"),
     "CascadedPI": ("mecanum_mpc.control.pi", "CascadedPI"),

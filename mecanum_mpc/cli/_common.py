@@ -8,6 +8,7 @@ import logging
 import math
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any, NoReturn
@@ -26,6 +27,7 @@ __all__ = [
     "count",
     "generated_solver",
     "check_output",
+    "Outputs",
     "write_json",
     "load_params",
     "progress_bar",
@@ -118,7 +120,9 @@ def generated_solver(path: Path, horizon: int | None = None, dt: float | None = 
 
 # -- output files ---------------------------------------------------------------------------------
 def check_output(path: Path | None, what: str) -> None:
-    """Refuse an output path that cannot be written, before any work is done (``what``: the option's name)."""
+    """Refuse an output path that cannot be written, before any work is done (``what``: the option's name): a
+    file is created in its folder and removed again, so that a folder nothing can be written in (``/proc``, a
+    read-only mount) is found now, under the user's path, and not after the run under a temporary name."""
     if path is None:
         return
     parent = path.parent if str(path.parent) else Path(".")
@@ -126,8 +130,83 @@ def check_output(path: Path | None, what: str) -> None:
         raise UsageError(f"--{what} {str(path)!r} is a directory, expected a file path")
     if not parent.is_dir():
         raise UsageError(f"--{what} {str(path)!r}: directory {str(parent)!r} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise UsageError(f"--{what} {str(path)!r}: directory {str(parent)!r} is not writable")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".tmp-", dir=parent)
+    except OSError as exc:
+        raise UsageError(f"--{what} {str(path)!r}: cannot write in directory {str(parent)!r} "
+                         f"({exc.strerror or exc})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+class Outputs:
+    """The files one command writes, declared before its work and put in place together at its end.
+
+    :meth:`add` checks a path at once (writable, not a folder, not the path of another output or of an input)
+    and holds a temporary file beside it; the command writes each output to :meth:`staged` (whose name ends with
+    the output's own, so its suffix picks the format), and :meth:`commit` renames them all into place in one
+    block Ctrl-C does not cut short. Leaving the ``with`` block removes whatever was not committed: a refused,
+    failed or interrupted command leaves every folder as it was."""
+
+    def __init__(self) -> None:
+        self._given: dict[Path, str] = {}  # resolved path -> how the user named it
+        self._staged: dict[Path, Path] = {}  # given path -> its temporary
+        self._inputs: dict[Path, str] = {}
+
+    def __enter__(self) -> "Outputs":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.discard()
+
+    def inputs(self, **named: Path | str | None) -> None:
+        """Files the command reads (``option=path``): no output may replace one."""
+        for option, path in named.items():
+            if path is not None and Path(path).is_file():
+                self._inputs[_key(Path(path))] = f"--{option.replace('_', '-')} {str(path)!r}"
+
+    def add(self, option: str, path: Path | None, what: str | None = None) -> Path | None:
+        """Declare the output of ``--option path`` (``what``: how to name it in a message, when the file is not
+        the path itself); returns ``path``."""
+        if path is None:
+            return None
+        label = what or f"--{option} {str(path)!r}"
+        key = _key(path)
+        for taken in (self._given, self._inputs):
+            if key in taken:
+                raise UsageError(f"{label} and {taken[key]} are the same file: give each its own path")
+        check_output(path, option)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=f"-{path.name}", dir=path.parent if str(path.parent) else ".")
+        os.close(fd)
+        self._given[key] = label
+        self._staged[path] = Path(tmp)
+        return path
+
+    def staged(self, path: Path) -> Path:
+        """Where to write the output declared as ``path``."""
+        return self._staged[path]
+
+    def commit(self) -> None:
+        """Put every output in place (permissions as a plain ``open`` gives them)."""
+        from .._util import current_umask
+        from ._interrupt import deferred
+
+        mode = 0o666 & ~current_umask()
+        with deferred():
+            for path, tmp in list(self._staged.items()):
+                os.chmod(tmp, mode)
+                os.replace(tmp, path)
+                del self._staged[path]
+
+    def discard(self) -> None:
+        """Remove every temporary not committed."""
+        for tmp in self._staged.values():
+            tmp.unlink(missing_ok=True)
+        self._staged.clear()
+
+
+def _key(path: Path) -> Path:
+    return Path(os.path.realpath(path))
 
 
 def write_json(path: Path, data: Any) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .._util import cpu_model
-from ._common import UsageError, check_output, count, generated_solver, horizon, progress_bar, write_json
+from ._common import Outputs, UsageError, count, generated_solver, horizon, progress_bar, write_json
 from .track import SOLVERS
 
 __all__ = ["add_parser", "run"]
@@ -29,26 +29,28 @@ def run(args: argparse.Namespace) -> int:
     from .. import metrics
     from ..sweep import Case, Options, simulate_case
 
-    check_output(args.json, "json")
-    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
-    if not solvers:
-        raise UsageError(f"--solvers {args.solvers!r} names no solver (a comma-separated list of: "
-                         f"{', '.join(SOLVERS)}, codegen:DIR)")
-    for s in solvers:
-        if s not in SOLVERS and not s.startswith("codegen:"):
-            raise UsageError(f"solver {s!r} is not one of: {', '.join(SOLVERS)}, codegen:DIR")
-        if s.startswith("codegen:"):  # the table is one problem: the reference problem at --horizon
-            generated_solver(Path(s.split(":", 1)[1]), horizon=args.horizon, option="--solvers")
-    rows = {}
-    for s in solvers:
-        # the reference problem's torque cost u'Ru; a generated solver runs the problem it was generated for
-        reference = Options() if s.startswith("codegen:") else Options.of({"input_reference": "zero"})
-        case = Case(controller="mpc", solver=s, horizon=args.horizon, duration=args.steps * 0.05,
-                    ocp_options=reference)
-        with progress_bar(args, s) as bar:
-            rows[s] = metrics.summarize(simulate_case(case, progress=bar))
-    if args.json is not None:  # before the table: a reader that stops early (``| head``) cannot cost the file
-        write_json(args.json, rows)
+    with Outputs() as out:
+        out.add("json", args.json)
+        solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+        if not solvers:
+            raise UsageError(f"--solvers {args.solvers!r} names no solver (a comma-separated list of: "
+                             f"{', '.join(SOLVERS)}, codegen:DIR)")
+        for s in solvers:
+            if s not in SOLVERS and not s.startswith("codegen:"):
+                raise UsageError(f"solver {s!r} is not one of: {', '.join(SOLVERS)}, codegen:DIR")
+            if s.startswith("codegen:"):  # the table is one problem: the reference problem at --horizon
+                generated_solver(Path(s.split(":", 1)[1]), horizon=args.horizon, option="--solvers")
+        rows = {}
+        for s in solvers:
+            # the reference problem's torque cost u'Ru; a generated solver runs the problem it was generated for
+            reference = Options() if s.startswith("codegen:") else Options.of({"input_reference": "zero"})
+            case = Case(controller="mpc", solver=s, horizon=args.horizon, duration=args.steps * 0.05,
+                        ocp_options=reference)
+            with progress_bar(args, s) as bar:
+                rows[s] = metrics.summarize(simulate_case(case, progress=bar))
+        if args.json is not None:  # before the table: a reader that stops early (``| head``) cannot cost the file
+            write_json(out.staged(args.json), rows)
+            out.commit()
     base = rows.get("ipopt", {}).get("solve_time_ms", {}).get("median")
     header = (f"{'solver':<16}{'median ms':>11}{'p95 ms':>10}{'p99 ms':>10}{'max ms':>10}{'step ms':>10}"
               f"{'RMSE m':>10}{'fail':>6}{'vs ipopt':>10}")

@@ -14,6 +14,7 @@ from typing import Sequence
 
 from .._version import __version__
 from . import bench, codegen, config, identify, plan, track
+from ._interrupt import finish, handled, interrupted
 from ._common import EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, Parser, RunFailed, UsageError
 
 __all__ = ["build_parser", "main"]
@@ -46,8 +47,23 @@ def build_parser() -> Parser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status: 0; 2 for bad input (one line on stderr, nothing written);
     3 when a controller failed every control step (nothing written unless ``--keep-going``); 130 when interrupted
-    (Ctrl-C: nothing half-written); 1, silently, when the reader of stdout closed it early (the files are written
-    before the table is printed)."""
+    (Ctrl-C, at any point, inside a solver too: one line, nothing half-written); 1, silently, when the reader of
+    stdout closed it early (the files are written before the table is printed)."""
+    with handled():
+        try:
+            status = _run(argv)
+        except BaseException:  # a solver's own report of the interrupt (e.g. a SystemError) is the interrupt
+            if not interrupted():
+                raise
+            status = EXIT_INTERRUPTED
+        if interrupted():
+            finish()
+            sys.stderr.write("mecanum-mpc: interrupted\n")
+            return EXIT_INTERRUPTED
+        return status
+
+
+def _run(argv: Sequence[str] | None) -> int:
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -63,9 +79,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(devnull, sys.stdout.fileno())  # so that Python's own flush at exit fails no more
         return EXIT_BROKEN_PIPE
     except (UsageError, ValueError, OSError, ImportError, RunFailed) as exc:
+        if interrupted():
+            raise KeyboardInterrupt from None
         first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         sys.stderr.write(f"mecanum-mpc: error: {first_line}\n")
         return EXIT_FAILED if isinstance(exc, RunFailed) else EXIT_USAGE
-    except KeyboardInterrupt:
-        sys.stderr.write("mecanum-mpc: interrupted\n")
-        return EXIT_INTERRUPTED

@@ -16,9 +16,9 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from ._common import (
+    Outputs,
     RunFailed,
     UsageError,
-    check_output,
     generated_solver,
     horizon,
     load_params,
@@ -219,20 +219,24 @@ def log_paths(path: Path | None, controllers: Sequence[str]) -> dict[str, Path]:
     return {c: path.with_name(f"{path.stem}-{c}{path.suffix}") for c in controllers}
 
 
-def _check_outputs(args: argparse.Namespace, controllers: Sequence[str]) -> dict[str, Path]:
-    """Refuse unwritable outputs before any work; returns the log paths."""
+def _declare_outputs(args: argparse.Namespace, controllers: Sequence[str], out: Any) -> dict[str, Path]:
+    """Declare every output in ``out`` (:class:`~._common.Outputs`), refusing unwritable ones and two outputs on
+    one path before any work; returns the log paths."""
     from ..animation import check_writable
 
-    check_output(args.json, "json")
-    check_output(args.plot, "plot")
+    out.inputs(trajectory=args.trajectory if str(args.trajectory).lower().endswith(".csv") else None,
+               params=args.params, config=args.config)
+    out.add("json", args.json)
+    out.add("plot", args.plot)
     logs = log_paths(args.log, controllers)
-    for path in logs.values():
+    for name, path in logs.items():
         if path.suffix.lower() not in (".csv", ".npz"):
             raise UsageError(f"--log {str(args.log)!r} must end in .csv or .npz")
-        check_output(path, "log")
+        out.add("log", path, None if path == args.log else f"--log {str(args.log)!r} (the {name}'s log "
+                f"{str(path)!r})")
     if args.animate is not None:
-        check_output(args.animate, "animate")
         check_writable(args.animate)
+        out.add("animate", args.animate)
     return logs
 
 
@@ -243,41 +247,44 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
     from ..config import checked_controller, load
     from ..sweep import case_size, simulate_case
 
-    log_files = _check_outputs(args, controllers)
-    config = load(args.config) if args.config is not None else None
-    cases = _cases(args, controllers, config)
-    results, summaries, metas = {}, {}, {}
-    for case in cases:
-        controller = checked_controller(case, config)  # built once here; the run reuses it
-        size = case_size(case, _keeps_predictions(args, case))
-        logger.info("%s run: %d control steps of %g s", case.controller, size.steps, size.control_dt)
-        start = time.perf_counter()
-        with progress_bar(args, f"{case.controller} run") as bar:
-            res = simulate_case(case, keep_predictions=_keeps_predictions(args, case), progress=bar)
-        logger.info("%s ran in %.1f s", case.controller, time.perf_counter() - start)
-        if res.failures == res.t_u.size and res.t_u.size and not args.keep_going:
-            counts = ", ".join(f"{status}: {n}" for status, n in res.info.status_counts().items())
-            raise RunFailed(f"the {case.controller} failed every one of its {res.t_u.size} control steps ({counts}); "
-                            "nothing written (--keep-going writes the results anyway)")
-        results[case.controller] = res
-        metas[case.controller] = {**run_metadata(case, controller, args.params, args.config),
-                                  "duration": float(res.t[-1])}
-        summaries[case.controller] = {**metrics.summarize(res), "controller": case.controller,
-                                      "solver": case.solver if case.controller == "mpc" else None,
-                                      "meta": metas[case.controller]}
-    first = results[controllers[0]]
-    if args.json is not None:
-        write_json(args.json, summaries if len(controllers) > 1 else summaries[controllers[0]])
-    for name, path in log_files.items():
-        logs.write_log(logs.from_result(results[name], meta=metas[name]), path)
-    if args.plot is not None:
-        fig = plotting.comparison_figure(results) if len(controllers) > 1 else plotting.run_figure(first)
-        plotting.save_figure(fig, args.plot)
-    if args.animate is not None:
-        from ..animation import animate
+    with Outputs() as out:
+        log_files = _declare_outputs(args, controllers, out)
+        config = load(args.config) if args.config is not None else None
+        cases = _cases(args, controllers, config)
+        results, summaries, metas = {}, {}, {}
+        for case in cases:
+            controller = checked_controller(case, config)  # built once here; the run reuses it
+            size = case_size(case, _keeps_predictions(args, case))
+            logger.info("%s run: %d control steps of %g s", case.controller, size.steps, size.control_dt)
+            start = time.perf_counter()
+            with progress_bar(args, f"{case.controller} run") as bar:
+                res = simulate_case(case, keep_predictions=_keeps_predictions(args, case), progress=bar)
+            logger.info("%s ran in %.1f s", case.controller, time.perf_counter() - start)
+            if res.failures == res.t_u.size and res.t_u.size and not args.keep_going:
+                counts = ", ".join(f"{status}: {n}" for status, n in res.info.status_counts().items())
+                raise RunFailed(f"the {case.controller} failed every one of its {res.t_u.size} control steps "
+                                f"({counts}); nothing written (--keep-going writes the results anyway)")
+            results[case.controller] = res
+            metas[case.controller] = {**run_metadata(case, controller, args.params, args.config),
+                                      "duration": float(res.t[-1])}
+            summaries[case.controller] = {**metrics.summarize(res), "controller": case.controller,
+                                          "solver": case.solver if case.controller == "mpc" else None,
+                                          "meta": metas[case.controller]}
+        first = results[controllers[0]]
+        if args.json is not None:
+            write_json(out.staged(args.json), summaries if len(controllers) > 1 else summaries[controllers[0]])
+        for name, path in log_files.items():
+            logs.write_log(logs.from_result(results[name], meta=metas[name]), out.staged(path))
+        if args.plot is not None:
+            fig = plotting.comparison_figure(results) if len(controllers) > 1 else plotting.run_figure(first)
+            plotting.save_figure(fig, out.staged(args.plot))
+        if args.animate is not None:
+            from ..animation import animate
 
-        with progress_bar(args, "animation", unit="frame") as bar:
-            animate(results if len(results) > 1 else first, args.animate, cases[0].params, progress=bar)
+            with progress_bar(args, "animation", unit="frame") as bar:
+                animate(results if len(results) > 1 else first, out.staged(args.animate), cases[0].params,
+                        progress=bar)
+        out.commit()
     # printed last: a reader that stops early (``| head``) cannot cost a file
     print(format_header(first, metas))
     print(format_table(summaries))
