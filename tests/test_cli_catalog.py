@@ -65,6 +65,16 @@ CATALOG: list[tuple[list[str], str]] = [
     (["track", "--config", "missing.toml"], "config file 'missing.toml' does not exist"),
     (["track", "--config", "q_shape.toml"], "q_shape.toml: [ocp]: Q has shape (3,)"),
     (["config"], "config: nothing to do"),
+    # -- two outputs on one path, an output over an input, an output nothing can be written in: before the run
+    (["track", "--json", "same.csv", "--log", "same.csv"],
+     "--log 'same.csv' and --json 'same.csv' are the same file: give each its own path"),
+    (["track", "--json", "x.png", "--plot", "x.png"], "--plot 'x.png' and --json 'x.png' are the same file"),
+    (["compare", "--log", "c.csv", "--json", "c-mpc.csv"],
+     "--log 'c.csv' (the mpc's log 'c-mpc.csv') and --json 'c-mpc.csv' are the same file"),
+    (["track", "--trajectory", "fast.csv", "--log", "fast.csv"],
+     "--log 'fast.csv' and --trajectory 'fast.csv' are the same file"),
+    (["track", "--json", "/proc/x"], "--json '/proc/x': cannot write in directory '/proc'"),
+    (["bench", "--json", "/proc/x"], "--json '/proc/x': cannot write in directory '/proc'"),
     # -- runs that cannot be done: too many steps or too much memory, periods the robot cannot be controlled at
     (["track", "--duration", "1e9"], "a run of 1e+09 s at a control period of 0.05 s has 2e+10 control steps, more "
                                      "than the cap of 1e+07"),
@@ -75,6 +85,10 @@ CATALOG: list[tuple[list[str], str]] = [
                               "constant min(M/b, I/beta) = 2 s"),
     (["compare", "--pi-dt", "2.5"], "pi control period (--pi-dt) 2.5 s is longer than the robot's fastest"),
     (["track", "--duration", "0.01"], "a run of 0.01 s has no control step of the mpc's 0.05 s"),
+    (["track", "--horizon", "100000"], "--horizon 100000: the MPC "),
+    (["compare", "--horizon", "100000"], "--horizon 100000: the MPC "),
+    (["bench", "--horizon", "100000"], "--horizon 100000: the MPC "),
+    (["codegen", "--out", "solver", "--horizon", "5000"], "--horizon 5000: the generated solver needs about"),
     # -- states and references far outside anything physical: refused before any solver sees them
     (["track", "--x0", "1e308,0,0"], "--x0: X=1e+308 m is far outside anything physical (|X| <= 1e+06 m)"),
     (["track", "--x0", "0,-2e6,0"], "--x0: Y=-2e+06 m is far outside"),
@@ -110,6 +124,7 @@ CATALOG: list[tuple[list[str], str]] = [
     (["plan", "line.csv", "--out", "timed.csv", "--margin", "abc"], "invalid float value: 'abc'"),
     (["plan", "line.csv", "--out", "timed.csv", "--grid", "2"], "grid=2 must be an integer >= 3"),
     (["plan", "line.csv", "--out", "timed.csv", "--grid", "2.5"], "invalid int value: '2.5'"),
+    (["plan", "line.csv", "--out", "timed.csv", "--grid", "100000"], "--grid 100000 is more than the cap of 10000"),
     (["plan", "line.csv", "--out", "timed.csv", "--variant", "rigid"], "invalid choice: 'rigid'"),
     (["plan", "line.csv", "--out", "timed.csv", "--heading", "path"], "has no theta column"),
     (["plan", "line_theta.csv", "--out", "timed.csv", "--heading", "tangent"], "has a theta column"),
@@ -159,6 +174,22 @@ def test_bad_input(tmp_path, monkeypatch, capfd, generated, args, fragment):
     assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith("mecanum-mpc") and fragment in lines[0], lines[0]
     assert (_tree(tmp_path), _tree(Path(generated["solver"]).parent)) == before
+
+
+def test_a_generated_solver_that_cannot_be_created_is_one_line(tmp_path, monkeypatch, capfd, generated):
+    # mmpc_create returning NULL (too little memory for its workspace) is a MemoryError of the loader
+    from mecanum_mpc import codegen as codegen_package
+
+    def fail(out_dir):
+        raise MemoryError("mmpc_create failed: out of memory")
+
+    monkeypatch.setattr(codegen_package, "load", fail)
+    monkeypatch.chdir(tmp_path)
+    status = main(["track", "--solver", f"codegen:{generated['solver']}", "--json", "out.json"])
+    out, err = capfd.readouterr()
+    assert status == 2 and out == "" and list(tmp_path.iterdir()) == []
+    assert err.splitlines() == [f"mecanum-mpc: error: --solver codegen:{generated['solver']}: the solver cannot be "
+                                "created here (mmpc_create failed: out of memory): generate it with a shorter --horizon"]
 
 
 def test_warnings_do_not_stop_a_run(tmp_path, monkeypatch, capfd):

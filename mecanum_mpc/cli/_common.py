@@ -27,6 +27,10 @@ __all__ = [
     "count",
     "generated_solver",
     "check_output",
+    "check_size",
+    "check_horizon",
+    "check_grid",
+    "generated_bytes",
     "Outputs",
     "write_json",
     "load_params",
@@ -116,6 +120,60 @@ def generated_solver(path: Path, horizon: int | None = None, dt: float | None = 
             raise UsageError(f"--{name} {value:g}: {solver} was generated with {name} {compiled[name]:g} and runs "
                              f"only that (mecanum-mpc codegen --out DIR --{name} {value:g} --build makes another)")
     return manifest
+
+
+# -- sizes ----------------------------------------------------------------------------------------
+#: Memory the Python MPC takes per stage of its horizon once built, bytes: the larger of the measured growths of
+#: the process (ipopt 0.52 MB a stage, rti 0.17 MB, N = 100 to 400), rounded up.
+MPC_BYTES_PER_STAGE = 600_000
+#: Memory ``mmpc_create`` of a generated solver allocates, bytes, as a function of the horizon N: the "daqp"
+#: route's least-distance problem grows with N^2 (0.30, 1.1, 2.6 and 10 MB at N = 10, 20, 40, 80), the "hpipm"
+#: route's with N (0.14 to 0.99 MB); these bound the measured figures from above.
+GENERATED_BYTES = {"daqp": (3000.0, 20_000.0), "hpipm": (0.0, 16_000.0)}  # (per N^2, per N)
+_BASE_BYTES = 2**20
+
+
+def generated_bytes(horizon: int, route: str = "daqp") -> float:
+    """The memory a generated solver of horizon ``horizon`` allocates when created (an upper estimate), bytes."""
+    square, linear = GENERATED_BYTES.get(route, GENERATED_BYTES["daqp"])
+    return square * horizon**2 + linear * horizon + _BASE_BYTES
+
+
+def check_size(label: str, nbytes: float, fix: str) -> None:
+    """Refuse (one line, before anything is built) work whose memory ``nbytes`` exceeds the share of the memory
+    available that a run may take (:func:`mecanum_mpc.sim.memory_limit`); ``label`` names what the user gave,
+    ``fix`` says what to change."""
+    from ..sim import MEMORY_SHARE, memory_limit
+
+    limit = memory_limit()
+    if nbytes > limit:
+        raise UsageError(f"{label} needs about {nbytes / 2**30:.3g} GiB, more than {limit / 2**30:.3g} GiB "
+                         f"({MEMORY_SHARE:.0%} of the memory available to this process): {fix}")
+
+
+#: The longest Python MPC horizon, stages, whatever the memory: building one takes minutes beyond (20 s at 400).
+MAX_HORIZON = 5000
+
+
+def check_horizon(horizon: int, option: str = "--horizon") -> None:
+    """Refuse a Python MPC horizon the machine cannot hold (see :data:`MPC_BYTES_PER_STAGE`) or longer than
+    :data:`MAX_HORIZON`."""
+    fix = "shorten the horizon (a longer period --dt previews as far with fewer stages)"
+    check_size(f"{option} {horizon}: the MPC", horizon * MPC_BYTES_PER_STAGE + _BASE_BYTES, fix)
+    if horizon > MAX_HORIZON:
+        raise UsageError(f"{option} {horizon}: the MPC has more than the cap of {MAX_HORIZON} stages: {fix}")
+
+
+#: The most grid points of a path's timing (`plan --grid`): its work grows with the grid (about 10 ms a point,
+#: 40 s at 4000).
+MAX_GRID = 10_000
+
+
+def check_grid(grid: int, option: str = "--grid", cap: int = MAX_GRID) -> None:
+    """Refuse a grid larger than ``cap`` points before any work (one line naming the value and the cap)."""
+    if grid > cap:
+        raise UsageError(f"{option} {grid} is more than the cap of {cap} grid points: the timing's work grows with "
+                         "the grid (default 200)")
 
 
 # -- output files ---------------------------------------------------------------------------------

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .._util import cpu_model
-from ._common import Outputs, UsageError, count, generated_solver, horizon, progress_bar, write_json
+from ._common import Outputs, UsageError, check_horizon, count, generated_solver, horizon, progress_bar, write_json
 from .track import SOLVERS
 
 __all__ = ["add_parser", "run"]
@@ -31,6 +31,7 @@ def run(args: argparse.Namespace) -> int:
 
     with Outputs() as out:
         out.add("json", args.json)
+        check_horizon(args.horizon)
         solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
         if not solvers:
             raise UsageError(f"--solvers {args.solvers!r} names no solver (a comma-separated list of: "

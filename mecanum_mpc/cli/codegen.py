@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ._common import UsageError, horizon, load_params, positive_float
+from ._common import UsageError, check_size, generated_bytes, horizon, load_params, positive_float
 
 __all__ = ["add_parser", "run"]
 
@@ -54,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
     config = load(args.config) if args.config is not None else ControllerConfig()
     flags = {"horizon": args.horizon, "dt": args.dt}
     ocp = config.tracking_ocp(MecanumModel(load_params(args.params)), **{k: v for k, v in flags.items() if v is not None})
+    check_size(f"--horizon {ocp.horizon}: the generated solver", generated_bytes(ocp.horizon),
+               "generate a shorter horizon (a longer --dt previews as far with fewer stages)")
     warning = check_period(ocp.dt, ocp.model.params, "control period (--dt)")
     if warning is not None:
         sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")

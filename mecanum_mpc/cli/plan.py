@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ._common import UsageError, check_output, load_params
+from ._common import UsageError, check_grid, check_output, load_params
 
 __all__ = ["add_parser", "run", "SAMPLES_PER_INTERVAL"]
 
@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from .. import plotting, trajectory
     from .._util import atomic_write
 
+    check_grid(args.grid)
     check_output(args.out, "out")
     check_output(args.plot, "plot")
     if args.out.resolve() == args.path.resolve():

@@ -19,6 +19,7 @@ from ._common import (
     Outputs,
     RunFailed,
     UsageError,
+    check_horizon,
     generated_solver,
     horizon,
     load_params,
@@ -188,6 +189,9 @@ def _check_scenario(args: argparse.Namespace, cases: Sequence[Any]) -> None:
 
     if args.x0 is not None:
         check_plausible(args.x0, cases[0].params, "--x0")
+    for case in cases:
+        if case.controller == "mpc" and not case.solver.startswith("codegen:"):
+            check_horizon(case.horizon)
     sizes = [case_size(c, _keeps_predictions(args, c)) for c in cases]
     warnings = []
     for case, size in zip(cases, sizes):
@@ -253,7 +257,11 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
         cases = _cases(args, controllers, config)
         results, summaries, metas = {}, {}, {}
         for case in cases:
-            controller = checked_controller(case, config)  # built once here; the run reuses it
+            try:
+                controller = checked_controller(case, config)  # built once here; the run reuses it
+            except MemoryError as exc:  # a generated solver whose mmpc_create finds too little memory
+                raise UsageError(f"--solver {case.solver}: the solver cannot be created here ({exc}): generate it "
+                                 "with a shorter --horizon") from None
             size = case_size(case, _keeps_predictions(args, case))
             logger.info("%s run: %d control steps of %g s", case.controller, size.steps, size.control_dt)
             start = time.perf_counter()
