@@ -430,17 +430,22 @@ def default_toml() -> str:
         _entry(lines, key, docs.get(key, ""), getattr(ocp, key))
     lines += ["", "[solver]"]
     docs = _parameter_docs(NMPC)
-    tables = []
+    tables: list[str] = []
+    described: dict[str, list[str]] = {}  # a description -> the option tables it describes (numpydoc groups them)
     for name, parameter in _NMPC_PARAMETERS.items():
         key = "name" if name == "solver" else name
         doc = docs.get(name, "")
         default = _plain(parameter.default)
         if default is None and _accepts(_SOLVER_HINTS[key], {}):
-            tables += [f"# {key} {doc.rstrip('.')}; default: none" if doc else f"# {key}", f"# [solver.{key}]"]
+            described.setdefault(doc, []).append(key)
             continue
         if key == "name":
             doc = f"{doc}: the NMPC backend" if doc.endswith(")") else doc
         _entry(lines, key, doc, default)
+    for doc, keys in described.items():  # one description for a group of tables, then the tables
+        names = ", ".join(keys)
+        tables.append(f"# {names} {doc.rstrip('.')}; default: none" if doc else f"# {names}")
+        tables += [f"# [solver.{key}]" for key in keys]
     lines += tables
     lines += ["", "[observer]",
               "# gain (float in (0, 1]): the disturbance observer's gain (offset-free MPC; a generated solver's is the",

@@ -123,13 +123,18 @@ def test_stdout_of_a_run_holds_only_its_header_and_table(tmp_path):
     # on data beyond the state limits, which never reach it)
     out = tmp_path / "cmp.json"
     r = cli("compare", "--x0", "9e5,0,0", "--duration", "1", "--json", str(out))
-    assert r.returncode == 0 and r.stderr == "", r.stderr
     data = json.loads(out.read_text())
-    assert data["mpc"]["failures"] > 0  # the solver did fail, quietly
+    assert data["mpc"]["failures"] > 0  # the solver did fail; only the command says so, once, on stderr
+    warning = r.stderr.strip().splitlines()
+    assert r.returncode == 0 and len(warning) == 1, r.stderr
+    assert warning[0].startswith(f"mecanum-mpc: warning: the mpc failed {data['mpc']['failures']} of its 20 control "
+                                 "steps")
+    assert data["mpc"]["warnings"] == [warning[0].removeprefix("mecanum-mpc: warning: ")]
     table = format_table(data).splitlines()
     lines = r.stdout.splitlines()
-    assert lines[-len(table):] == table
-    header = lines[:-len(table)]
+    assert lines[-1].startswith("verdict: ")
+    assert lines[-len(table) - 1:-1] == table
+    header = lines[:-len(table) - 1]
     prefixes = ("lemniscate, 1 s, plant seed", "robot: ", "mpc: solver rti", "mpc problem: ", "pi: ", "pi gains: ",
                 "mecanum_mpc ")
     assert len(header) == len(prefixes) and all(h.startswith(p) for h, p in zip(header, prefixes)), header

@@ -13,7 +13,7 @@ import numpy as np
 
 from .._util import cpu_model, package_versions
 
-__all__ = ["file_record", "run_metadata", "format_header", "format_table"]
+__all__ = ["run_warnings", "MAX_FAILED_SHARE", "file_record", "run_metadata", "format_header", "format_table", "format_verdict", "TIE_BELOW", "TIE_WITHIN"]
 
 
 def file_record(path: Path | None) -> dict[str, str | None]:
@@ -67,13 +67,33 @@ def _pairs(settings: dict[str, Any]) -> str:
     return ", ".join(f"{k} {_compact(v)}" for k, v in settings.items())
 
 
+#: The NMPC options each backend reads; the header shows no other backend's (JSON keeps them all).
+_BACKEND_OPTIONS = {"ipopt": ("ipopt_options",), "sqp": ("sqp_options",), "fatrop": ("fatrop_options",),
+                    "rti": ("qp_solver", "osqp_settings", "qp_options", "rti_iterations")}
+
+
+def _applies(key: str, solver: dict[str, Any]) -> bool:
+    """Whether the option ``key`` of the solver record ``solver`` is one its backend reads."""
+    name = str(solver.get("name"))
+    owner = next((b for b, keys in _BACKEND_OPTIONS.items() if key in keys), None)
+    if owner is None or name.startswith("codegen:"):
+        return True
+    if owner != name:
+        return False
+    if key == "osqp_settings":
+        return solver.get("qp_solver") == "osqp"
+    if key == "qp_options":
+        return solver.get("qp_solver") != "osqp"
+    return True
+
+
 def _settings_lines(meta: dict[str, Any]) -> list[str]:
     """A controller's settings in two lines (options left at none are left out)."""
     if meta["controller"] == "pi":
         pi = dict(meta["pi"])
         gains = pi.pop("gains", {})
         return [f"pi: {_pairs(pi)}", f"pi gains: {_pairs(gains)}"]
-    solver = {k: v for k, v in meta["solver"].items() if v is not None}
+    solver = {k: v for k, v in meta["solver"].items() if v is not None and _applies(k, meta["solver"])}
     name = solver.pop("name")
     lines = [f"mpc: solver {name} ({_pairs(solver)}), observer gain {_compact(meta['observer']['gain'])}"]
     if meta.get("ocp"):
@@ -96,6 +116,9 @@ def format_header(result: Any, metas: dict[str, dict[str, Any]]) -> str:
     lines.append("robot: " + robot)
     if config["file"]:
         lines.append(f"config: {config['file']} (sha256 {config['sha256'][:16]}...)")
+    given = {k: v for k, v in (first.get("conditions") or {}).items() if v is not None}
+    if given:
+        lines.append("conditions: " + _pairs(given))
     lines += [line for m in metas.values() for line in _settings_lines(m)]
     versions = ", ".join(f"{k} {v}" for k, v in first["versions"].items())
     lines.append(f"{versions}, Python {first['python']}; CPU: {first['cpu']}")
@@ -149,3 +172,63 @@ def format_table(summaries: dict[str, dict[str, Any]]) -> str:
         if j == 0:
             lines.append("  ".join("-" * w for w in widths))
     return "\n".join(lines)
+
+
+#: Two errors are a tie when both are below this (m) ...
+TIE_BELOW = 1e-6
+#: ... or when they differ by at most this share of the larger.
+TIE_WITHIN = 0.10
+_VERDICT = (
+    ("rmse_position_settled", "settles lower", "settled position RMSE, t >= 5 s"),
+    ("rmse_position", "tracks better", "position RMSE over the whole run"),
+)
+
+
+def _judge(values: dict[str, float | None], better: str, label: str) -> str:
+    known = {k: v for k, v in values.items() if v is not None}
+    if len(known) < 2:
+        return f"{label}: n/a (no samples)"
+    (a, va), (b, vb) = sorted(known.items(), key=lambda kv: kv[1])[:2]
+    shown = f"{a} {va:.3g} m vs {b} {vb:.3g} m"
+    if vb < TIE_BELOW:
+        return f"{label}: a tie ({shown}, both below {TIE_BELOW * 1e6:g} um)"
+    if vb - va <= TIE_WITHIN * vb:
+        return f"{label}: a tie ({shown}, within {TIE_WITHIN:.0%})"
+    ratio = f" by {vb / va:.3g}x" if va > 0 else ""
+    return f"{label}: the {a} {better}{ratio} ({shown})"
+
+
+def format_verdict(summaries: dict[str, dict[str, Any]]) -> str:
+    """The comparison in one line: which controller settles lower and which tracks better over the whole run, by
+    how much; a tie when both errors are below :data:`TIE_BELOW` or within :data:`TIE_WITHIN` of each other."""
+    parts = [_judge({n: s.get(key) for n, s in summaries.items()}, better, label) for key, better, label in _VERDICT]
+    return "verdict: " + "; ".join(parts)
+
+
+#: A run in which more than this share of the control steps failed is warned about (its metrics describe the
+#: fallbacks as much as the controller).
+MAX_FAILED_SHARE = 0.05
+
+
+def run_warnings(result: Any, name: str, params: Any) -> list[str]:
+    """What is wrong with a finished run, one line each: too many failed steps (above :data:`MAX_FAILED_SHARE`),
+    a reference that needs wheel speeds above the robot's limit (``params``: the plant's robot)."""
+    from ..kinematics import inverse_kinematics_matrix
+
+    warnings = []
+    steps = int(result.t_u.size)
+    if steps and result.failures > MAX_FAILED_SHARE * steps:
+        counts = ", ".join(f"{status} {n}" for status, n in result.info.status_counts().items())
+        warnings.append(f"the {name} failed {result.failures} of its {steps} control steps "
+                        f"({result.failures / steps:.0%}, more than {MAX_FAILED_SHARE:.0%}; {counts}): its metrics "
+                        "describe its fallbacks as much as the controller")
+    wheels = np.abs(np.asarray(result.reference)[:, 3:6] @ inverse_kinematics_matrix(params).T)
+    k = int(np.argmax(wheels.max(axis=1))) if wheels.size else 0
+    if wheels.size and wheels[k].max() > params.wheel_speed_max * (1 + 1e-9):
+        ref = np.asarray(result.reference)[k]
+        top = params.wheel_speed_max * params.wheel_radius
+        warnings.append(f"the reference needs wheel speeds up to {wheels[k].max():.3g} rad/s ({np.hypot(*ref[3:5]):.3g} "
+                        f"m/s, {abs(ref[5]):.3g} rad/s at t={float(result.t[k]):g} s), above the robot's "
+                        f"{params.wheel_speed_max:g} rad/s ({top:.3g} m/s in a straight line): no controller can "
+                        "follow it there")
+    return warnings

@@ -27,7 +27,8 @@ from ._common import (
     progress_bar,
     write_json,
 )
-from ._report import format_header, format_table, run_metadata
+from . import _scenario
+from ._report import format_header, format_table, format_verdict, run_metadata, run_warnings
 
 __all__ = ["SOLVERS", "TRAJECTORY_CHOICES", "add_run_options", "add_parsers", "format_table", "log_paths", "run"]
 
@@ -60,6 +61,8 @@ def _solver(text: str) -> str:
 def _trajectory(text: str) -> str:
     if text in TRAJECTORY_CHOICES:
         return text
+    if Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"trajectory {text!r} is a directory, expected a trajectory file PATH.csv")
     if text.lower().endswith(".csv"):
         return text
     raise argparse.ArgumentTypeError(
@@ -85,6 +88,7 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
                    help=f"MPC backend: {', '.join(SOLVERS)} or codegen:DIR (default rti; overrides the config's "
                    "[solver] name)")
     p.add_argument("--plant", choices=("seed", "rigid_body"), default="seed", help="plant model variant (default seed)")
+    _scenario.add_options(p)
     p.add_argument("--x0", type=_pose, default=None,
                    help="absolute start pose X,Y,THETA at rest (default: reference start + (0.3, -0.3, 0.2))")
     p.add_argument("--params", type=Path, default=None, help="robot parameters, TOML")
@@ -128,8 +132,9 @@ def _record_dt(periods: Sequence[float]) -> float:
 
 def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) -> list[Any]:
     """One Case a controller: the config file's settings, the flags over them."""
-    from ..sweep import Case
+    from ..sweep import Case, build_reference
 
+    _check_flags(args, controllers)
     params = load_params(args.params)
     if args.trajectory.lower().endswith(".csv") and not Path(args.trajectory).is_file():
         raise UsageError(f"trajectory file {args.trajectory!r} does not exist")
@@ -139,13 +144,33 @@ def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) ->
     if "mpc" in controllers and str(fields.get("solver", "")).startswith("codegen:"):
         fields, params = _for_generated(args, fields, params, config)
     defaults = Case()
-    periods = [fields.get("mpc_dt", defaults.mpc_dt) if c == "mpc" else fields.get("pi_dt", defaults.pi_dt)
-               for c in controllers]
-    common = dict(trajectory=args.trajectory, duration=args.duration, params=params, plant_variant=args.plant,
-                  x0=args.x0, record_dt=_record_dt(periods))
-    cases = [Case(controller=c, **common, **fields) for c in controllers]
-    _check_scenario(args, cases)
+    periods = {c: fields.get("mpc_dt", defaults.mpc_dt) if c == "mpc" else fields.get("pi_dt", defaults.pi_dt)
+               for c in controllers}
+    conditions = _scenario.case_fields(args, params)
+    if conditions.get("delay"):
+        _scenario.check_delay(conditions["delay"], periods)
+    preview = (fields.get("horizon", defaults.horizon) * periods["mpc"]) if "mpc" in periods else None
+    duration, note = _scenario.reference_end(build_reference(args.trajectory), args.duration, preview)
+    common = dict(trajectory=args.trajectory, duration=duration, params=params, plant_variant=args.plant,
+                  x0=args.x0, record_dt=_record_dt(list(periods.values())))
+    cases = [Case(controller=c, **common, **conditions, **fields) for c in controllers]
+    _check_scenario(args, cases, [note])
     return cases
+
+
+#: The flags of one controller only: given to a run without that controller, they are refused.
+CONTROLLER_FLAGS = {"mpc": (("solver", "--solver"), ("horizon", "--horizon"), ("dt", "--dt")),
+                    "pi": (("pi_dt", "--pi-dt"),)}
+
+
+def _check_flags(args: argparse.Namespace, controllers: Sequence[str]) -> None:
+    """Refuse flags that apply to no controller of the run (``track --controller pi --horizon 50``)."""
+    for owner, flags in CONTROLLER_FLAGS.items():
+        given = [f"{flag} {getattr(args, name)}" for name, flag in flags if getattr(args, name) is not None]
+        if given and owner not in controllers:
+            raise UsageError(f"{', '.join(given)} {'applies' if len(given) == 1 else 'apply'} to the {owner}, not "
+                             f"to --controller {controllers[0]}: drop {'it' if len(given) == 1 else 'them'} or use "
+                             f"--controller {owner}")
 
 
 def _for_generated(args: argparse.Namespace, fields: dict[str, Any], params: Any,
@@ -179,10 +204,11 @@ def _for_generated(args: argparse.Namespace, fields: dict[str, Any], params: Any
     return fields, params
 
 
-def _check_scenario(args: argparse.Namespace, cases: Sequence[Any]) -> None:
+def _check_scenario(args: argparse.Namespace, cases: Sequence[Any], notes: Sequence[str | None] = ()) -> None:
     """Refuse, before anything is built or allocated, a control period the robot cannot be controlled at, a run
     without a control step, a start far outside anything physical and a run too large to record; warn (stderr) of
-    coarse periods and of runs of fewer than :data:`MIN_RUN_STEPS` control steps."""
+    coarse periods and of runs of fewer than :data:`MIN_RUN_STEPS` control steps; print ``notes`` (``warning: ...``
+    or ``note: ...`` lines) after the checks."""
     from ..control.base import check_period, check_plausible
     from ..sim import check_run_size
     from ..sweep import case_size
@@ -207,6 +233,8 @@ def _check_scenario(args: argparse.Namespace, cases: Sequence[Any]) -> None:
     check_run_size(*sizes)
     for warning in filter(None, warnings):
         sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")
+    for note in filter(None, notes):
+        sys.stderr.write(f"mecanum-mpc: {note}\n")
 
 
 def _keeps_predictions(args: argparse.Namespace, case: Any) -> bool:
@@ -229,7 +257,7 @@ def _declare_outputs(args: argparse.Namespace, controllers: Sequence[str], out: 
     from ..animation import check_writable
 
     out.inputs(trajectory=args.trajectory if str(args.trajectory).lower().endswith(".csv") else None,
-               params=args.params, config=args.config)
+               params=args.params, config=args.config, plant_params=args.plant_params)
     out.add("json", args.json)
     out.add("plot", args.plot)
     logs = log_paths(args.log, controllers)
@@ -274,10 +302,14 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
                                 f"({counts}); nothing written (--keep-going writes the results anyway)")
             results[case.controller] = res
             metas[case.controller] = {**run_metadata(case, controller, args.params, args.config),
-                                      "duration": float(res.t[-1])}
+                                      "duration": float(res.t[-1]),
+                                      "conditions": _scenario.conditions(case, args.plant_params)}
+            warned = run_warnings(res, case.controller, case.plant_params)
+            for line in warned:
+                sys.stderr.write(f"mecanum-mpc: warning: {line}\n")
             summaries[case.controller] = {**metrics.summarize(res), "controller": case.controller,
                                           "solver": case.solver if case.controller == "mpc" else None,
-                                          "meta": metas[case.controller]}
+                                          "warnings": warned, "meta": metas[case.controller]}
         first = results[controllers[0]]
         if args.json is not None:
             write_json(out.staged(args.json), summaries if len(controllers) > 1 else summaries[controllers[0]])
@@ -296,4 +328,6 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
     # printed last: a reader that stops early (``| head``) cannot cost a file
     print(format_header(first, metas))
     print(format_table(summaries))
+    if len(summaries) > 1:
+        print(format_verdict(summaries))
     return 0
