@@ -27,6 +27,9 @@ def add_parser(sub: Any) -> None:
     cg.add_argument("--config", type=Path, default=None,
                     help="controller configuration, TOML: its [ocp] section is the generated problem, its [observer] "
                     "gain the generated disturbance observer's")
+    cg.add_argument("--prefix", default="mmpc",
+                    help="the C API's symbol prefix (default mmpc: mmpc_step, ...); two solvers under two prefixes "
+                         "link into one program (make static builds libPREFIX.a)")
     cg.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
     cg.add_argument("--build", action="store_true", help="compile the library and the example")
     cg.add_argument("--target", default="native", help="native (default) or aarch64-linux-gnu (a cross build)")
@@ -64,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         directory.mkdir()
     try:
         out = codegen.generate(ocp, args.out, overwrite=args.overwrite, target=args.target,
-                               qp_lib=args.qp_lib, disturbance_observer=config.observer.get("gain"))
+                               qp_lib=args.qp_lib, disturbance_observer=config.observer.get("gain"),
+                               prefix=args.prefix)
     except BaseException:
         for directory in reversed(created):  # nothing half-made remains
             directory.rmdir()

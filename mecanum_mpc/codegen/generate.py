@@ -44,11 +44,14 @@ from .layout import (
     Route,
     Target,
     api_functions,
+    check_prefix,
     copied_templates,
     folder_files,
     headers,
     link_flags,
     owned_files,
+    prefix_values,
+    prefixed,
     render,
     sources,
 )
@@ -107,6 +110,7 @@ def generate(
     target: str = "native",
     qp_lib: str | os.PathLike[str] | None = None,
     cache_dir: str | os.PathLike[str] | None = None,
+    prefix: str = "mmpc",
 ) -> Path:
     """Write the C solver of the real-time iteration of ``ocp`` into ``out_dir``.
 
@@ -138,6 +142,10 @@ def generate(
     cache_dir : str or path-like, optional
         Where downloaded wheels are kept (default ``$XDG_CACHE_HOME/mecanum_mpc``, else
         ``~/.cache/mecanum_mpc``).
+    prefix : str, default "mmpc"
+        The C API's symbol prefix (a C identifier): ``mmpc_step`` becomes ``<prefix>_step`` in the libraries
+        and the version script, and the static library (``make static``) is ``lib<prefix>.a``, whose only
+        global symbols are these; so two solvers under two prefixes link into one program (docs/codegen.md).
 
     Returns
     -------
@@ -153,6 +161,7 @@ def generate(
     """
     name = QPRoute.parse(qp_solver)
     tgt = Target.parse(target)
+    prefix = check_prefix(prefix)
     route = ROUTES[name]
     data = _ocp_data(ocp)
     data["observer_gain"] = None if disturbance_observer is None else real(
@@ -170,8 +179,12 @@ def generate(
                       "LIBRARY": LIBRARY_NAME, "EXAMPLE": EXAMPLE_NAME, "TARGET": tgt.value,
                       "CC": TARGET_SPECS[tgt].cc, "RUN": TARGET_SPECS[tgt].run, "QP_LIBRARY": route.library,
                       "REBUILD": manifest["rebuild_for_another_target"]},
-        VERSION_SCRIPT: {"SYMBOLS": "\n".join(f"    {f};" for f in api_functions())},
+        VERSION_SCRIPT: {},
     }
+    for file, extra in prefix_values(prefix, route, tgt).items():
+        values[file] = {**values[file], **extra}
+    manifest.update(prefix=prefix, api=[prefixed(f, prefix) for f in _API])
+    manifest["build"]["exported"] = list(api_functions(prefix))
     texts = {file: render(file) for file in copied_templates(route)}
     texts.update({file: render(file + ".in", values[file]) for file in RENDERED})
     texts[MANIFEST_NAME] = json.dumps(manifest, indent=2) + "\n"

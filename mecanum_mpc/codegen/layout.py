@@ -163,6 +163,11 @@ TARGET_SPECS: dict[Target, TargetSpec] = {
 }
 
 LIBRARY_NAME = "libmmpc.so"
+#: The static library's relocatable object: the solver and its QP library, the C API its only global symbols.
+STATIC_OBJECT = "mmpc_static.o"
+#: The symbol prefix of a solver's C API unless ``generate(..., prefix=)`` names another: ``mmpc_step``, ...
+DEFAULT_PREFIX = "mmpc"
+_PREFIX = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
 EXAMPLE_NAME = "example_main"
 MANIFEST_NAME = "manifest.json"
 EXAMPLE_SOURCE = "example_main.c"
@@ -216,7 +221,7 @@ def folder_files(route: Route) -> tuple[str, ...]:
 def owned_files() -> tuple[str, ...]:
     """Every name generate or build may have written into a folder (any route), the ``qp`` folder included:
     what ``overwrite`` replaces."""
-    names: set[str] = {LIBRARY_NAME, EXAMPLE_NAME, QP_DIR}
+    names: set[str] = {LIBRARY_NAME, EXAMPLE_NAME, QP_DIR, STATIC_OBJECT, static_library_name()}
     for route in ROUTES.values():
         names.update(name for name in folder_files(route) if "/" not in name)
         names.update(object_name(src) for src in (*sources(route), EXAMPLE_SOURCE))
@@ -250,9 +255,54 @@ SHARED_FLAGS: tuple[str, ...] = ("-shared", f"-Wl,--version-script={VERSION_SCRI
 _DECLARATION = re.compile(r"^[A-Za-z_][\w \t\*]*?\b(mmpc_\w+)\s*\(", re.MULTILINE)
 
 
-def api_functions() -> tuple[str, ...]:
-    """The functions ``mmpc_solver.h`` declares (the C API: what the shared library exports), in order."""
-    return tuple(_DECLARATION.findall(render("mmpc_solver.h")))
+def api_functions(prefix: str = DEFAULT_PREFIX) -> tuple[str, ...]:
+    """The functions ``mmpc_solver.h`` declares (the C API: what the shared library exports), in order, under
+    the symbol prefix ``prefix`` (``mmpc_step`` becomes ``<prefix>_step``)."""
+    return tuple(prefixed(name, prefix) for name in _DECLARATION.findall(render("mmpc_solver.h")))
+
+
+def prefixed(function: str, prefix: str) -> str:
+    """An API function's name under ``prefix``: ``mmpc_step`` -> ``<prefix>_step``."""
+    return prefix + function[len(DEFAULT_PREFIX):]
+
+
+def check_prefix(prefix: str) -> str:
+    """A symbol prefix: a C identifier of at most 40 characters (ValueError naming it otherwise)."""
+    if not isinstance(prefix, str) or not _PREFIX.fullmatch(prefix):
+        raise ValueError(f"prefix={prefix!r} must be a C identifier (letters, digits, _; not starting with a digit; "
+                         "at most 40 characters)")
+    return prefix
+
+
+def static_library_name(prefix: str = DEFAULT_PREFIX) -> str:
+    """The static library's file name: ``lib<prefix>.a``."""
+    return f"lib{prefix}.a"
+
+
+def prefix_values(prefix: str, route: Route, target: Target) -> dict[str, dict[str, str]]:
+    """The template values of the symbol prefix and of the static library, by rendered file (merged into each
+    file's own values by :func:`~mecanum_mpc.codegen.generate`)."""
+    api = api_functions(prefix)
+    defines = "\n".join(f"#define {name} {prefixed(name, prefix)}" for name in api_functions()
+                        ) if prefix != DEFAULT_PREFIX else ""
+    qp = [route.folder_path(name) for name in route.static_libs]
+    cc = TARGET_SPECS[target].cc
+    return {
+        "mmpc_config.h": {"PREFIX": prefix, "PREFIX_DEFINES": defines},
+        "Makefile": {"STATIC": static_library_name(prefix), "STATIC_OBJECT": STATIC_OBJECT, "API": " ".join(api),
+                     "STATIC_QP": " ".join(f"$(QP_LIB)/{name}" for name in route.static_libs),
+                     "STATIC_QP_DEPS": " ".join(f"$(QP_LIB)/{name}" for name in route.static_libs),
+                     "OBJCOPY": binutil(cc, "objcopy"), "AR": binutil(cc, "ar")},
+        "CMakeLists.txt": {"PREFIX": prefix, "API": " ".join(api), "STATIC_OBJECT": STATIC_OBJECT,
+                           "STATIC_QP": " ".join(f'"${{CMAKE_CURRENT_SOURCE_DIR}}/{path}"' for path in qp)},
+        VERSION_SCRIPT: {"SYMBOLS": "\n".join(f"    {f};" for f in api)},
+    }
+
+
+def binutil(cc: str, tool: str) -> str:
+    """The binutils program ``tool`` (objcopy, ar) that goes with the compiler ``cc``: the cross compiler's own
+    (aarch64-linux-gnu-gcc: aarch64-linux-gnu-objcopy), else the native one."""
+    return cc[: -len("gcc")] + tool if cc.endswith("-gcc") else tool
 
 
 def casadi_paths(qp_solver: str | None = None) -> dict[str, Path]:

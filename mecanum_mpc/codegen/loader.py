@@ -55,7 +55,9 @@ class _Info(ctypes.Structure):
     ]
 
 
-def _bind(lib: ctypes.CDLL) -> None:
+def _bind(lib: ctypes.CDLL, prefix: str = "mmpc") -> None:
+    """Declare the C API's signatures; under another symbol prefix, each function is also bound to its
+    ``mmpc_`` name, which the rest of this module uses."""
     vp, i, d, sz = ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_size_t
     signatures: dict[str, tuple[Any, list[Any]]] = {
         "mmpc_create": (vp, []),
@@ -79,9 +81,10 @@ def _bind(lib: ctypes.CDLL) -> None:
         "mmpc_get_disturbance": (None, [vp, vp]),
     }
     for name, (restype, argtypes) in signatures.items():
-        fn = getattr(lib, name)
+        fn = getattr(lib, prefix + name[len("mmpc"):])
         fn.restype = restype
         fn.argtypes = argtypes
+        setattr(lib, name, fn)
 
 
 class CompiledNMPC:
@@ -130,7 +133,7 @@ class CompiledNMPC:
         except OSError as exc:
             raise ValueError(f"cannot load {str(library)!r}: {exc}") from None
         try:
-            _bind(lib)
+            _bind(lib, str(manifest.get("prefix", "mmpc")))
         except AttributeError as exc:
             raise ValueError(f"{str(library)!r} is not a mecanum_mpc solver library: {exc}") from None
         self._lib = lib
