@@ -38,6 +38,9 @@ FILES = {
     "line.csv": LINE,
     "line_theta.csv": "x,y,theta\n0,0,0\n1,0,0\n",
     "existing/": None,  # an empty folder
+    "fast10.csv": "t,x,y,theta,vx,vy,omega\n0,0,0,0,10,0,0\n1,10,0,0,10,0,0\n2,20,0,0,10,0,0\n3,30,0,0,10,0,0\n",
+    "moving.csv": "t,x,y,theta\n0,0,0,0\n1,0.2,0,0\n2,0.4,0,0\n3,0.6,0,0\n",  # 0.2 m/s to its end
+    "one_iteration.toml": "[solver.osqp_settings]\nmax_iter = 1\n",  # OSQP stops before any step is solved
 }
 
 CATALOG: list[tuple[list[str], str]] = [
@@ -122,6 +125,7 @@ CATALOG: list[tuple[list[str], str]] = [
     (["codegen", "--out", "x/y/solver", "--config", "horizon_0.toml"], "[ocp]: horizon=0"),
     (["codegen", "--out", "solver", "--dt", "10"], "control period (--dt) 10 s is longer than the robot's fastest"),
     (["codegen", "--out", "solver", "--target", "armv7"], "target='armv7' is not one of"),
+    (["codegen", "--out", "solver", "--prefix", "1bad"], "prefix='1bad' must be a C identifier"),
     # -- bench
     (["bench", "--steps", "0"], "steps '0' must be an integer >= 1"),
     (["bench", "--solvers", ","], "--solvers ',' names no solver"),
@@ -205,6 +209,39 @@ def test_a_generated_solver_that_cannot_be_created_is_one_line(tmp_path, monkeyp
     assert status == 2 and out == "" and list(tmp_path.iterdir()) == []
     assert err.splitlines() == [f"mecanum-mpc: error: --solver codegen:{generated['solver']}: the solver cannot be "
                                 "created here (mmpc_create failed: out of memory): generate it with a shorter --horizon"]
+
+
+#: Runs that go on but say why, on stderr and in their JSON (``"warnings"``): ``(args, the stderr lines' starts)``.
+WARNED: list[tuple[list[str], list[str]]] = [
+    # 10 m/s in a straight line against the robot's 2 m/s
+    (["track", "--controller", "pi", "--trajectory", "fast10.csv", "--duration", "1"],
+     ["warning: the reference needs wheel speeds up to 200 rad/s (10 m/s, 0 rad/s at t=0 s), above the robot's "
+      "40 rad/s (2 m/s in a straight line): no controller can follow it there"]),
+    # every step failed, and the results are wanted anyway
+    (["track", "--config", "one_iteration.toml", "--duration", "1", "--keep-going"],
+     ["warning: the mpc failed 20 of its 20 control steps (100%, more than 5%; maximum iterations reached 20)"]),
+    # a reference that ends in motion runs 3 s past its end (6 s), as the scenario matrix's runs do
+    (["track", "--controller", "pi", "--trajectory", "moving.csv"],
+     ["note: the reference ends in motion at t=3 s (0.2 m/s, 0 rad/s) and then stops: the run goes on 3 s past "
+      "its end"]),
+]
+
+
+@pytest.mark.parametrize("args, starts", WARNED, ids=[" ".join(a) for a, _ in WARNED])
+def test_a_run_that_goes_on_says_why(tmp_path, monkeypatch, capfd, args, starts):
+    for name in args:
+        if name in FILES:
+            (tmp_path / name).write_text(FILES[name])
+    monkeypatch.chdir(tmp_path)
+    assert main([*args, "--json", "out.json"]) == 0
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert len(lines) == len(starts) and all(line.startswith("mecanum-mpc: " + start)
+                                             for line, start in zip(lines, starts)), lines
+    data = json.loads((tmp_path / "out.json").read_text())
+    assert data["warnings"] == [line.removeprefix("mecanum-mpc: warning: ") for line in lines
+                                if line.startswith("mecanum-mpc: warning: ")]
+    if "moving.csv" in args:
+        assert data["meta"]["duration"] == pytest.approx(6.0)
 
 
 def test_warnings_do_not_stop_a_run(tmp_path, monkeypatch, capfd):

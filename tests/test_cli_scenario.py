@@ -1,6 +1,6 @@
 """What a run of `track` / `compare` faces and what it says about it: the matrix's conditions as options, a
-reference that ends in motion, the verdict line, the warnings of a run (failed steps, a reference beyond the
-robot's limits), the header's solver options, the default configuration's comments."""
+reference that ends in motion, the verdict line, the header's solver options, the default configuration's
+comments. (The warned runs, as a user types them, are in test_cli_catalog.py.)"""
 
 from __future__ import annotations
 
@@ -88,25 +88,3 @@ def test_the_conditions_reach_the_plant_as_the_matrix_gives_them(tmp_path, monke
     assert conditions["delay"] == 0.01 and conditions["disturbance"] == [0.5, 0.5, 8.0, -8.0, 0.5]
     assert conditions["plant_params"] == "heavy.toml"
     assert conditions["plant_scale"] == pytest.approx({"mass": 1.3, "inertia": 0.8}, rel=1e-12)
-
-
-def test_a_reference_faster_than_the_robot_is_warned_about_and_recorded(tmp_path, monkeypatch, capfd):
-    # 10 m/s in a straight line against the robot's 2 m/s (40 rad/s at the wheels, R = 0.05 m)
-    monkeypatch.chdir(tmp_path)
-    Path("fast.csv").write_text("t,x,y,theta,vx,vy,omega\n0,0,0,0,10,0,0\n1,10,0,0,10,0,0\n2,20,0,0,10,0,0\n"
-                                 "3,30,0,0,10,0,0\n")
-    assert main(["track", "--controller", "pi", "--trajectory", "fast.csv", "--duration", "1", "--json",
-                 "run.json"]) == 0
-    err = capfd.readouterr().err.splitlines()
-    assert err == ["mecanum-mpc: warning: the reference needs wheel speeds up to 200 rad/s (10 m/s, 0 rad/s at t=0 s), "
-                   "above the robot's 40 rad/s (2 m/s in a straight line): no controller can follow it there"]
-    assert json.loads(Path("run.json").read_text())["warnings"] == [err[0].removeprefix("mecanum-mpc: warning: ")]
-
-
-def test_a_square_runs_past_its_end_by_default(tmp_path, monkeypatch, capfd):
-    monkeypatch.chdir(tmp_path)
-    assert main(["track", "--controller", "pi", "--trajectory", "square", "--json", "run.json"]) == 0
-    err = capfd.readouterr().err
-    assert err.startswith("mecanum-mpc: note: the reference ends in motion at t=20 s")
-    data = json.loads(Path("run.json").read_text())
-    assert data["meta"]["duration"] == pytest.approx(23.0)

@@ -1,7 +1,8 @@
 """Two generated solvers in one C program: each under its own symbol prefix (``generate(..., prefix=)``,
 ``codegen --prefix``), each a static library (``make static``) whose only global symbols are its C API, so
 that they link together (their CasADi model functions, the route's internals and DAQP would clash otherwise).
-The program runs both, of different horizons; each first move equals the Python rti backend's with DAQP."""
+The program runs both, of different horizons; each first move equals the Python rti backend's with DAQP. One
+library is built by the Makefile, the other by CMake (target mmpc_static) where cmake is installed."""
 
 from __future__ import annotations
 
@@ -72,12 +73,18 @@ def _python_first_move(horizon: int) -> np.ndarray:
 
 @pytest.mark.slow
 def test_two_prefixed_static_solvers_link_into_one_program_and_run(tmp_path):
-    folders = {}
+    folders, libraries = {}, {}
     for prefix, n in HORIZONS.items():
         ocp = TrackingOCP(MecanumModel(RobotParams()), horizon=n, dt=0.05)
         folders[prefix] = codegen.generate(ocp, tmp_path / prefix, prefix=prefix)
-        _run(["make", "-j2", "static"], folders[prefix])
-        library = folders[prefix] / f"lib{prefix}.a"
+        if prefix == "mpcb" and shutil.which("cmake") is not None:
+            _run(["cmake", "-S", str(folders[prefix]), "-B", str(tmp_path / "build")], tmp_path)
+            _run(["cmake", "--build", str(tmp_path / "build"), "--target", "mmpc_static", "-j2"], tmp_path)
+            libraries[prefix] = tmp_path / "build" / f"lib{prefix}.a"
+        else:
+            _run(["make", "-j2", "static"], folders[prefix])
+            libraries[prefix] = folders[prefix] / f"lib{prefix}.a"
+        library = libraries[prefix]
         manifest = codegen.layout.read_manifest(folders[prefix])
         assert manifest["prefix"] == prefix
         symbols = _run(["nm", "-g", "--defined-only", str(library)], tmp_path)
@@ -88,8 +95,8 @@ def test_two_prefixed_static_solvers_link_into_one_program_and_run(tmp_path):
         _run(["cc", "-std=c99", "-Wall", "-Werror", f"-I{folders[prefix]}", "-c", f"{prefix}.c", "-o",
               f"{prefix}.o"], tmp_path)
     (tmp_path / "main.c").write_text(MAIN)
-    _run(["cc", "-std=c99", "-Wall", "-o", "two", "main.c", "mpca.o", "mpcb.o", str(folders["mpca"] / "libmpca.a"),
-          str(folders["mpcb"] / "libmpcb.a"), "-lm"], tmp_path)
+    _run(["cc", "-std=c99", "-Wall", "-o", "two", "main.c", "mpca.o", "mpcb.o", str(libraries["mpca"]),
+          str(libraries["mpcb"]), "-lm"], tmp_path)
     words = _run(["./two"], tmp_path).split()
     assert [int(w) for w in words[:4]] == [0, 10, 0, 15]
     ua, ub = np.array(words[4:8], dtype=float), np.array(words[8:12], dtype=float)

@@ -130,8 +130,9 @@ def _record_dt(periods: Sequence[float]) -> float:
     )
 
 
-def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) -> list[Any]:
-    """One Case a controller: the config file's settings, the flags over them."""
+def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) -> tuple[list[Any], list[str]]:
+    """One Case a controller (the config file's settings, the flags over them), and the notes on the scenario
+    (``note: ...`` or ``warning: ...``) that the command prints once its runs are done."""
     from ..sweep import Case, build_reference
 
     _check_flags(args, controllers)
@@ -154,8 +155,8 @@ def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) ->
     common = dict(trajectory=args.trajectory, duration=duration, params=params, plant_variant=args.plant,
                   x0=args.x0, record_dt=_record_dt(list(periods.values())))
     cases = [Case(controller=c, **common, **conditions, **fields) for c in controllers]
-    _check_scenario(args, cases, [note])
-    return cases
+    _check_scenario(args, cases)
+    return cases, [note] if note else []
 
 
 #: The flags of one controller only: given to a run without that controller, they are refused.
@@ -204,11 +205,10 @@ def _for_generated(args: argparse.Namespace, fields: dict[str, Any], params: Any
     return fields, params
 
 
-def _check_scenario(args: argparse.Namespace, cases: Sequence[Any], notes: Sequence[str | None] = ()) -> None:
+def _check_scenario(args: argparse.Namespace, cases: Sequence[Any]) -> None:
     """Refuse, before anything is built or allocated, a control period the robot cannot be controlled at, a run
     without a control step, a start far outside anything physical and a run too large to record; warn (stderr) of
-    coarse periods and of runs of fewer than :data:`MIN_RUN_STEPS` control steps; print ``notes`` (``warning: ...``
-    or ``note: ...`` lines) after the checks."""
+    coarse periods and of runs of fewer than :data:`MIN_RUN_STEPS` control steps."""
     from ..control.base import check_period, check_plausible
     from ..sim import check_run_size
     from ..sweep import case_size
@@ -233,8 +233,6 @@ def _check_scenario(args: argparse.Namespace, cases: Sequence[Any], notes: Seque
     check_run_size(*sizes)
     for warning in filter(None, warnings):
         sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")
-    for note in filter(None, notes):
-        sys.stderr.write(f"mecanum-mpc: {note}\n")
 
 
 def _keeps_predictions(args: argparse.Namespace, case: Any) -> bool:
@@ -282,7 +280,7 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
     with Outputs() as out:
         log_files = _declare_outputs(args, controllers, out)
         config = load(args.config) if args.config is not None else None
-        cases = _cases(args, controllers, config)
+        cases, notes = _cases(args, controllers, config)
         results, summaries, metas = {}, {}, {}
         for case in cases:
             try:
@@ -310,6 +308,8 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
             summaries[case.controller] = {**metrics.summarize(res), "controller": case.controller,
                                           "solver": case.solver if case.controller == "mpc" else None,
                                           "warnings": warned, "meta": metas[case.controller]}
+        for note in notes:
+            sys.stderr.write(f"mecanum-mpc: {note}\n")
         first = results[controllers[0]]
         if args.json is not None:
             write_json(out.staged(args.json), summaries if len(controllers) > 1 else summaries[controllers[0]])
