@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 from types import FrameType
-from typing import Any, Iterator
+from typing import Iterator
 
 __all__ = ["handled", "deferred", "interrupted", "finish", "REDELIVER_EVERY", "CASADI_GRACE"]
 
@@ -41,10 +41,8 @@ class _State:
         self.since: float | None = None  # monotonic time of the first Ctrl-C
         self.stopped = False  # a KeyboardInterrupt was raised where Python runs: no more deliveries
         self.deferring = 0
-        self.wake = threading.Event()
         self.quit = threading.Event()
         self.watcher: threading.Thread | None = None
-        self.saved: tuple[Any, set[signal.Signals]] | None = None
 
 
 _state = _State()
@@ -58,7 +56,6 @@ def interrupted() -> bool:
 def _note() -> None:
     if _state.since is None:
         _state.since = time.monotonic()
-    _state.wake.set()
 
 
 def _in_casadi(frame: FrameType | None) -> bool:
@@ -68,10 +65,11 @@ def _in_casadi(frame: FrameType | None) -> bool:
 
 
 def _handler(signum: int, frame: FrameType | None) -> None:
-    """The main thread's SIGINT handler: raise, unless a CasADi call (within its grace) or a deferred block runs."""
+    """The main thread's SIGINT handler: raise, unless a CasADi call (within its grace), a deferred block or the
+    handling of an exception runs."""
     _note()
-    if _state.deferring or _state.stopped:
-        return
+    if _state.deferring or _state.stopped or sys.exc_info()[0] is not None:
+        return  # an exception is being handled (cleaning up after the stop, say): the next delivery decides
     assert _state.since is not None
     inside = _in_casadi(frame)
     if inside and time.monotonic() - _state.since < CASADI_GRACE:
@@ -103,7 +101,6 @@ def handled() -> Iterator[None]:
     _state.depth = 1
     _state.since, _state.stopped, _state.deferring = None, False, 0
     _state.quit.clear()
-    _state.wake.clear()
     previous = signal.signal(signal.SIGINT, _handler)
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     _state.watcher = threading.Thread(target=_watch, name="mecanum-mpc-sigint", daemon=True)
