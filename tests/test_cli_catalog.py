@@ -39,6 +39,9 @@ FILES = {
     "line.csv": LINE,
     "line_theta.csv": "x,y,theta\n0,0,0\n1,0,0\n",
     "existing/": None,  # an empty folder
+    "fast10.csv": "t,x,y,theta,vx,vy,omega\n0,0,0,0,10,0,0\n1,10,0,0,10,0,0\n2,20,0,0,10,0,0\n3,30,0,0,10,0,0\n",
+    "moving.csv": "t,x,y,theta\n0,0,0,0\n1,0.2,0,0\n2,0.4,0,0\n3,0.6,0,0\n",  # 0.2 m/s to its end
+    "one_iteration.toml": "[solver.osqp_settings]\nmax_iter = 1\n",  # OSQP stops before any step is solved
 }
 
 CATALOG: list[tuple[list[str], str]] = [
@@ -58,6 +61,21 @@ CATALOG: list[tuple[list[str], str]] = [
     (["track", "--params", "unknown_key.toml"], "unknown key 'weight'"),
     (["track", "--params", "negative_mass.toml"], "mass=-1.0 must be positive"),
     (["compare", "--pi-dt", "0.03"], "no common recording period"),
+    (["track", "--controller", "pi", "--solver", "ipopt", "--horizon", "50"],
+     "--solver ipopt, --horizon 50 apply to the mpc, not to --controller pi: drop them or use --controller mpc"),
+    (["track", "--pi-dt", "0.01"], "--pi-dt 0.01 applies to the pi, not to --controller mpc"),
+    (["track", "--trajectory", "existing/"], "trajectory 'existing/' is a directory, expected a trajectory file"),
+    (["track", "--trajectory", "existing"], "trajectory 'existing' is a directory"),
+    # -- the conditions of the scenario matrix
+    (["track", "--noise", "-0.1"], "noise '-0.1' must be one standard deviation or six"),
+    (["track", "--noise", "1,2"], "noise '1,2' must be one standard deviation or six"),
+    (["track", "--delay", "-1"], "delay '-1' must be a number of seconds >= 0"),
+    (["compare", "--delay", "0.01"], "--delay 0.01 s is not a multiple of the mpc's control period 0.05 s"),
+    (["track", "--disturbance", "6,0.5,8"], "disturbance '6,0.5,8' must be START,LENGTH,FX,FY,T"),
+    (["track", "--disturbance", "6,0,8,0,0"], "--disturbance: the pulse's length 0 s must be positive"),
+    (["track", "--plant-params", "nope.toml"], "does not exist"),
+    (["track", "--plant-params", "negative_mass.toml"], "mass=-1.0 must be positive"),
+    (["track", "--plant-params", "power_consistent.toml"], "has torque_mapping 'power_consistent', the model 'seed'"),
     # -- outputs and configurations
     (["track", "--json", "no/such/dir/out.json"], "does not exist"),
     (["track", "--log", "run.txt"], "--log 'run.txt' must end in .csv or .npz"),
@@ -67,6 +85,16 @@ CATALOG: list[tuple[list[str], str]] = [
     (["track", "--config", "missing.toml"], "config file 'missing.toml' does not exist"),
     (["track", "--config", "q_shape.toml"], "q_shape.toml: [ocp]: Q has shape (3,)"),
     (["config"], "config: nothing to do"),
+    # -- two outputs on one path, an output over an input, an output nothing can be written in: before the run
+    (["track", "--json", "same.csv", "--log", "same.csv"],
+     "--log 'same.csv' and --json 'same.csv' are the same file: give each its own path"),
+    (["track", "--json", "x.png", "--plot", "x.png"], "--plot 'x.png' and --json 'x.png' are the same file"),
+    (["compare", "--log", "c.csv", "--json", "c-mpc.csv"],
+     "--log 'c.csv' (the mpc's log 'c-mpc.csv') and --json 'c-mpc.csv' are the same file"),
+    (["track", "--trajectory", "fast.csv", "--log", "fast.csv"],
+     "--log 'fast.csv' and --trajectory 'fast.csv' are the same file"),
+    (["track", "--json", "/proc/x"], "--json '/proc/x': cannot write in directory '/proc'"),
+    (["bench", "--json", "/proc/x"], "--json '/proc/x': cannot write in directory '/proc'"),
     # -- runs that cannot be done: too many steps or too much memory, periods the robot cannot be controlled at
     (["track", "--duration", "1e9"], "a run of 1e+09 s at a control period of 0.05 s has 2e+10 control steps, more "
                                      "than the cap of 1e+07"),
@@ -77,6 +105,10 @@ CATALOG: list[tuple[list[str], str]] = [
                               "constant min(M/b, I/beta) = 2 s"),
     (["compare", "--pi-dt", "2.5"], "pi control period (--pi-dt) 2.5 s is longer than the robot's fastest"),
     (["track", "--duration", "0.01"], "a run of 0.01 s has no control step of the mpc's 0.05 s"),
+    (["track", "--horizon", "100000"], "--horizon 100000: the MPC "),
+    (["compare", "--horizon", "100000"], "--horizon 100000: the MPC "),
+    (["bench", "--horizon", "100000"], "--horizon 100000: the MPC "),
+    (["codegen", "--out", "solver", "--horizon", "5000"], "--horizon 5000: the generated solver needs about"),
     # -- states and references far outside anything physical: refused before any solver sees them
     (["track", "--x0", "1e308,0,0"], "--x0: X=1e+308 m is far outside anything physical (|X| <= 1e+06 m)"),
     (["track", "--x0", "0,-2e6,0"], "--x0: Y=-2e+06 m is far outside"),
@@ -95,6 +127,7 @@ CATALOG: list[tuple[list[str], str]] = [
     (["codegen", "--out", "x/y/solver", "--config", "horizon_0.toml"], "[ocp]: horizon=0"),
     (["codegen", "--out", "solver", "--dt", "10"], "control period (--dt) 10 s is longer than the robot's fastest"),
     (["codegen", "--out", "solver", "--target", "armv7"], "target='armv7' is not one of"),
+    (["codegen", "--out", "solver", "--prefix", "1bad"], "prefix='1bad' must be a C identifier"),
     # -- bench
     (["bench", "--steps", "0"], "steps '0' must be an integer >= 1"),
     (["bench", "--solvers", ","], "--solvers ',' names no solver"),
@@ -112,6 +145,7 @@ CATALOG: list[tuple[list[str], str]] = [
     (["plan", "line.csv", "--out", "timed.csv", "--margin", "abc"], "invalid float value: 'abc'"),
     (["plan", "line.csv", "--out", "timed.csv", "--grid", "2"], "grid=2 must be an integer >= 3"),
     (["plan", "line.csv", "--out", "timed.csv", "--grid", "2.5"], "invalid int value: '2.5'"),
+    (["plan", "line.csv", "--out", "timed.csv", "--grid", "100000"], "--grid 100000 is more than the cap of 10000"),
     (["plan", "line.csv", "--out", "timed.csv", "--variant", "rigid"], "invalid choice: 'rigid'"),
     (["plan", "line.csv", "--out", "timed.csv", "--heading", "path"], "has no theta column"),
     (["plan", "line_theta.csv", "--out", "timed.csv", "--heading", "tangent"], "has a theta column"),
@@ -161,6 +195,55 @@ def test_bad_input(tmp_path, monkeypatch, capfd, generated, args, fragment):
     assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith("mecanum-mpc") and fragment in lines[0], lines[0]
     assert (_tree(tmp_path), _tree(Path(generated["solver"]).parent)) == before
+
+
+def test_a_generated_solver_that_cannot_be_created_is_one_line(tmp_path, monkeypatch, capfd, generated):
+    # mmpc_create returning NULL (too little memory for its workspace) is a MemoryError of the loader
+    from mecanum_mpc import codegen as codegen_package
+
+    def fail(out_dir):
+        raise MemoryError("mmpc_create failed: out of memory")
+
+    monkeypatch.setattr(codegen_package, "load", fail)
+    monkeypatch.chdir(tmp_path)
+    status = main(["track", "--solver", f"codegen:{generated['solver']}", "--json", "out.json"])
+    out, err = capfd.readouterr()
+    assert status == 2 and out == "" and list(tmp_path.iterdir()) == []
+    assert err.splitlines() == [f"mecanum-mpc: error: --solver codegen:{generated['solver']}: the solver cannot be "
+                                "created here (mmpc_create failed: out of memory): generate it with a shorter --horizon"]
+
+
+#: Runs that go on but say why, on stderr and in their JSON (``"warnings"``): ``(args, the stderr lines' starts)``.
+WARNED: list[tuple[list[str], list[str]]] = [
+    # 10 m/s in a straight line against the robot's 2 m/s
+    (["track", "--controller", "pi", "--trajectory", "fast10.csv", "--duration", "1"],
+     ["warning: the reference needs wheel speeds up to 200 rad/s (10 m/s, 0 rad/s at t=0 s), above the robot's "
+      "40 rad/s (2 m/s in a straight line): no controller can follow it there"]),
+    # every step failed, and the results are wanted anyway
+    (["track", "--config", "one_iteration.toml", "--duration", "1", "--keep-going"],
+     ["warning: the mpc failed 20 of its 20 control steps (100%, more than 5%; maximum iterations reached 20)"]),
+    # a reference that ends in motion runs 3 s past its end (6 s), as the scenario matrix's runs do
+    (["track", "--controller", "pi", "--trajectory", "moving.csv"],
+     ["note: the reference ends in motion at t=3 s (0.2 m/s, 0 rad/s) and then stops: the run goes on 3 s past "
+      "its end"]),
+]
+
+
+@pytest.mark.parametrize("args, starts", WARNED, ids=[" ".join(a) for a, _ in WARNED])
+def test_a_run_that_goes_on_says_why(tmp_path, monkeypatch, capfd, args, starts):
+    for name in args:
+        if name in FILES:
+            (tmp_path / name).write_text(FILES[name])
+    monkeypatch.chdir(tmp_path)
+    assert main([*args, "--json", "out.json"]) == 0
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert len(lines) == len(starts) and all(line.startswith("mecanum-mpc: " + start)
+                                             for line, start in zip(lines, starts)), lines
+    data = json.loads((tmp_path / "out.json").read_text())
+    assert data["warnings"] == [line.removeprefix("mecanum-mpc: warning: ") for line in lines
+                                if line.startswith("mecanum-mpc: warning: ")]
+    if "moving.csv" in args:
+        assert data["meta"]["duration"] == pytest.approx(6.0)
 
 
 def test_warnings_do_not_stop_a_run(tmp_path, monkeypatch, capfd):

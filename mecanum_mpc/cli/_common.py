@@ -8,6 +8,7 @@ import logging
 import math
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any, NoReturn
@@ -28,6 +29,11 @@ __all__ = [
     "count",
     "generated_solver",
     "check_output",
+    "check_size",
+    "check_horizon",
+    "check_grid",
+    "generated_bytes",
+    "Outputs",
     "write_json",
     "load_params",
     "progress_bar",
@@ -148,9 +154,65 @@ def generated_solver(path: Path, horizon: int | None = None, dt: float | None = 
     return manifest
 
 
+# -- sizes ----------------------------------------------------------------------------------------
+#: Memory the Python MPC takes per stage of its horizon once built, bytes: the larger of the measured growths of
+#: the process (ipopt 0.52 MB a stage, rti 0.17 MB, N = 100 to 400), rounded up.
+MPC_BYTES_PER_STAGE = 600_000
+#: Memory ``mmpc_create`` of a generated solver allocates, bytes, as a function of the horizon N: the "daqp"
+#: route's least-distance problem grows with N^2 (0.30, 1.1, 2.6 and 10 MB at N = 10, 20, 40, 80), the "hpipm"
+#: route's with N (0.14 to 0.99 MB); these bound the measured figures from above.
+GENERATED_BYTES = {"daqp": (3000.0, 20_000.0), "hpipm": (0.0, 16_000.0)}  # (per N^2, per N)
+_BASE_BYTES = 2**20
+
+
+def generated_bytes(horizon: int, route: str = "daqp") -> float:
+    """The memory a generated solver of horizon ``horizon`` allocates when created (an upper estimate), bytes."""
+    square, linear = GENERATED_BYTES.get(route, GENERATED_BYTES["daqp"])
+    return square * horizon**2 + linear * horizon + _BASE_BYTES
+
+
+def check_size(label: str, nbytes: float, fix: str) -> None:
+    """Refuse (one line, before anything is built) work whose memory ``nbytes`` exceeds the share of the memory
+    available that a run may take (:func:`mecanum_mpc.sim.memory_limit`); ``label`` names what the user gave,
+    ``fix`` says what to change."""
+    from ..sim import MEMORY_SHARE, memory_limit
+
+    limit = memory_limit()
+    if nbytes > limit:
+        raise UsageError(f"{label} needs about {nbytes / 2**30:.3g} GiB, more than {limit / 2**30:.3g} GiB "
+                         f"({MEMORY_SHARE:.0%} of the memory available to this process): {fix}")
+
+
+#: The longest Python MPC horizon, stages, whatever the memory: building one takes minutes beyond (20 s at 400).
+MAX_HORIZON = 5000
+
+
+def check_horizon(horizon: int, option: str = "--horizon") -> None:
+    """Refuse a Python MPC horizon the machine cannot hold (see :data:`MPC_BYTES_PER_STAGE`) or longer than
+    :data:`MAX_HORIZON`."""
+    fix = "shorten the horizon (a longer period --dt previews as far with fewer stages)"
+    check_size(f"{option} {horizon}: the MPC", horizon * MPC_BYTES_PER_STAGE + _BASE_BYTES, fix)
+    if horizon > MAX_HORIZON:
+        raise UsageError(f"{option} {horizon}: the MPC has more than the cap of {MAX_HORIZON} stages: {fix}")
+
+
+#: The most grid points of a path's timing (`plan --grid`): its work grows with the grid (about 10 ms a point,
+#: 40 s at 4000).
+MAX_GRID = 10_000
+
+
+def check_grid(grid: int, option: str = "--grid", cap: int = MAX_GRID) -> None:
+    """Refuse a grid larger than ``cap`` points before any work (one line naming the value and the cap)."""
+    if grid > cap:
+        raise UsageError(f"{option} {grid} is more than the cap of {cap} grid points: the timing's work grows with "
+                         "the grid (default 200)")
+
+
 # -- output files ---------------------------------------------------------------------------------
 def check_output(path: Path | None, what: str) -> None:
-    """Refuse an output path that cannot be written, before any work is done (``what``: the option's name)."""
+    """Refuse an output path that cannot be written, before any work is done (``what``: the option's name): a
+    file is created in its folder and removed again, so that a folder nothing can be written in (``/proc``, a
+    read-only mount) is found now, under the user's path, and not after the run under a temporary name."""
     if path is None:
         return
     parent = path.parent if str(path.parent) else Path(".")
@@ -158,8 +220,83 @@ def check_output(path: Path | None, what: str) -> None:
         raise UsageError(f"--{what} {str(path)!r} is a directory, expected a file path")
     if not parent.is_dir():
         raise UsageError(f"--{what} {str(path)!r}: directory {str(parent)!r} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise UsageError(f"--{what} {str(path)!r}: directory {str(parent)!r} is not writable")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".tmp-", dir=parent)
+    except OSError as exc:
+        raise UsageError(f"--{what} {str(path)!r}: cannot write in directory {str(parent)!r} "
+                         f"({exc.strerror or exc})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+class Outputs:
+    """The files one command writes, declared before its work and put in place together at its end.
+
+    :meth:`add` checks a path at once (writable, not a folder, not the path of another output or of an input)
+    and holds a temporary file beside it; the command writes each output to :meth:`staged` (whose name ends with
+    the output's own, so its suffix picks the format), and :meth:`commit` renames them all into place in one
+    block Ctrl-C does not cut short. Leaving the ``with`` block removes whatever was not committed: a refused,
+    failed or interrupted command leaves every folder as it was."""
+
+    def __init__(self) -> None:
+        self._given: dict[Path, str] = {}  # resolved path -> how the user named it
+        self._staged: dict[Path, Path] = {}  # given path -> its temporary
+        self._inputs: dict[Path, str] = {}
+
+    def __enter__(self) -> "Outputs":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.discard()
+
+    def inputs(self, **named: Path | str | None) -> None:
+        """Files the command reads (``option=path``): no output may replace one."""
+        for option, path in named.items():
+            if path is not None and Path(path).is_file():
+                self._inputs[_key(Path(path))] = f"--{option.replace('_', '-')} {str(path)!r}"
+
+    def add(self, option: str, path: Path | None, what: str | None = None) -> Path | None:
+        """Declare the output of ``--option path`` (``what``: how to name it in a message, when the file is not
+        the path itself); returns ``path``."""
+        if path is None:
+            return None
+        label = what or f"--{option} {str(path)!r}"
+        key = _key(path)
+        for taken in (self._given, self._inputs):
+            if key in taken:
+                raise UsageError(f"{label} and {taken[key]} are the same file: give each its own path")
+        check_output(path, option)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=f"-{path.name}", dir=path.parent if str(path.parent) else ".")
+        os.close(fd)
+        self._given[key] = label
+        self._staged[path] = Path(tmp)
+        return path
+
+    def staged(self, path: Path) -> Path:
+        """Where to write the output declared as ``path``."""
+        return self._staged[path]
+
+    def commit(self) -> None:
+        """Put every output in place (permissions as a plain ``open`` gives them)."""
+        from .._util import current_umask
+        from ._interrupt import deferred
+
+        mode = 0o666 & ~current_umask()
+        with deferred():
+            for path, tmp in list(self._staged.items()):
+                os.chmod(tmp, mode)
+                os.replace(tmp, path)
+                del self._staged[path]
+
+    def discard(self) -> None:
+        """Remove every temporary not committed."""
+        for tmp in self._staged.values():
+            tmp.unlink(missing_ok=True)
+        self._staged.clear()
+
+
+def _key(path: Path) -> Path:
+    return Path(os.path.realpath(path))
 
 
 def write_json(path: Path, data: Any) -> None:

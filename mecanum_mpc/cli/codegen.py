@@ -7,7 +7,16 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ._common import UsageError, horizon, load_params, nonnegative_count, nonnegative_float, positive_float
+from ._common import (
+    UsageError,
+    check_size,
+    generated_bytes,
+    horizon,
+    load_params,
+    nonnegative_count,
+    nonnegative_float,
+    positive_float,
+)
 
 __all__ = ["add_parser", "run"]
 
@@ -39,6 +48,9 @@ def add_parser(sub: Any) -> None:
     cg.add_argument("--config", type=Path, default=None,
                     help="controller configuration, TOML: its [ocp] section is the generated problem, its [observer] "
                     "gain the generated disturbance observer's")
+    cg.add_argument("--prefix", default="mmpc",
+                    help="the C API's symbol prefix (default mmpc: mmpc_step, ...); two solvers under two prefixes "
+                         "link into one program (make static builds libPREFIX.a)")
     cg.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
     cg.add_argument("--build", action="store_true", help="compile the library and the example")
     cg.add_argument("--target", default="native", help="native (default) or aarch64-linux-gnu (a cross build)")
@@ -106,6 +118,8 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--qp-option {item!r}: expected KEY=VALUE")
         qp_options[key.strip()] = _option_value(value.strip())
     route = args.route or settings.get("route", "daqp")
+    check_size(f"--horizon {ocp.horizon}: the generated solver", generated_bytes(ocp.horizon),
+               "generate a shorter horizon (a longer --dt previews as far with fewer stages)")
     warning = check_period(ocp.dt, ocp.model.params, "control period (--dt)")
     if warning is not None:
         sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")
@@ -116,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
         out = codegen.generate(ocp, args.out, overwrite=args.overwrite, target=args.target,
                                qp_lib=args.qp_lib, disturbance_observer=config.observer.get("gain"),
                                qp_solver=route, qp_options=qp_options or None,
-                               budget={k: v for k, v in budget.items() if v is not None})
+                               budget={k: v for k, v in budget.items() if v is not None}, prefix=args.prefix)
     except BaseException:
         for directory in reversed(created):  # nothing half-made remains
             directory.rmdir()

@@ -16,8 +16,10 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from ._common import (
+    Outputs,
     RunFailed,
     UsageError,
+    check_horizon,
     check_output,
     generated_solver,
     horizon,
@@ -26,7 +28,8 @@ from ._common import (
     progress_bar,
     write_json,
 )
-from ._report import format_header, format_table, run_metadata
+from . import _scenario
+from ._report import format_header, format_table, format_verdict, run_metadata, run_warnings
 
 __all__ = ["SOLVERS", "TRAJECTORY_CHOICES", "add_run_options", "add_parsers", "format_table", "log_paths", "run"]
 
@@ -59,6 +62,8 @@ def _solver(text: str) -> str:
 def _trajectory(text: str) -> str:
     if text in TRAJECTORY_CHOICES:
         return text
+    if Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"trajectory {text!r} is a directory, expected a trajectory file PATH.csv")
     if text.lower().endswith(".csv"):
         return text
     raise argparse.ArgumentTypeError(
@@ -84,6 +89,7 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
                    help=f"MPC backend: {', '.join(SOLVERS)} or codegen:DIR (default rti; overrides the config's "
                    "[solver] name)")
     p.add_argument("--plant", choices=("seed", "rigid_body"), default="seed", help="plant model variant (default seed)")
+    _scenario.add_options(p)
     p.add_argument("--x0", type=_pose, default=None,
                    help="absolute start pose X,Y,THETA at rest (default: reference start + (0.3, -0.3, 0.2))")
     p.add_argument("--params", type=Path, default=None, help="robot parameters, TOML")
@@ -126,10 +132,12 @@ def _record_dt(periods: Sequence[float]) -> float:
     )
 
 
-def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) -> list[Any]:
-    """One Case a controller: the config file's settings, the flags over them."""
-    from ..sweep import Case
+def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) -> tuple[list[Any], list[str]]:
+    """One Case a controller (the config file's settings, the flags over them), and the notes on the scenario
+    (``note: ...`` or ``warning: ...``) that the command prints once its runs are done."""
+    from ..sweep import Case, build_reference
 
+    _check_flags(args, controllers)
     params = load_params(args.params)
     if args.trajectory.lower().endswith(".csv") and not Path(args.trajectory).is_file():
         raise UsageError(f"trajectory file {args.trajectory!r} does not exist")
@@ -139,13 +147,33 @@ def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) ->
     if "mpc" in controllers and str(fields.get("solver", "")).startswith("codegen:"):
         fields, params = _for_generated(args, fields, params, config)
     defaults = Case()
-    periods = [fields.get("mpc_dt", defaults.mpc_dt) if c == "mpc" else fields.get("pi_dt", defaults.pi_dt)
-               for c in controllers]
-    common = dict(trajectory=args.trajectory, duration=args.duration, params=params, plant_variant=args.plant,
-                  x0=args.x0, record_dt=_record_dt(periods))
-    cases = [Case(controller=c, **common, **fields) for c in controllers]
+    periods = {c: fields.get("mpc_dt", defaults.mpc_dt) if c == "mpc" else fields.get("pi_dt", defaults.pi_dt)
+               for c in controllers}
+    conditions = _scenario.case_fields(args, params)
+    if conditions.get("delay"):
+        _scenario.check_delay(conditions["delay"], periods)
+    preview = (fields.get("horizon", defaults.horizon) * periods["mpc"]) if "mpc" in periods else None
+    duration, note = _scenario.reference_end(build_reference(args.trajectory), args.duration, preview)
+    common = dict(trajectory=args.trajectory, duration=duration, params=params, plant_variant=args.plant,
+                  x0=args.x0, record_dt=_record_dt(list(periods.values())))
+    cases = [Case(controller=c, **common, **conditions, **fields) for c in controllers]
     _check_scenario(args, cases)
-    return cases
+    return cases, [note] if note else []
+
+
+#: The flags of one controller only: given to a run without that controller, they are refused.
+CONTROLLER_FLAGS = {"mpc": (("solver", "--solver"), ("horizon", "--horizon"), ("dt", "--dt")),
+                    "pi": (("pi_dt", "--pi-dt"),)}
+
+
+def _check_flags(args: argparse.Namespace, controllers: Sequence[str]) -> None:
+    """Refuse flags that apply to no controller of the run (``track --controller pi --horizon 50``)."""
+    for owner, flags in CONTROLLER_FLAGS.items():
+        given = [f"{flag} {getattr(args, name)}" for name, flag in flags if getattr(args, name) is not None]
+        if given and owner not in controllers:
+            raise UsageError(f"{', '.join(given)} {'applies' if len(given) == 1 else 'apply'} to the {owner}, not "
+                             f"to --controller {controllers[0]}: drop {'it' if len(given) == 1 else 'them'} or use "
+                             f"--controller {owner}")
 
 
 def _for_generated(args: argparse.Namespace, fields: dict[str, Any], params: Any,
@@ -189,6 +217,9 @@ def _check_scenario(args: argparse.Namespace, cases: Sequence[Any]) -> None:
 
     if args.x0 is not None:
         check_plausible(args.x0, cases[0].params, "--x0")
+    for case in cases:
+        if case.controller == "mpc" and not case.solver.startswith("codegen:"):
+            check_horizon(case.horizon)
     sizes = [case_size(c, _keeps_predictions(args, c)) for c in cases]
     warnings = []
     for case, size in zip(cases, sizes):
@@ -220,14 +251,17 @@ def log_paths(path: Path | None, controllers: Sequence[str]) -> dict[str, Path]:
     return {c: path.with_name(f"{path.stem}-{c}{path.suffix}") for c in controllers}
 
 
-def _check_outputs(args: argparse.Namespace, controllers: Sequence[str]) -> dict[str, Path]:
-    """Refuse unwritable outputs before any work; returns the log paths."""
+def _declare_outputs(args: argparse.Namespace, controllers: Sequence[str], out: Any) -> dict[str, Path]:
+    """Declare every output in ``out`` (:class:`~._common.Outputs`), refusing unwritable ones and two outputs on
+    one path before any work; returns the log paths."""
     from ..animation import check_writable
 
-    check_output(args.json, "json")
-    check_output(args.plot, "plot")
+    out.inputs(trajectory=args.trajectory if str(args.trajectory).lower().endswith(".csv") else None,
+               params=args.params, config=args.config, plant_params=args.plant_params)
+    out.add("json", args.json)
+    out.add("plot", args.plot)
     logs = log_paths(args.log, controllers)
-    for path in logs.values():
+    for name, path in logs.items():
         if path.suffix.lower() not in (".csv", ".npz", ".mcap", ".db3", ""):
             raise UsageError(f"--log {str(args.log)!r} must end in .csv or .npz, or .mcap or .db3 for a ROS 2 bag "
                              "(no suffix: a bag folder)")
@@ -237,10 +271,14 @@ def _check_outputs(args: argparse.Namespace, controllers: Sequence[str]) -> dict
             from ..bags import require
 
             require()  # a missing optional package is refused before the run, not after it
-        check_output(path, "log")
+        if path.suffix == "":  # a bag folder: its writer makes it whole under a scratch name, never over another
+            check_output(path, "log")
+            continue
+        out.add("log", path, None if path == args.log else f"--log {str(args.log)!r} (the {name}'s log "
+                f"{str(path)!r})")
     if args.animate is not None:
-        check_output(args.animate, "animate")
         check_writable(args.animate)
+        out.add("animate", args.animate)
     return logs
 
 
@@ -251,43 +289,59 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
     from ..config import checked_controller, load
     from ..sweep import case_size, simulate_case
 
-    log_files = _check_outputs(args, controllers)
-    config = load(args.config) if args.config is not None else None
-    cases = _cases(args, controllers, config)
-    results, summaries, metas = {}, {}, {}
-    for case in cases:
-        controller = checked_controller(case, config)  # built once here; the run reuses it
-        size = case_size(case, _keeps_predictions(args, case))
-        logger.info("%s run: %d control steps of %g s", case.controller, size.steps, size.control_dt)
-        start = time.perf_counter()
-        with progress_bar(args, f"{case.controller} run") as bar:
-            res = simulate_case(case, keep_predictions=_keeps_predictions(args, case), progress=bar)
-        logger.info("%s ran in %.1f s", case.controller, time.perf_counter() - start)
-        if res.failures == res.t_u.size and res.t_u.size and not args.keep_going:
-            counts = ", ".join(f"{status}: {n}" for status, n in res.info.status_counts().items())
-            raise RunFailed(f"the {case.controller} failed every one of its {res.t_u.size} control steps ({counts}); "
-                            "nothing written (--keep-going writes the results anyway)")
-        results[case.controller] = res
-        metas[case.controller] = {**run_metadata(case, controller, args.params, args.config),
-                                  "duration": float(res.t[-1])}
-        summaries[case.controller] = {**metrics.summarize(res), "controller": case.controller,
-                                      "solver": case.solver if case.controller == "mpc" else None,
-                                      "meta": metas[case.controller]}
-    first = results[controllers[0]]
-    if args.json is not None:
-        write_json(args.json, summaries if len(controllers) > 1 else summaries[controllers[0]])
-    for name, path in log_files.items():
-        robot = next(case.params for case in cases if case.controller == name)
-        logs.write_log(logs.from_result(results[name], meta=metas[name]), path, params=robot)
-    if args.plot is not None:
-        fig = plotting.comparison_figure(results) if len(controllers) > 1 else plotting.run_figure(first)
-        plotting.save_figure(fig, args.plot)
-    if args.animate is not None:
-        from ..animation import animate
+    with Outputs() as out:
+        log_files = _declare_outputs(args, controllers, out)
+        config = load(args.config) if args.config is not None else None
+        cases, notes = _cases(args, controllers, config)
+        results, summaries, metas = {}, {}, {}
+        for case in cases:
+            try:
+                controller = checked_controller(case, config)  # built once here; the run reuses it
+            except MemoryError as exc:  # a generated solver whose mmpc_create finds too little memory
+                raise UsageError(f"--solver {case.solver}: the solver cannot be created here ({exc}): generate it "
+                                 "with a shorter --horizon") from None
+            size = case_size(case, _keeps_predictions(args, case))
+            logger.info("%s run: %d control steps of %g s", case.controller, size.steps, size.control_dt)
+            start = time.perf_counter()
+            with progress_bar(args, f"{case.controller} run") as bar:
+                res = simulate_case(case, keep_predictions=_keeps_predictions(args, case), progress=bar)
+            logger.info("%s ran in %.1f s", case.controller, time.perf_counter() - start)
+            if res.failures == res.t_u.size and res.t_u.size and not args.keep_going:
+                counts = ", ".join(f"{status}: {n}" for status, n in res.info.status_counts().items())
+                raise RunFailed(f"the {case.controller} failed every one of its {res.t_u.size} control steps "
+                                f"({counts}); nothing written (--keep-going writes the results anyway)")
+            results[case.controller] = res
+            metas[case.controller] = {**run_metadata(case, controller, args.params, args.config),
+                                      "duration": float(res.t[-1]),
+                                      "conditions": _scenario.conditions(case, args.plant_params)}
+            warned = run_warnings(res, case.controller, case.plant_params)
+            for line in warned:
+                sys.stderr.write(f"mecanum-mpc: warning: {line}\n")
+            summaries[case.controller] = {**metrics.summarize(res), "controller": case.controller,
+                                          "solver": case.solver if case.controller == "mpc" else None,
+                                          "warnings": warned, "meta": metas[case.controller]}
+        for note in notes:
+            sys.stderr.write(f"mecanum-mpc: {note}\n")
+        first = results[controllers[0]]
+        if args.json is not None:
+            write_json(out.staged(args.json), summaries if len(controllers) > 1 else summaries[controllers[0]])
+        for name, path in log_files.items():
+            robot = next(case.params for case in cases if case.controller == name)
+            target = path if path.suffix == "" else out.staged(path)  # a bag folder is written whole by its writer
+            logs.write_log(logs.from_result(results[name], meta=metas[name]), target, params=robot)
+        if args.plot is not None:
+            fig = plotting.comparison_figure(results) if len(controllers) > 1 else plotting.run_figure(first)
+            plotting.save_figure(fig, out.staged(args.plot))
+        if args.animate is not None:
+            from ..animation import animate
 
-        with progress_bar(args, "animation", unit="frame") as bar:
-            animate(results if len(results) > 1 else first, args.animate, cases[0].params, progress=bar)
+            with progress_bar(args, "animation", unit="frame") as bar:
+                animate(results if len(results) > 1 else first, out.staged(args.animate), cases[0].params,
+                        progress=bar)
+        out.commit()
     # printed last: a reader that stops early (``| head``) cannot cost a file
     print(format_header(first, metas))
     print(format_table(summaries))
+    if len(summaries) > 1:
+        print(format_verdict(summaries))
     return 0
