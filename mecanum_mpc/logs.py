@@ -6,7 +6,9 @@ from t until the next row's time. The CSV form has a header row naming these col
 t is strictly increasing, uniform or not. Optional columns ``x_ref, y_ref, theta_ref, vx_ref, vy_ref, omega_ref``
 hold the reference state at t; other columns are ignored. The NPZ form holds the same names as arrays, plus the
 per-step solver record (``status``, ``success``, ``iterations``, ``solve_time_s``, ``fallback``, ``clamped``,
-``u_commanded``, and ``x_pred`` when predictions were kept) and ``meta``, a JSON text describing the run.
+``u_commanded``, and ``x_pred`` when predictions were kept) and ``meta``, a JSON text describing the run. A CSV
+carries the same ``meta`` in comment lines before its header, ``# meta: {...}`` (one JSON object a line, merged);
+other lines starting with ``#`` are comments.
 
 Note that ``vx, vy, omega`` here are the state's robot-frame velocities; a trajectory CSV's are global-frame.
 """
@@ -41,6 +43,8 @@ RECORD_FIELDS: tuple[str, ...] = (
     "status", "success", "iterations", "solve_time_s", "fallback", "clamped", "u_commanded", "x_pred",
 )
 SUFFIXES = (".csv", ".npz")
+#: A CSV line that starts so holds (part of) the log's ``meta`` as a JSON object.
+META_PREFIX = "# meta: "
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -124,6 +128,8 @@ def _write_csv(log: RunLog, tmp: str) -> None:
     parts = [log.t[:, None], log.x, log.u] + ([log.reference] if log.reference is not None else [])
     table = np.hstack(parts)
     with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        if log.meta:
+            fh.write(META_PREFIX + json.dumps(log.meta, default=str) + "\n")
         writer = csv.writer(fh)
         writer.writerow(header)
         writer.writerows([[repr(float(v)) for v in row] for row in table])
@@ -174,7 +180,14 @@ def _read_csv(path: Path) -> RunLog:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"log {str(path)!r} cannot be read as UTF-8 text: {exc}") from None
-    reader = csv.reader(io.StringIO(text))
+    meta: dict[str, Any] = {}
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if line.lstrip().startswith("#"):
+            if line.lstrip().startswith(META_PREFIX.strip()):
+                meta.update(_meta_line(path, i + 1, line.lstrip()[len(META_PREFIX.strip()):]))
+            lines[i] = ""  # a comment: kept as an empty line, so that the rows keep their line numbers
+    reader = csv.reader(io.StringIO("\n".join(lines)))
     rows = [(reader.line_num, [c.strip() for c in cells]) for cells in reader if any(c.strip() for c in cells)]
     if not rows:
         raise ValueError(f"log {str(path)!r} is empty (expected a header {','.join(LOG_COLUMNS)} and rows)")
@@ -200,7 +213,18 @@ def _read_csv(path: Path) -> RunLog:
             values[r, c] = v
     ref = values[:, len(LOG_COLUMNS):] if has_reference else None
     _check_arrays(values[:, 0], values[:, 1:7], values[:, 7:11], ref, f"log {str(path)!r}", [r[0] for r in rows[1:]])
-    return RunLog(values[:, 0], values[:, 1:7], values[:, 7:11], ref, source=str(path))
+    return RunLog(values[:, 0], values[:, 1:7], values[:, 7:11], ref, meta=meta, source=str(path))
+
+
+def _meta_line(path: Path, line: int, text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = None
+    if not isinstance(value, dict):
+        raise ValueError(f"log {str(path)!r}: line {line}: a '{META_PREFIX.strip()}' comment must hold a JSON "
+                         f"object, got {text.strip()[:40]!r}")
+    return value
 
 
 def _read_npz(path: Path) -> RunLog:

@@ -332,8 +332,9 @@ def test_bad_log_files_are_value_errors(tmp_path, kind, message):
 
 
 def _cli_fails_cleanly(args, tmp_path, capsys, message):
+    # these logs record no robot: --assume-reference lets the case reach what it is about
     out = tmp_path / "robot.toml"
-    status = main(["identify", *args, "--out", str(out), "--json", str(tmp_path / "fit.json"),
+    status = main(["identify", *args, "--assume-reference", "--out", str(out), "--json", str(tmp_path / "fit.json"),
                    "--plot", str(tmp_path / "fit.png")])
     captured = capsys.readouterr()
     err = captured.err
@@ -393,7 +394,7 @@ def test_cli_writes_a_toml_that_params_reads(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # the same log with two parameters known: those are marked in the table
     r = subprocess.run([sys.executable, "-m", "mecanum_mpc.cli", "identify", str(log), "--fit", "mass,inertia",
-                        "--out", str(tmp_path / "two.toml")], capture_output=True, text=True, timeout=300)
+                        "--assume-reference", "--out", str(tmp_path / "two.toml")], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "(known)" in r.stdout and r.stdout.count("(known)") == 2
 

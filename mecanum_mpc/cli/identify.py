@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from .._util import atomic_write
-from ._common import UsageError, check_output, load_params, positive_float, write_json
+from ._common import UsageError, check_output, positive_float, write_json
 
 __all__ = ["add_parser", "run"]
 
@@ -22,7 +23,11 @@ def add_parser(sub: Any) -> None:
     p.add_argument("log", type=Path, metavar="LOG", help="run log, .csv or .npz (t,x,y,theta,vx,vy,omega,T1..T4)")
     p.add_argument("--variant", choices=("seed", "rigid_body"), default="seed", help="model to fit (default seed)")
     p.add_argument("--known", type=Path, default=None,
-                   help="robot TOML: the values of the parameters not fitted (default: the reference robot)")
+                   help="robot TOML: the values of the parameters not fitted (default: the robot the log records; "
+                        "without either, refused unless --assume-reference)")
+    p.add_argument("--assume-reference", action="store_true",
+                   help="take the parameters not fitted from the reference robot when neither --known nor the log "
+                        "gives them (the wheel radius and half length scale the fitted mass and inertia)")
     p.add_argument("--fit", default="mass,inertia,viscous_friction,rotational_friction",
                    help="comma-separated parameters to fit (default: all four)")
     p.add_argument("--segment", type=positive_float("segment"), default=2.0,
@@ -33,18 +38,54 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(handler=run)
 
 
+def known_robot(args: argparse.Namespace, log: Any) -> tuple[Any, str, list[str]]:
+    """(robot, where it came from, warnings): ``--known``, else the log's record, else (with
+    ``--assume-reference``) the reference robot; without any of them a UsageError."""
+    from ..identify.record import differences, recorded_robot
+    from ..params import RobotParams
+
+    recorded = recorded_robot(log)
+    if args.known is not None:
+        known = RobotParams.from_toml(args.known)
+        notes = []
+        if recorded is not None and differences(known, recorded):
+            notes.append(f"--known {args.known} and the robot {log.source} records differ "
+                         f"({'; '.join(differences(known, recorded))}): --known is used")
+        return known, f"--known {args.known}", notes
+    if recorded is not None:
+        return recorded, f"the robot {log.source} records", []
+    if args.assume_reference:
+        ref = RobotParams()
+        return ref, "the reference robot (--assume-reference)", [
+            f"assumed the reference robot's wheel_radius {ref.wheel_radius:g} m and half_length {ref.half_length:g} m: "
+            "the fitted mass and viscous friction scale with 1/wheel_radius, the inertia and rotational friction with "
+            "half_length/wheel_radius, and the intervals do not include that"]
+    raise UsageError(
+        f"{log.source} records no robot (no 'params' in its meta) and --known is not given: the parameters not "
+        "fitted (wheel_radius, half_length, the limits, any not in --fit) would be guesses, and a wrong wheel radius "
+        "or half length biases the fitted mass and inertia; give --known ROBOT.toml, or --assume-reference to take "
+        "the reference robot's"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Identify, write the TOML (and the figure and JSON when asked), then print the table."""
     from ..identify import identify
+    from ..logs import read_log
 
     for path, what in ((args.out, "out"), (args.plot, "plot"), (args.json, "json")):
         check_output(path, what)
     if args.out.suffix.lower() != ".toml":
         raise UsageError(f"--out {str(args.out)!r} must end in .toml")
-    known = load_params(args.known)
     fit = [name.strip() for name in args.fit.split(",") if name.strip()]
+    log = read_log(args.log)
+    known, known_text, notes = known_robot(args, log)
+    plant = log.meta.get("plant")
+    if plant in ("seed", "rigid_body") and plant != args.variant:
+        notes.append(f"{log.source} records a {plant} plant; fitting the {args.variant} model (--variant {plant} "
+                     "fits the other)")
     start = time.perf_counter()
-    result = identify(args.log, variant=args.variant, fit=fit, known=known, segment=args.segment)
+    result = identify(log, variant=args.variant, fit=fit, known=known, segment=args.segment)
     logger.info("identified in %.2f s", time.perf_counter() - start)
     figure = None
     if args.plot is not None:
@@ -60,10 +101,13 @@ def run(args: argparse.Namespace) -> int:
 
         save_figure(figure, args.plot)
     if args.json is not None:
-        write_json(args.json, result.to_dict())
+        write_json(args.json, result.to_dict() | {"known_source": known_text})
+    for note in notes + list(result.warnings):
+        sys.stderr.write(f"mecanum-mpc: warning: {note}\n")
     # printed last: a reader that stops early (``| head``) cannot cost a file
     print(f"{result.source}: {result.t.shape[0]} rows, {result.t[-1] - result.t[0]:.3g} s, "
           f"{result.variant} model, {result.segment_starts.shape[0]} segments")
+    print(f"parameters not fitted from {known_text}")
     print(result.summary())
     print(f"wrote {args.out}")
     return 0

@@ -7,6 +7,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..control.base import fastest_time_constant
+from ..params import RobotParams
+
 #: The parameters the dynamics reveal (the wheel radius and half length only scale the torques' effect together
 #: with the mass and inertia, so a log cannot separate them).
 FITTABLE: tuple[str, ...] = ("mass", "inertia", "viscous_friction", "rotational_friction")
@@ -69,6 +72,21 @@ def check_intervals(t: np.ndarray, source: str) -> None:
             f"{source}: the interval from t = {t[k]:.6g} s to {t[k + 1]:.6g} s is {h[k]:.3g} s, more than "
             f"{GAP_FACTOR:g} times the median {median:.3g} s: a gap in the log (the torques would be taken as held "
             "across it); cut the log there"
+        )
+
+
+def check_sampling(t: np.ndarray, known: RobotParams, source: str) -> None:
+    """ValueError when the log's median interval exceeds the robot's fastest mechanical time constant
+    min(M/b, I/beta) (of ``known``): between two rows the velocities would settle to each held torque, so the log
+    shows the frictions' steady states but not the masses, and a typical cause is a time column in milliseconds."""
+    median = float(np.median(np.diff(t)))
+    tau = fastest_time_constant(known)
+    if median > tau:
+        raise ValueError(
+            f"{source}: the median interval between rows is {median:.3g} s, longer than the robot's fastest "
+            f"mechanical time constant min(M/b, I/beta) = {tau:.3g} s: its velocities settle between rows, so the "
+            f"log cannot show the mass or inertia; t must be in seconds (milliseconds? divide by 1000), sampled "
+            f"well within {tau:.3g} s"
         )
 
 

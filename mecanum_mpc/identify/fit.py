@@ -3,6 +3,7 @@ squares with CasADi's (sparse) Jacobians, with Gauss-Newton standard errors (doc
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -11,15 +12,19 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import norm
+from scipy.stats import t as student_t
 
 from .._util import positive, real
-from ..control.nmpc.estimator import ParameterEstimator
 from ..logs import RunLog, read_log
-from ..model import MecanumModel, ModelVariant
+from ..model import STATE_NAMES, MecanumModel, ModelVariant
 from ..params import RobotParams
-from .checks import FITTABLE, check_fit, check_intervals, check_motion, check_rank, check_rows, noise_std
+from .checks import (FITTABLE, check_fit, check_intervals, check_motion, check_rank, check_rows, check_sampling,
+                     noise_std)
 from .problem import Data, Problem, prepare, reduced_sensitivity
+from .misfit import NEGLIGIBLE, lag1_correlation, segment_robust_covariance, widen
+from .record import recorded_robot
 from .result import IdentificationResult
+from .start import starting_point
 
 __all__ = ["identify"]
 
@@ -28,6 +33,8 @@ logger = logging.getLogger(__name__)
 #: Fits with re-estimated noise weights: the first with the weights of the robust noise estimate, the second
 #: with those of the first fit's residuals.
 PASSES = 2
+#: Residual evaluations a pass may take: a bound known before the fit runs (a pass that reaches it says so).
+MAX_EVALUATIONS = 200
 
 
 def identify(
@@ -55,8 +62,10 @@ def identify(
     fit : sequence of str, default all of ``FITTABLE``
         The fields to fit (of mass, inertia, viscous_friction, rotational_friction).
     known : RobotParams, optional
-        The robot's known values: every field not fitted, and the starting point's scale (default
-        ``RobotParams()``).
+        The robot's known values: every field not fitted, and the starting point's scale. By default the robot
+        the log records (its ``meta``, see :func:`~mecanum_mpc.identify.record.recorded_robot`), else the
+        reference robot ``RobotParams()``, with a logged warning (a wrong wheel radius or half length biases the
+        mass and inertia however well the fit looks); ``result.known_from`` says which.
     segment : float, default 2.0
         Segment length, s. Longer segments carry more information per free state; shorter ones tolerate
         disturbances the model lacks.
@@ -81,19 +90,25 @@ def identify(
     source = log.source or "the log"
     model_variant = ModelVariant.parse(variant)
     names = check_fit(fit)
+    known_from = "known"
     if known is None:
-        known = RobotParams()
+        known, known_from = recorded_robot(log), "log"
+        if known is None:
+            known, known_from = RobotParams(), "reference"
+            logger.warning("%s records no robot and known= is not given: the parameters not fitted are the "
+                           "reference robot's", source)
     if not isinstance(known, RobotParams):
         raise ValueError(f"known={known!r} must be a RobotParams")
     segment = positive(segment, "segment", "s")
     level = real(level, "level", low=0.0, high=1.0, low_open=True, high_open=True)
     check_rows(len(log), source)
     check_intervals(log.t, source)
+    check_sampling(log.t, known, source)
 
     data = prepare(log, segment)
     sigma = noise_std(data.y)
     check_motion(data.y, sigma, names, source)
-    start = _starting_point(data, known, model_variant, names, sigma)
+    start = starting_point(data.y, data.u, data.h, known, model_variant, names, sigma)
     problem = Problem(MecanumModel(start, model_variant), data, names, start.to_vector())
     cache = _Cache(problem)
     z = problem.initial()
@@ -106,8 +121,9 @@ def identify(
     for _ in range(PASSES):
         w = weights
         sol = least_squares(lambda zz, w=w: cache(zz, w)[0], z, jac=lambda zz, w=w: cache.jacobian(zz, w),
-                            method="trf", tr_solver="lsmr", x_scale="jac")
+                            method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=MAX_EVALUATIONS)
         z, evaluations = sol.x, evaluations + int(sol.nfev)
+        stopped = sol.status == 0
         residuals = cache(z, w)[0].reshape(-1, 6)[: data.n] / w
         dof = max(data.n - problem.n_variables / 6.0, 1.0)
         weights = 1.0 / _floor(np.sqrt(np.sum(residuals**2, axis=0) / dof), data.y)
@@ -116,7 +132,15 @@ def identify(
     r, Js, Jq, X = cache(z, w)
     sensitivity = reduced_sensitivity(Js, Jq)
     check_rank(sensitivity, data.y, sigma, names, source)
-    return _result(problem, data, z, r, sensitivity, X, known, names, model_variant, level, source, evaluations)
+    result = _result(problem, data, z, r, sensitivity, X, known, names, model_variant, level, source, evaluations,
+                     known_from)
+    if stopped:
+        note = (f"the least-squares solver stopped at its limit of {MAX_EVALUATIONS} evaluations before "
+                "converging: the values may not be the best fit")
+        result = dataclasses.replace(result, warnings=result.warnings + (note,))
+    for text in result.warnings:  # the result carries them: the caller says them
+        logger.info("%s: %s", source, text)
+    return result
 
 
 class _Cache:
@@ -145,21 +169,6 @@ def _floor(sigma: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.maximum(sigma, 1e-9 * scale)
 
 
-def _starting_point(
-    data: Data, known: RobotParams, variant: ModelVariant, fit: tuple[str, ...], sigma: np.ndarray
-) -> RobotParams:
-    """``known`` with the fitted fields from a batch least-squares regression (the recursive estimator without
-    forgetting, in a wide box): a start near the solution, biased a little by the noise it treats as exact."""
-    noise = np.sqrt(2.0) * _floor(sigma[3:6], data.y[:, 3:6])
-    estimator = ParameterEstimator(MecanumModel(known, variant), forgetting=1.0, bounds=(0.1, 10.0), prior=1.0,
-                                   noise_std=(float(noise[0]), float(noise[1]), float(noise[2])))
-    estimator.update(data.y[0], data.u[0], 1.0)
-    for k in range(1, data.n):
-        estimator.update(data.y[k], data.u[k - 1], float(data.h[k - 1]))
-    estimate = estimator.estimate
-    return known.replace(**{name: estimate[name] for name in fit})
-
-
 def _result(
     problem: Problem,
     data: Data,
@@ -173,14 +182,29 @@ def _result(
     level: float,
     source: str,
     evaluations: int,
+    known_from: str,
 ) -> IdentificationResult:
     _, q = problem.split(z)
     p = problem.params(q)
     dof = max(6 * data.n - problem.n_variables, 1)
     s2 = float(r @ r) / dof
-    covariance = s2 * np.linalg.inv(sensitivity.T @ sensitivity)
+    gauss_newton = s2 * np.linalg.inv(sensitivity.T @ sensitivity)
+    robust = segment_robust_covariance(sensitivity, r, data.segments)
+    covariance, factor = widen(gauss_newton, robust, data.segments)
     se_log = np.sqrt(np.diag(covariance))
-    zq = float(norm.ppf(0.5 + level / 2.0))
+    residuals = (X[: data.n] - data.y)
+    correlation = lag1_correlation(residuals, data.length)
+    warnings = []
+    if np.any(factor > 1.0) and float(np.max(se_log)) > NEGLIGIBLE:
+        worst = int(np.argmax(factor))
+        states = ", ".join(f"{STATE_NAMES[i]} {correlation[i]:.2f}" for i in np.argsort(-np.abs(correlation))[:2])
+        warnings.append(
+            f"the residuals are not white noise of a right model (lag-1 autocorrelation {states}): the segments "
+            f"disagree more than their noise explains, so the intervals are widened (up to {factor[worst]:.3g} "
+            f"times, {fit[worst]}); look for what the model lacks (see the figure)")
+    # a widened error rests on the segments' spread: the quantile of Student's t with segments - 1 degrees of freedom
+    zq = np.where(factor > 1.0, student_t.ppf(0.5 + level / 2.0, max(data.segments - 1, 1)),
+                  norm.ppf(0.5 + level / 2.0))
     values = {name: float(p[j]) for name, j in zip(fit, problem.index)}
     params = known.replace(**values)
     predicted = X[: data.n]
@@ -190,11 +214,12 @@ def _result(
         fitted=fit,
         variant=variant.value,
         standard_error={n: values[n] * float(e) for n, e in zip(fit, se_log)},
-        interval={n: (values[n] * float(np.exp(-zq * e)), values[n] * float(np.exp(zq * e))) for n, e in zip(fit, se_log)},
+        interval={n: (values[n] * float(np.exp(-z * e)), values[n] * float(np.exp(z * e)))
+                  for n, e, z in zip(fit, se_log, zq)},
         level=level,
         covariance=covariance,
         rms_one_step=np.sqrt(np.mean(one_step**2, axis=0)),
-        rms_fit=np.sqrt(np.mean((predicted - data.y) ** 2, axis=0)),
+        rms_fit=np.sqrt(np.mean(residuals**2, axis=0)),
         singular_values=np.linalg.svd(sensitivity, compute_uv=False),
         t=data.t,
         measured=data.y,
@@ -202,4 +227,8 @@ def _result(
         segment_starts=data.starts,
         source=source,
         iterations=evaluations,
+        known_from=known_from,
+        widened={n: float(f) for n, f in zip(fit, factor)},
+        residual_correlation=correlation,
+        warnings=tuple(warnings),
     )

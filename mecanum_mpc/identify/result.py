@@ -50,6 +50,16 @@ class IdentificationResult:
         Where the log came from.
     iterations : int
         Evaluations of the residuals by the least-squares solver (all passes).
+    known_from : {"known", "log", "reference"}
+        Where the fields not fitted came from: ``known=``, the log's record of its robot, or the reference robot
+        (assumed).
+    widened : dict of str to float
+        Per fitted field, the factor its standard error was widened by (1: the Gauss-Newton one stands) because
+        the segments disagree more than white noise of a right model explains.
+    residual_correlation : ndarray, shape (6,)
+        Lag-1 autocorrelation of the fit's residuals per state (0 for white noise).
+    warnings : tuple of str
+        What a reader of the numbers should know (widened intervals, the reason).
     """
 
     params: RobotParams
@@ -68,6 +78,10 @@ class IdentificationResult:
     segment_starts: np.ndarray
     source: str = ""
     iterations: int = 0
+    known_from: str = "known"
+    widened: dict[str, float] = dataclasses.field(default_factory=dict)
+    residual_correlation: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6))
+    warnings: tuple[str, ...] = ()
 
     def relative_error(self, truth: RobotParams) -> dict[str, float]:
         """``(fitted - true) / true`` per fitted field."""
@@ -109,6 +123,10 @@ class IdentificationResult:
             "rms_fit": dict(zip(STATE_NAMES, self.rms_fit.tolist())),
             "rms_one_step": dict(zip(STATE_NAMES, self.rms_one_step.tolist())),
             "singular_values": self.singular_values.tolist(),
+            "known_from": self.known_from,
+            "widened": dict(self.widened),
+            "residual_correlation": dict(zip(STATE_NAMES, self.residual_correlation.tolist())),
+            "warnings": list(self.warnings),
             "samples": int(self.t.shape[0]),
             "segments": int(self.segment_starts.shape[0]),
         }
