@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence, Union, cast
 
 import numpy as np
+import numpy.typing as npt
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure, SubFigure
 
@@ -209,6 +210,25 @@ def plot_timing(timed: Union["TimedPath", "TimingProfile"], ax: Axes | None = No
     ax.set_title(f"time-optimal timing: {timing.duration:.3g} s over {timing.length:.3g} m, "
                  f"margin {timing.margin:g} ({timing.variant})")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, fontsize="small")
+    return ax.figure
+
+
+def plot_planned_path(timed: "TimedPath", points: npt.ArrayLike, ax: Axes | None = None) -> Figure | SubFigure:
+    """The x-y view of a planned path: the input points and the polyline through them, the planned path on top
+    (equal axes, so that a corner cut or a bulge shows at its true size)."""
+    ax = _axes(ax, (6.0, 5.0))
+    pts = np.asarray(points, dtype=float)
+    ax.plot(pts[:, 0], pts[:, 1], "--", color="0.6", lw=1.0, zorder=1)
+    ax.plot(pts[:, 0], pts[:, 1], "o", color="tab:orange", ms=4, label=f"input points ({pts.shape[0]})", zorder=3)
+    s = np.linspace(0.0, timed.geometry.length, 4001)
+    q = timed.geometry.evaluate(s)[0]
+    ax.plot(q[:, 0], q[:, 1], color="k", lw=1.5, label="planned path", zorder=2)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"planned path: {timed.geometry.length:.3g} m")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
     return ax.figure
 
 
