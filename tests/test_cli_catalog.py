@@ -38,6 +38,14 @@ FILES = {
     "line.csv": LINE,
     "line_theta.csv": "x,y,theta\n0,0,0\n1,0,0\n",
     "existing/": None,  # an empty folder
+    # logs: 30 rows that read, a robot's own (no record of the robot), one in milliseconds, a bad meta comment
+    "norobot.csv": "t,x,y,theta,vx,vy,omega,T1,T2,T3,T4\n" + "".join(f"{k * 0.02:g},0,0,0,0,0,0,0,0,0,0\n"
+                                                                      for k in range(30)),
+    "ms.csv": "t,x,y,theta,vx,vy,omega,T1,T2,T3,T4\n" + "".join(f"{k * 20},0,0,0,0,0,0,0,0,0,0\n" for k in range(30)),
+    "badmeta.csv": "# meta: [1, 2]\nt,x,y,theta,vx,vy,omega,T1,T2,T3,T4\n0,0,0,0,0,0,0,0,0,0,0\n",
+    "waypoints.csv": "x,y\n0,0\n1.5,0\n1.5,1.0\n0.5,1.0\n0.5,2.0\n2.5,2.0\n",  # examples/path.csv
+    "back.csv": "x,y\n0,0\n1,0\n0,0\n",
+    "back_theta.csv": "x,y,theta\n0,0,0\n1,0,0\n1,0,3.14159\n0,0,3.14159\n",
 }
 
 CATALOG: list[tuple[list[str], str]] = [
@@ -117,6 +125,21 @@ CATALOG: list[tuple[list[str], str]] = [
     (["plan", "line.csv", "--out", "timed.csv", "--params", "nope.toml"], "does not exist"),
     (["plan", "line.csv", "--out", "no/such/dir/out.csv"], "does not exist"),
     (["plan", "line.csv", "--out", "line.csv"], "is the input path"),
+    (["plan", "back.csv", "--out", "timed.csv"], "the path back.csv reverses at point 1 (1, 0): it turns back by "
+                                                 "180.0 degrees"),
+    (["plan", "back_theta.csv", "--out", "timed.csv"], "the path back_theta.csv reverses at point 1"),
+    (["plan", "waypoints.csv", "--out", "timed.csv", "--grid", "12"], "at --grid 12 the planned path leaves the "
+                                                                      "polyline"),
+    (["plan", "line.csv", "--out", "timed.csv", "--tolerance", "0"], "tolerance '0' must be a positive length in m"),
+    (["plan", "line.csv", "--out", "timed.csv", "--corner-radius", "-1"], "corner-radius '-1' must be a positive"),
+    # -- identify: the robot the parameters not fitted come from, and logs that cannot be fitted
+    (["identify", "norobot.csv", "--out", "robot.toml"], "norobot.csv records no robot (no 'params' in its meta) and "
+                                                         "--known is not given"),
+    (["identify", "ms.csv", "--assume-reference", "--out", "robot.toml"],
+     "the median interval between rows is 20 s, longer than the robot's fastest mechanical time constant"),
+    (["identify", "badmeta.csv", "--out", "robot.toml"], "line 1: a '# meta:' comment must hold a JSON object"),
+    (["identify", "norobot.csv", "--known", "nope.toml", "--out", "robot.toml"], "does not exist"),
+    (["identify", "norobot.csv", "--out", "robot.txt"], "must end in .toml"),
 ]
 
 
@@ -142,7 +165,8 @@ def test_bad_input(tmp_path, monkeypatch, capfd, generated, args, fragment):
         elif name in args:
             (tmp_path / name).write_text(text)
     argv = [a.format(**generated) for a in args]
-    outputs = {"track": ("--json", "--log", "--plot"), "compare": ("--json", "--log", "--plot"), "plan": ("--plot",)}
+    outputs = {"track": ("--json", "--log", "--plot"), "compare": ("--json", "--log", "--plot"), "plan": ("--plot",),
+               "identify": ("--json", "--plot")}
     for option in outputs.get(argv[0], ()):  # outputs, none of which may appear
         if option not in argv:
             argv += [option, {"--json": "out.json", "--log": "out.csv", "--plot": "out.png"}[option]]

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..trajectory import corridor
 from ..trajectory.corridor import TOLERANCE
-from ._common import UsageError, check_output, load_params, positive_float
+from ._common import UsageError, check_output, load_params
 
 __all__ = ["add_parser", "run", "SAMPLES_PER_INTERVAL"]
 
@@ -34,6 +34,21 @@ def _heading(text: str) -> str | float:
     return value
 
 
+def _metres(name: str) -> Any:
+    """An argparse type: a positive, finite length in m, the error naming the option."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
+        if not math.isfinite(value) or value <= 0:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} must be a positive length in m")
+        return value
+
+    return parse
+
+
 def add_parser(sub: Any) -> None:
     """The ``plan`` subcommand."""
     p = sub.add_parser("plan", help="time-optimal timing of a path (CSV x,y[,theta]) under the robot's limits")
@@ -48,11 +63,11 @@ def add_parser(sub: Any) -> None:
                    help="'tangent', 'path' (the file's theta column) or a fixed angle in rad "
                         "(default: the theta column if the file has one, else the tangent)")
     p.add_argument("--grid", type=int, default=200, help="grid points along the path, >= 3 (default 200)")
-    p.add_argument("--tolerance", type=positive_float("tolerance"), default=TOLERANCE,
+    p.add_argument("--tolerance", type=_metres("tolerance"), default=TOLERANCE,
                    help="largest distance of the planned path from the polyline through the points, m (default "
                         f"{TOLERANCE:g}): where a spline through the points would leave it, the corners are "
                         "rounded by arcs within it")
-    p.add_argument("--corner-radius", type=positive_float("corner-radius"), default=None,
+    p.add_argument("--corner-radius", type=_metres("corner-radius"), default=None,
                    help="round every corner by an arc of at most this radius, m (default: as large as --tolerance "
                         "allows, and only where a spline through the points would leave the tolerance)")
     p.add_argument("--plot", type=Path, default=None,
