@@ -10,7 +10,9 @@ per-step solver record (``status``, ``success``, ``iterations``, ``solve_time_s`
 carries the same ``meta`` in comment lines before its header, ``# meta: {...}`` (one JSON object a line, merged);
 other lines starting with ``#`` are comments.
 
-Note that ``vx, vy, omega`` here are the state's robot-frame velocities; a trajectory CSV's are global-frame.
+Note that ``vx, vy, omega`` here are the state's robot-frame velocities; a trajectory CSV's are global-frame. A CSV
+without all three (a robot that logs its poses only) is read with them differentiated from the poses, and its
+``meta["velocities"]`` says so.
 """
 
 from __future__ import annotations
@@ -36,6 +38,11 @@ __all__ = ["LOG_COLUMNS", "REFERENCE_COLUMNS", "RunLog", "from_result", "write_l
 STATE_COLUMNS: tuple[str, ...] = ("x", "y", "theta", "vx", "vy", "omega")
 TORQUE_COLUMNS: tuple[str, ...] = ("T1", "T2", "T3", "T4")
 LOG_COLUMNS: tuple[str, ...] = ("t", *STATE_COLUMNS, *TORQUE_COLUMNS)
+#: The velocity columns a log of poses lacks: :func:`read_log` then differentiates the poses and says so in the
+#: meta (``meta[VELOCITIES_KEY] == DIFFERENTIATED``), so that a fit can weigh the poses alone.
+VELOCITY_COLUMNS: tuple[str, ...] = ("vx", "vy", "omega")
+VELOCITIES_KEY = "velocities"
+DIFFERENTIATED = "differentiated from the poses"
 #: The optional reference columns.
 REFERENCE_COLUMNS: tuple[str, ...] = tuple(f"{c}_ref" for c in STATE_COLUMNS)
 #: The solver record's arrays in the NPZ form.
@@ -194,7 +201,8 @@ def _read_csv(path: Path) -> RunLog:
     header = rows[0][1]
     index = {name.lower(): i for i, name in enumerate(header)}
     missing = [c for c in LOG_COLUMNS if c.lower() not in index]
-    if missing:
+    poses_only = sorted(missing) == sorted(VELOCITY_COLUMNS)
+    if missing and not poses_only:
         raise ValueError(_missing_message(path, header, missing))
     wanted = list(LOG_COLUMNS) + [c for c in REFERENCE_COLUMNS if c in index]
     has_reference = len(wanted) == len(LOG_COLUMNS) + len(REFERENCE_COLUMNS)
@@ -203,6 +211,9 @@ def _read_csv(path: Path) -> RunLog:
         if len(cells) != len(header):
             raise ValueError(f"log {str(path)!r}: row {line} has {len(cells)} cells, the header has {len(header)}")
         for c, name in enumerate(wanted):
+            if name.lower() not in index:  # a velocity of a log of poses: differentiated below
+                values[r, c] = 0.0
+                continue
             cell = cells[index[name.lower()]]
             try:
                 v = float(cell)
@@ -213,7 +224,19 @@ def _read_csv(path: Path) -> RunLog:
             values[r, c] = v
     ref = values[:, len(LOG_COLUMNS):] if has_reference else None
     _check_arrays(values[:, 0], values[:, 1:7], values[:, 7:11], ref, f"log {str(path)!r}", [r[0] for r in rows[1:]])
+    if poses_only:
+        values[:, 4:7] = body_velocities(values[:, 0], values[:, 1:4])
+        meta[VELOCITIES_KEY] = DIFFERENTIATED
     return RunLog(values[:, 0], values[:, 1:7], values[:, 7:11], ref, meta=meta, source=str(path))
+
+
+def body_velocities(t: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Robot-frame velocities (n, 3) of poses (n, 3) at times t (n,): second-order differences of the pose (the
+    heading unwrapped) rotated into the robot frame, ``[vx, vy] = Rot(theta)^T [X', Y']``, ``omega = theta'``."""
+    theta = np.unwrap(pose[:, 2])
+    dX, dY, dtheta = (np.gradient(c, t) for c in (pose[:, 0], pose[:, 1], theta))
+    c, s = np.cos(theta), np.sin(theta)
+    return np.column_stack([c * dX + s * dY, -s * dX + c * dY, dtheta])
 
 
 def _meta_line(path: Path, line: int, text: str) -> dict[str, Any]:

@@ -125,3 +125,32 @@ def test_white_noise_keeps_the_gauss_newton_intervals():
     result = identify.identify(synthetic_log(truth, "seed", 2, duration=12.0), known=truth)
     assert set(result.widened.values()) == {1.0} and result.warnings == ()
     assert np.all(np.abs(result.residual_correlation) < 0.2)
+
+
+def _pose_csv(path, log):
+    rows = np.column_stack([log.t, log.x[:, :3], log.u])
+    path.write_text("t,x,y,theta,T1,T2,T3,T4\n" + "\n".join(",".join(repr(float(v)) for v in r) for r in rows) + "\n")
+    return path
+
+
+def test_a_log_of_poses_is_differentiated_and_fitted_on_its_poses(tmp_path):
+    truth = drawn_plant(0)
+    clean = synthetic_log(truth, "seed", 0, duration=12.0, noise=0.0)
+    # noise-free poses: second-order differences of the 50 Hz poses against the simulated velocities (within 3 %
+    # where the torques switch, the acceleration jumping within a difference's span; 1 % in RMS)
+    read = logs.read_log(_pose_csv(tmp_path / "clean.csv", clean))
+    assert read.meta["velocities"] == logs.DIFFERENTIATED
+    np.testing.assert_allclose(read.x[1:-1, 3:], clean.x[1:-1, 3:], rtol=0.03, atol=0.02)
+    error = read.x[1:-1, 3:] - clean.x[1:-1, 3:]
+    assert np.all(np.sqrt(np.mean(error**2, axis=0)) < 1e-2 * np.sqrt(np.mean(clean.x[:, 3:] ** 2, axis=0)))
+    np.testing.assert_array_equal(read.x[:, :3], clean.x[:, :3])
+    noisy = synthetic_log(truth, "seed", 0, duration=12.0, noise=NOISE[:3] + (0.0, 0.0, 0.0))
+    result = identify.identify(_pose_csv(tmp_path / "poses.csv", noisy), known=truth)
+    assert result.poses_only and "poses only" in result.summary()
+    err = result.relative_error(truth)
+    assert abs(err["mass"]) < 0.02 and abs(err["inertia"]) < 0.02, err
+    for name, (lo, hi) in result.interval.items():
+        assert lo <= getattr(truth, name) <= hi, (name, lo, hi)
+    # the poses are fitted to their noise; the differentiated velocities (noise sqrt(2)/(2 dt) times the poses')
+    # carry no weight
+    np.testing.assert_allclose(result.rms_fit[:3], NOISE[:3], rtol=0.15)

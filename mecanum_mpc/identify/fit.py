@@ -15,7 +15,7 @@ from scipy.stats import norm
 from scipy.stats import t as student_t
 
 from .._util import positive, real
-from ..logs import RunLog, read_log
+from ..logs import DIFFERENTIATED, VELOCITIES_KEY, RunLog, read_log
 from ..model import STATE_NAMES, MecanumModel, ModelVariant
 from ..params import RobotParams
 from .checks import (FITTABLE, check_fit, check_intervals, check_motion, check_rank, check_rows, check_sampling,
@@ -112,7 +112,12 @@ def identify(
     problem = Problem(MecanumModel(start, model_variant), data, names, start.to_vector())
     cache = _Cache(problem)
     z = problem.initial()
-    weights = 1.0 / _floor(sigma, data.y)
+    # a log of poses: its velocities were differentiated from them, so the fit weighs the poses alone (the model
+    # integrates its velocities to poses; the differentiated ones only start the segments)
+    observed = np.ones(6, dtype=bool)
+    if log.meta.get(VELOCITIES_KEY) == DIFFERENTIATED:
+        observed[3:6] = False
+    weights = np.where(observed, 1.0 / _floor(sigma, data.y), 0.0)
     _, Js, Jq, _ = cache(z, weights)
     check_rank(reduced_sensitivity(Js, Jq), data.y, sigma, names, source)
 
@@ -124,16 +129,16 @@ def identify(
                             method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=MAX_EVALUATIONS)
         z, evaluations = sol.x, evaluations + int(sol.nfev)
         stopped = sol.status == 0
-        residuals = cache(z, w)[0].reshape(-1, 6)[: data.n] / w
-        dof = max(data.n - problem.n_variables / 6.0, 1.0)
-        weights = 1.0 / _floor(np.sqrt(np.sum(residuals**2, axis=0) / dof), data.y)
+        residuals = cache(z, w)[3][: data.n] - data.y
+        dof = max(data.n - problem.n_variables / float(np.count_nonzero(observed)), 1.0)
+        weights = np.where(observed, 1.0 / _floor(np.sqrt(np.sum(residuals**2, axis=0) / dof), data.y), 0.0)
         logger.info("identification pass: %d evaluations, %s", sol.nfev, sol.message)
 
     r, Js, Jq, X = cache(z, w)
     sensitivity = reduced_sensitivity(Js, Jq)
     check_rank(sensitivity, data.y, sigma, names, source)
     result = _result(problem, data, z, r, sensitivity, X, known, names, model_variant, level, source, evaluations,
-                     known_from)
+                     known_from, observed)
     if stopped:
         note = (f"the least-squares solver stopped at its limit of {MAX_EVALUATIONS} evaluations before "
                 "converging: the values may not be the best fit")
@@ -183,17 +188,18 @@ def _result(
     source: str,
     evaluations: int,
     known_from: str,
+    observed: np.ndarray,
 ) -> IdentificationResult:
     _, q = problem.split(z)
     p = problem.params(q)
-    dof = max(6 * data.n - problem.n_variables, 1)
+    dof = max(int(np.count_nonzero(observed)) * data.n - problem.n_variables, 1)
     s2 = float(r @ r) / dof
     gauss_newton = s2 * np.linalg.inv(sensitivity.T @ sensitivity)
     robust = segment_robust_covariance(sensitivity, r, data.segments)
     covariance, factor = widen(gauss_newton, robust, data.segments)
     se_log = np.sqrt(np.diag(covariance))
     residuals = (X[: data.n] - data.y)
-    correlation = lag1_correlation(residuals, data.length)
+    correlation = np.where(observed, lag1_correlation(residuals, data.length), 0.0)
     warnings = []
     if np.any(factor > 1.0) and float(np.max(se_log)) > NEGLIGIBLE:
         worst = int(np.argmax(factor))
@@ -230,5 +236,6 @@ def _result(
         known_from=known_from,
         widened={n: float(f) for n, f in zip(fit, factor)},
         residual_correlation=correlation,
+        poses_only=not bool(np.all(observed)),
         warnings=tuple(warnings),
     )

@@ -58,6 +58,9 @@ class IdentificationResult:
         the segments disagree more than white noise of a right model explains.
     residual_correlation : ndarray, shape (6,)
         Lag-1 autocorrelation of the fit's residuals per state (0 for white noise).
+    poses_only : bool
+        The log held poses only: its velocities were differentiated from them and the fit weighed the poses
+        alone (``rms_fit`` of the velocities is then against the differentiated ones).
     warnings : tuple of str
         What a reader of the numbers should know (widened intervals, the reason).
     """
@@ -81,6 +84,7 @@ class IdentificationResult:
     known_from: str = "known"
     widened: dict[str, float] = dataclasses.field(default_factory=dict)
     residual_correlation: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6))
+    poses_only: bool = False
     warnings: tuple[str, ...] = ()
 
     def relative_error(self, truth: RobotParams) -> dict[str, float]:
@@ -106,6 +110,8 @@ class IdentificationResult:
         fit = ", ".join(f"{n} {v:.3g}" for n, v in zip(STATE_NAMES, self.rms_fit))
         step = ", ".join(f"{n} {v:.3g}" for n, v in zip(STATE_NAMES, self.rms_one_step))
         lines += ["", f"RMS of the fit ({self.variant} model):  {fit}", f"RMS of one-step predictions: {step}"]
+        if self.poses_only:
+            lines.append("the log holds poses only: its velocities were differentiated, and the fit weighs the poses")
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -126,6 +132,7 @@ class IdentificationResult:
             "known_from": self.known_from,
             "widened": dict(self.widened),
             "residual_correlation": dict(zip(STATE_NAMES, self.residual_correlation.tolist())),
+            "poses_only": self.poses_only,
             "warnings": list(self.warnings),
             "samples": int(self.t.shape[0]),
             "segments": int(self.segment_starts.shape[0]),
