@@ -61,6 +61,17 @@ def test_the_readme_path_stays_within_the_default_tolerance_of_its_polyline(tmp_
     assert float(said.group(1)) == pytest.approx(gap.max(), rel=0.05)
     assert float(said.group(2)) == pytest.approx(cut, rel=0.05)
     assert "corners rounded (arc radii 0.137 m)" in stdout
+    # docs/planning.md's figures: 6.27 m long, 0.040 m from the segments (the arcs' 80 % of the tolerance)
+    assert float(re.search(r": ([0-9.]+) m, planned", stdout).group(1)) == pytest.approx(6.27, abs=0.005)
+    assert gap.max() == pytest.approx(0.040, abs=5e-4)
+
+
+def test_the_spline_through_the_readme_points_leaves_them():
+    # what the corners replace (docs/planning.md): the cubic through the six points, 8.3 m, y from -0.64 to 3.03
+    spline = tr.path_geometry(EXAMPLE, "tangent", intervals=199)
+    y = spline.evaluate(np.linspace(0.0, spline.length, 20001))[0][:, 1]
+    assert spline.length == pytest.approx(8.3, abs=0.05)
+    assert y.min() == pytest.approx(-0.64, abs=0.01) and y.max() == pytest.approx(3.03, abs=0.01)
 
 
 @pytest.mark.parametrize("options, tolerance", [(["--tolerance", "0.01"], 0.01),
