@@ -154,3 +154,16 @@ def test_a_log_of_poses_is_differentiated_and_fitted_on_its_poses(tmp_path):
     # the poses are fitted to their noise; the differentiated velocities (noise sqrt(2)/(2 dt) times the poses')
     # carry no weight
     np.testing.assert_allclose(result.rms_fit[:3], NOISE[:3], rtol=0.15)
+
+
+def test_a_partial_known_file_takes_the_rest_from_the_record_and_a_disagreement_is_said(geometry_logs, tmp_path,
+                                                                                         capsys):
+    (tmp_path / "partial.toml").write_text("mass = 10.0\n")
+    (tmp_path / "wrong.toml").write_text("half_length = 0.2\n")
+    for name, warned in (("partial.toml", False), ("wrong.toml", True)):
+        status, out, err = _run(capsys, "identify", str(geometry_logs / "run.npz"), "--known", str(tmp_path / name),
+                                "--fit", "mass,viscous_friction", "--out", str(tmp_path / "f.toml"))
+        assert status == 0, err
+        fitted = RobotParams.from_toml(tmp_path / "f.toml")
+        assert fitted.half_length == (0.2 if warned else 0.22) and fitted.inertia == GEOMETRY.inertia
+        assert ("differ (half_length 0.2 vs 0.22): --known is used" in err) == warned, err

@@ -48,6 +48,9 @@ def known_robot(args: argparse.Namespace, log: Any) -> tuple[Any, str, list[str]
     if args.known is not None:
         known = RobotParams.from_toml(args.known)
         notes = []
+        if recorded is not None:  # the fields the file leaves out come from the log's record, not the reference
+            given = set(_toml_keys(args.known))
+            known = recorded.replace(**{name: getattr(known, name) for name in given})
         if recorded is not None and differences(known, recorded):
             notes.append(f"--known {args.known} and the robot {log.source} records differ "
                          f"({'; '.join(differences(known, recorded))}): --known is used")
@@ -66,6 +69,16 @@ def known_robot(args: argparse.Namespace, log: Any) -> tuple[Any, str, list[str]
         "or half length biases the fitted mass and inertia; give --known ROBOT.toml, or --assume-reference to take "
         "the reference robot's"
     )
+
+
+def _toml_keys(path: Path) -> list[str]:
+    """The field names a robot TOML sets (at its top level or in a ``[robot]`` table)."""
+    from .._util import read_toml
+
+    data = read_toml(path, "parameter file")
+    if set(data) == {"robot"} and isinstance(data["robot"], dict):
+        data = data["robot"]
+    return list(data)
 
 
 def run(args: argparse.Namespace) -> int:
