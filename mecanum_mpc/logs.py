@@ -189,10 +189,10 @@ def _read_csv(path: Path) -> RunLog:
         raise ValueError(f"log {str(path)!r} cannot be read as UTF-8 text: {exc}") from None
     meta: dict[str, Any] = {}
     lines = text.splitlines()
-    for i, line in enumerate(lines):
-        if line.lstrip().startswith("#"):
-            if line.lstrip().startswith(META_PREFIX.strip()):
-                meta.update(_meta_line(path, i + 1, line.lstrip()[len(META_PREFIX.strip()):]))
+    for i, comment in enumerate(lines):
+        if comment.lstrip().startswith("#"):
+            if comment.lstrip().startswith(META_PREFIX.strip()):
+                meta.update(_meta_line(path, i + 1, comment.lstrip()[len(META_PREFIX.strip()):]))
             lines[i] = ""  # a comment: kept as an empty line, so that the rows keep their line numbers
     reader = csv.reader(io.StringIO("\n".join(lines)))
     rows = [(reader.line_num, [c.strip() for c in cells]) for cells in reader if any(c.strip() for c in cells)]

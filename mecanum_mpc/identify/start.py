@@ -3,8 +3,6 @@ value it cannot give is the known one)."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import casadi as ca
 import numpy as np
 
@@ -94,4 +92,4 @@ def starting_point(
         value = float(values[name])
         ok = np.isfinite(value) and value > 0 and theta[0 if name in ("mass", "viscous_friction") else 2] > 0
         start[name] = min(max(value, lo * nominal), hi * nominal) if ok else nominal
-    return dataclasses.replace(known, **start)
+    return known.replace(**start)
