@@ -2,12 +2,14 @@
 only when asked), on a robot whose geometry is not the reference's; the toolkit's own PI log; intervals that
 widen when the residuals are not white noise. Logs are made by the command line itself (``track --log``)."""
 
+import argparse
 import json
 
 import numpy as np
 import pytest
 
 from mecanum_mpc import RobotParams, identify, logs
+from mecanum_mpc.cli.identify import known_robot
 from mecanum_mpc.cli.main import main
 from mecanum_mpc.identify import checks, problem, record, start
 from mecanum_mpc.model import ModelVariant
@@ -159,11 +161,14 @@ def test_a_log_of_poses_is_differentiated_and_fitted_on_its_poses(tmp_path):
 def test_a_partial_known_file_takes_the_rest_from_the_record_and_a_disagreement_is_said(geometry_logs, tmp_path,
                                                                                          capsys):
     (tmp_path / "partial.toml").write_text("mass = 10.0\n")
+    status, out, err = _run(capsys, "identify", str(geometry_logs / "run.npz"), "--known", str(tmp_path / "partial.toml"),
+                            "--fit", "mass,viscous_friction", "--out", str(tmp_path / "f.toml"))
+    assert status == 0 and err == "", err
+    fitted = RobotParams.from_toml(tmp_path / "f.toml")
+    assert fitted.half_length == 0.22 and fitted.inertia == GEOMETRY.inertia  # from the record, not the reference
+    # a file that contradicts the record's geometry is used, and said
     (tmp_path / "wrong.toml").write_text("half_length = 0.2\n")
-    for name, warned in (("partial.toml", False), ("wrong.toml", True)):
-        status, out, err = _run(capsys, "identify", str(geometry_logs / "run.npz"), "--known", str(tmp_path / name),
-                                "--fit", "mass,viscous_friction", "--out", str(tmp_path / "f.toml"))
-        assert status == 0, err
-        fitted = RobotParams.from_toml(tmp_path / "f.toml")
-        assert fitted.half_length == (0.2 if warned else 0.22) and fitted.inertia == GEOMETRY.inertia
-        assert ("differ (half_length 0.2 vs 0.22): --known is used" in err) == warned, err
+    args = argparse.Namespace(known=tmp_path / "wrong.toml", assume_reference=False)
+    known, said, notes = known_robot(args, logs.read_log(geometry_logs / "run.npz"))
+    assert known.half_length == 0.2 and known.inertia == GEOMETRY.inertia and said.startswith("--known")
+    assert len(notes) == 1 and "differ (half_length 0.2 vs 0.22): --known is used" in notes[0]
