@@ -4,6 +4,7 @@ widen when the residuals are not white noise. Logs are made by the command line 
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from mecanum_mpc.model import ModelVariant
 
 from test_identify import NOISE, drawn_plant, synthetic_log
 
+EXAMPLE_ROBOT = Path(__file__).resolve().parent.parent / "examples" / "robot.toml"
 #: A robot whose geometry differs from the reference robot's (half length 0.2, inertia 0.48, beta 0.2).
 GEOMETRY = RobotParams(half_length=0.22, inertia=0.4, rotational_friction=0.25)
 
@@ -85,21 +87,21 @@ def test_assuming_the_reference_says_what_it_scales(geometry_logs, tmp_path, cap
 
 
 def test_the_toolkits_own_pi_log_is_identified(tmp_path, capsys, monkeypatch):
+    # track --controller pi --trajectory square --params examples/robot.toml --log run.csv, then identify run.csv:
     # the batch regression of the starting point on 200 Hz closed-loop rows (once a math domain error)
     monkeypatch.chdir(tmp_path)
-    robot = RobotParams(mass=12.0)
-    robot.to_toml(tmp_path / "robot.toml")
+    robot = RobotParams.from_toml(EXAMPLE_ROBOT)
     assert main(["track", "--controller", "pi", "--trajectory", "square", "--duration", "4", "--params",
-                 "robot.toml", "--log", "run.csv", "--quiet"]) == 0
+                 str(EXAMPLE_ROBOT), "--log", "run.csv", "--quiet"]) == 0
     capsys.readouterr()
     log = logs.read_log("run.csv")
     data = problem.prepare(log, 2.0)
     first = start.starting_point(data.y, data.u, data.h, RobotParams(), ModelVariant.SEED, identify.FITTABLE,
                                  checks.noise_std(data.y))
-    assert abs(first.mass / 12.0 - 1) < 0.05  # from the reference robot's 10 kg, near the truth before the fit
+    assert abs(first.mass / robot.mass - 1) < 0.05  # from the reference robot's, near the truth before the fit
     status, out, err = _run(capsys, "identify", "run.csv", "--fit", "mass,viscous_friction", "--out", "fit.toml")
     assert status == 0, err
-    assert RobotParams.from_toml(tmp_path / "fit.toml").mass == pytest.approx(12.0, rel=1e-6)
+    assert RobotParams.from_toml(tmp_path / "fit.toml").mass == pytest.approx(robot.mass, rel=1e-6)
 
 
 def test_coloured_noise_widens_the_intervals_and_says_so():
