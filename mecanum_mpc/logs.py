@@ -10,7 +10,7 @@ per-step solver record (``status``, ``success``, ``iterations``, ``solve_time_s`
 carries the same ``meta`` in comment lines before its header, ``# meta: {...}`` (one JSON object a line, merged);
 other lines starting with ``#`` are comments.
 
-Note that ``vx, vy, omega`` here are the state's robot-frame velocities; a trajectory CSV's are global-frame. A CSV
+Note that ``vx, vy, omega`` here are the state's robot-frame velocities; a trajectory CSV's are global-frame. A log
 without all three (a robot that logs its poses only) is read with them differentiated from the poses, and its
 ``meta["velocities"]`` says so.
 """
@@ -257,11 +257,13 @@ def _read_npz(path: Path) -> RunLog:
     except (OSError, ValueError) as exc:
         raise ValueError(f"log {str(path)!r} is not a readable NPZ file: {exc}") from None
     missing = [c for c in LOG_COLUMNS if c not in arrays]
-    if missing:
+    poses_only = sorted(missing) == sorted(VELOCITY_COLUMNS)
+    if missing and not poses_only:
         raise ValueError(_missing_message(path, list(arrays), missing))
     try:
         t = np.asarray(arrays["t"], dtype=float)
-        x = np.column_stack([np.asarray(arrays[c], dtype=float) for c in STATE_COLUMNS])
+        x = np.column_stack([np.asarray(arrays[c] if c in arrays else np.zeros_like(arrays["t"]), dtype=float)
+                             for c in STATE_COLUMNS])
         u = np.column_stack([np.asarray(arrays[c], dtype=float) for c in TORQUE_COLUMNS])
         ref = None
         if all(c in arrays for c in REFERENCE_COLUMNS):
@@ -275,6 +277,10 @@ def _read_npz(path: Path) -> RunLog:
         except json.JSONDecodeError:
             raise ValueError(f"log {str(path)!r}: its 'meta' entry is not JSON") from None
     record = {k: arrays[k] for k in RECORD_FIELDS if k in arrays}
+    if poses_only:
+        _check_arrays(t, x, u, ref, f"log {str(path)!r}")
+        x[:, 3:6] = body_velocities(t, x[:, 0:3])
+        meta[VELOCITIES_KEY] = DIFFERENTIATED
     return RunLog(t, x, u, ref, record, meta, str(path))
 
 

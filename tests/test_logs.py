@@ -99,3 +99,28 @@ def test_bad_paths(tmp_path):
     with pytest.raises(ValueError, match=r"must end in \.csv or \.npz"):
         write_log(log, tmp_path / "run.json")
     assert RobotParams()  # the log module needs nothing else
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+def test_a_log_of_poses_gets_its_velocities_differentiated(tmp_path, suffix):
+    # a circle of radius 2 m at 0.5 rad/s, heading along it: vx = r w, vy = 0, omega = w in the robot frame; the
+    # second-order differences are exact to (w h)^2 / 6 inside (1e-5 here) and to w h / 2 at the ends
+    r, w, h = 2.0, 0.5, 0.02
+    t = np.arange(200) * h
+    pose = np.column_stack([r * np.cos(w * t), r * np.sin(w * t), w * t + np.pi / 2])
+    pose[:, 2] = np.angle(np.exp(1j * pose[:, 2]))  # wrapped, as a robot logs it
+    u = np.zeros((200, 4))
+    if suffix == ".csv":
+        path = tmp_path / "poses.csv"
+        rows = np.column_stack([t, pose, u])
+        path.write_text("t,x,y,theta,T1,T2,T3,T4\n" + "\n".join(",".join(repr(float(v)) for v in row) for row in rows))
+    else:
+        path = tmp_path / "poses.npz"
+        np.savez(path, t=t, x=pose[:, 0], y=pose[:, 1], theta=pose[:, 2], **{f"T{i + 1}": u[:, i] for i in range(4)})
+    log = read_log(path)
+    assert log.meta["velocities"] == "differentiated from the poses"
+    exact = np.array([r * w, 0.0, w])
+    assert np.max(np.abs(log.x[1:-1, 3:] - exact)) <= 2e-5 * r * w
+    assert np.max(np.abs(log.x[[0, -1], 3:] - exact)) <= w * h / 2 * r * w
+    with pytest.raises(ValueError, match=r"missing column\(s\) 'vx'"):  # one velocity missing is a missing column
+        read_log(_csv(tmp_path, HEADER.replace(",vx", "") + "\n" + "0,0,0,0,0,0,0,0,0,0\n" * 3))
