@@ -198,7 +198,8 @@ def _result(
     robust = segment_robust_covariance(sensitivity, r, data.segments)
     covariance, factor = widen(gauss_newton, robust, data.segments)
     se_log = np.sqrt(np.diag(covariance))
-    residuals = (X[: data.n] - data.y)
+    predicted = X[: data.n]
+    residuals = predicted - data.y
     correlation = np.where(observed, lag1_correlation(residuals, data.length), 0.0)
     warnings = []
     if np.any(factor > 1.0) and float(np.max(se_log)) > NEGLIGIBLE:
@@ -213,7 +214,6 @@ def _result(
                   norm.ppf(0.5 + level / 2.0))
     values = {name: float(p[j]) for name, j in zip(fit, problem.index)}
     params = known.replace(**values)
-    predicted = X[: data.n]
     one_step = problem.one_step(q) - data.y[1:]
     return IdentificationResult(
         params=params,

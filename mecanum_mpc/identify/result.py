@@ -32,7 +32,8 @@ class IdentificationResult:
         log-parameters with the segment states eliminated, scaled by the residual variance).
     interval : dict of str to (float, float)
         Per fitted field, the ``level`` confidence interval ``value * exp(+-z se(log value))`` (positive, and
-        asymmetric like the uncertainty of a positive quantity).
+        asymmetric like the uncertainty of a positive quantity); z is the normal quantile, or Student's t with
+        segments - 1 degrees of freedom for a widened error.
     level : float
         The intervals' confidence level.
     covariance : ndarray, shape (n_fit, n_fit)
