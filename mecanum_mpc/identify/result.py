@@ -29,7 +29,8 @@ class IdentificationResult:
         The model variant fitted ("seed" or "rigid_body").
     standard_error : dict of str to float
         Per fitted field, in its unit: ``value * se(log value)`` (the Gauss-Newton covariance of the
-        log-parameters with the segment states eliminated, scaled by the residual variance).
+        log-parameters with the segment states eliminated, scaled by the residual variance; raised to the
+        segment-robust one where the segments disagree more than that explains, see ``widened``).
     interval : dict of str to (float, float)
         Per fitted field, the ``level`` confidence interval ``value * exp(+-z se(log value))`` (positive, and
         asymmetric like the uncertainty of a positive quantity); z is the normal quantile, or Student's t with
@@ -37,7 +38,7 @@ class IdentificationResult:
     level : float
         The intervals' confidence level.
     covariance : ndarray, shape (n_fit, n_fit)
-        Covariance of the log-parameters (relative errors), in the order of ``fitted``.
+        Covariance of the log-parameters (relative errors), in the order of ``fitted`` (widened as the errors are).
     rms_one_step, rms_fit : ndarray, shape (6,)
         RMS per state of the one-step prediction error (each measured state to the next) and of the
         multiple-shooting fit (the measured states against the segments' predictions).
