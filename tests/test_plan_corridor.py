@@ -118,3 +118,18 @@ def test_corner_radii_shrink_on_short_segments_and_reversals_are_refused():
     assert plan_.radii[0] == pytest.approx(0.05, rel=1e-12)  # tangent length = r tan(45 deg) = half the segment
     with pytest.raises(ValueError, match=r"reverses at point 1 \(1, 0\).*split the path"):
         corridor.plan_corners([[0, 0], [1, 0], [0.2, 0.0]])
+
+
+def test_waypoints_with_headings_carry_them_along_the_rounded_path(tmp_path, capsys):
+    src = tmp_path / "turning.csv"
+    src.write_text("x,y,theta\n0,0,0\n1.5,0,0\n1.5,1,1\n0.5,1,2\n")
+    out = tmp_path / "timed.csv"
+    status, stdout, err = plan(tmp_path, capsys, str(src), "--out", str(out), "--grid", "120")
+    assert status == 0 and err == "", err
+    assert "corners rounded" in stdout
+    pose = np.loadtxt(out, delimiter=",", skiprows=1)[:, 1:4]
+    assert distance_to_polyline(pose[:, :2], np.array([[0, 0], [1.5, 0], [1.5, 1], [0.5, 1]])).max() <= 0.05
+    # linear in the polyline's arc length between the given headings: 0.5 rad halfway up the second segment
+    middle = int(np.argmin(np.hypot(pose[:, 0] - 1.5, pose[:, 1] - 0.5)))
+    assert pose[middle, 2] == pytest.approx(0.5, abs=0.01)
+    assert pose[-1, 2] == pytest.approx(2.0, abs=1e-6)

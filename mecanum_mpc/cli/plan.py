@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -84,14 +83,14 @@ def _follow(args: argparse.Namespace, points: np.ndarray, heading: str | float) 
     xy = points[:, :2]
     keep = np.concatenate([[True], np.hypot(*np.diff(xy, axis=0).T) > trajectory.paths.REPEAT_TOLERANCE])
     corridor.check_reversals(xy[keep], f"the path {args.path}")
-    if points.shape[1] == 3:
-        return args.path, None
     if args.corner_radius is None:
         spline = trajectory.path_geometry(args.path, None if heading == "path" else heading, intervals=args.grid - 1)
         q = spline.evaluate(np.linspace(0.0, spline.length, DEVIATION_SAMPLES))[0][:, :2]
         if float(np.max(corridor.polyline_distance(q, xy))) <= args.tolerance:
             return args.path, None
     corners = corridor.plan_corners(xy[keep], args.tolerance, args.corner_radius)
+    if points.shape[1] == 3:  # the headings given at the points, carried along the rounded path
+        return np.column_stack([corners.points, corners.carry(np.unwrap(points[keep, 2]))]), corners
     return corners.points, corners
 
 
@@ -107,7 +106,6 @@ def run(args: argparse.Namespace) -> int:
     if args.out.resolve() == args.path.resolve():
         raise UsageError(f"--out {str(args.out)!r} is the input path: refusing to overwrite it")
     points = trajectory.read_path_csv(args.path)
-    warnings: list[str] = []
     has_theta = points.shape[1] == 3
     heading = args.heading if args.heading is not None else ("path" if has_theta else "tangent")
     if heading == "path" and not has_theta:
@@ -124,14 +122,9 @@ def run(args: argparse.Namespace) -> int:
     from_segments = float(np.max(corridor.polyline_distance(planned, points[:, :2])))
     from_points = float(np.max(corridor.polyline_distance(points[:, :2], planned)))
     if from_segments > args.tolerance * (1 + 1e-9):
-        if corners is None:
-            warnings.append(f"the path leaves the polyline through the points of {args.path} by {from_segments:.3g} m, "
-                            f"more than --tolerance {args.tolerance:g} m: its theta column keeps the spline through "
-                            "the points (drop the column to round the corners instead, or give more points)")
-        else:
-            raise UsageError(f"at --grid {args.grid} the planned path leaves the polyline through the points of "
-                             f"{args.path} by {from_segments:.3g} m, more than --tolerance {args.tolerance:g} m: a "
-                             "finer --grid follows it more closely")
+        raise UsageError(f"at --grid {args.grid} the planned path leaves the polyline through the points of "
+                         f"{args.path} by {from_segments:.3g} m, more than --tolerance {args.tolerance:g} m: a "
+                         "finer --grid follows it more closely")
     figure = None
     if args.plot is not None:
         figure = Figure(figsize=(12.0, 4.8), layout="constrained")
@@ -150,8 +143,6 @@ def run(args: argparse.Namespace) -> int:
         except BaseException:
             args.out.unlink(missing_ok=True)  # nothing half-written: no CSV without its figure
             raise
-    for warning in warnings:
-        sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")
     print(f"{args.path}: {timing.length:.4g} m, planned in {timing.duration:.4g} s "
           f"(margin {timing.margin:g}, variant {timing.variant}, grid {timing.s.shape[0]})")
     if corners is None:

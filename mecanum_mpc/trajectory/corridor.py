@@ -36,11 +36,23 @@ class CornerPlan:
         The arc radius at each inner waypoint, m (0 where the polyline runs straight on).
     cut : ndarray, shape (n - 2,)
         How far each arc passes from its waypoint, ``r (1 / cos(phi / 2) - 1)``, m.
+    along : ndarray, shape (m,)
+        Where each point stands along the polyline, m of its arc length: linear on the straight pieces, and
+        across each arc from one tangent point to the other (what carries values given at the waypoints, such
+        as headings, over to the rounded path: :meth:`carry`).
+    knots : ndarray, shape (n,)
+        The waypoints' arc lengths along the polyline, m.
     """
 
     points: np.ndarray
     radii: np.ndarray
     cut: np.ndarray
+    along: np.ndarray
+    knots: np.ndarray
+
+    def carry(self, values: npt.ArrayLike) -> np.ndarray:
+        """Values given at the waypoints (n,), linearly interpolated in arc length to every point (m,)."""
+        return np.interp(self.along, self.knots, np.asarray(values, dtype=float))
 
 
 def _segments(polyline: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -113,8 +125,9 @@ def plan_corners(
     length = np.hypot(*seg.T)
     phi = np.abs(turns(c)) if c.shape[0] > 2 else np.zeros(0)
     radii, cut = np.zeros(phi.shape[0]), np.zeros(phi.shape[0])
-    pieces = [c[:1]]
-    start = c[0]
+    knots = np.concatenate([[0.0], np.cumsum(length)])
+    pieces, along = [c[:1]], [knots[:1]]
+    start, s_start = c[0], 0.0
     spacing = min(SPACING, tol)
     for k in range(1, c.shape[0] - 1):
         angle = float(phi[k - 1])
@@ -126,18 +139,23 @@ def plan_corners(
         r = tangent / math.tan(angle / 2.0)
         radii[k - 1], cut[k - 1] = r, r * (1.0 / math.cos(angle / 2.0) - 1.0)
         a = c[k] - d1 * tangent
-        pieces.append(_line(start, a, spacing)[1:])
+        line = _line(start, a, spacing)
+        pieces.append(line[1:])
+        along.append(np.linspace(s_start, knots[k] - tangent, line.shape[0])[1:])
         sign = 1.0 if d1[0] * d2[1] - d1[1] * d2[0] > 0 else -1.0
         centre = a + r * sign * np.array([-d1[1], d1[0]])
         phi0 = math.atan2(a[1] - centre[1], a[0] - centre[0])
         m = max(2, int(math.ceil(r * angle / spacing)) + 1)
         arc = phi0 + sign * np.linspace(0.0, angle, m)
         pieces.append(np.column_stack([centre[0] + r * np.cos(arc), centre[1] + r * np.sin(arc)])[1:])
-        start = c[k] + d2 * tangent
-    pieces.append(_line(start, c[-1], spacing)[1:])
-    points = np.vstack(pieces)
+        along.append(np.linspace(knots[k] - tangent, knots[k] + tangent, m)[1:])
+        start, s_start = c[k] + d2 * tangent, knots[k] + tangent
+    line = _line(start, c[-1], spacing)
+    pieces.append(line[1:])
+    along.append(np.linspace(s_start, knots[-1], line.shape[0])[1:])
+    points, where = np.vstack(pieces), np.concatenate(along)
     keep = np.concatenate([[True], np.hypot(*np.diff(points, axis=0).T) > 1e-9])
-    return CornerPlan(points[keep], radii, cut)
+    return CornerPlan(points[keep], radii, cut, where[keep], knots)
 
 
 def _line(a: np.ndarray, b: np.ndarray, h: float) -> np.ndarray:
