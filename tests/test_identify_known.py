@@ -36,7 +36,7 @@ def geometry_logs(tmp_path_factory):
     robot = root / "robot.toml"
     GEOMETRY.to_toml(robot)
     for suffix in (".npz", ".csv"):
-        status = main(["track", "--controller", "pi", "--trajectory", "square", "--duration", "6", "--params",
+        status = main(["track", "--controller", "pi", "--trajectory", "square", "--duration", "4", "--params",
                        str(robot), "--log", str(root / f"run{suffix}"), "--quiet"])
         assert status == 0
     lines = (root / "run.csv").read_text().splitlines()
@@ -108,7 +108,7 @@ def test_coloured_noise_widens_the_intervals_and_says_so():
     # velocities and poses with noise averaged over 20 samples (a filtered sensor): the Gauss-Newton intervals
     # take every residual as independent and would be several times too narrow
     truth = drawn_plant(1)
-    log = synthetic_log(truth, "seed", 1, noise=0.0)
+    log = synthetic_log(truth, "seed", 1, duration=14.0, noise=0.0)
     rng = np.random.default_rng(1)
     white = rng.normal(size=(len(log) + 19, 6)) * np.array(NOISE) * 3
     coloured = np.column_stack([np.convolve(white[:, i], np.ones(20) / np.sqrt(20), "valid") for i in range(6)])
