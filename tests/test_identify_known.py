@@ -174,3 +174,13 @@ def test_a_partial_known_file_takes_the_rest_from_the_record_and_a_disagreement_
     known, said, notes = known_robot(args, logs.read_log(geometry_logs / "run.npz"))
     assert known.half_length == 0.2 and known.inertia == GEOMETRY.inertia and said.startswith("--known")
     assert len(notes) == 1 and "differ (half_length 0.2 vs 0.22): --known is used" in notes[0]
+
+
+def test_a_dropped_row_of_a_uniform_log_is_warned_about():
+    t = np.arange(500) * 0.02
+    assert checks.dropped_rows(t, "log.csv") is None
+    message = checks.dropped_rows(np.delete(t, 200), "log.csv")
+    assert message.startswith("log.csv: 1 interval(s) of 1.5 times the median 0.02 s or more (the first from t = 3.98 s "
+                              "to 4.02 s)") and "rows dropped?" in message
+    jitter = np.cumsum(np.random.default_rng(0).uniform(0.01, 0.03, 500))  # a non-uniform log: its own business
+    assert checks.dropped_rows(jitter, "log.csv") is None

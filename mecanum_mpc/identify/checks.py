@@ -75,6 +75,22 @@ def check_intervals(t: np.ndarray, source: str) -> None:
         )
 
 
+def dropped_rows(t: np.ndarray, source: str) -> str | None:
+    """A warning when a log sampled uniformly (90 % of its intervals within 1 % of the median) has intervals of
+    1.5 times the median or more: rows dropped, across which the torques are taken as held; None otherwise."""
+    h = np.diff(t)
+    median = float(np.median(h))
+    if float(np.percentile(np.abs(h / median - 1.0), 90)) > 0.01:
+        return None
+    long = np.flatnonzero(h >= 1.5 * median)
+    if long.size == 0:
+        return None
+    k = int(long[0])
+    return (f"{source}: {long.size} interval(s) of 1.5 times the median {median:.3g} s or more (the first from t = "
+            f"{t[k]:.6g} s to {t[k + 1]:.6g} s) in a log sampled uniformly: rows dropped? The torques are taken as "
+            "held across them, which biases the fit there; restore the rows or cut the log")
+
+
 def check_sampling(t: np.ndarray, known: RobotParams, source: str) -> None:
     """ValueError when the log's median interval exceeds the robot's fastest mechanical time constant
     min(M/b, I/beta) (of ``known``): between two rows the velocities would settle to each held torque, so the log

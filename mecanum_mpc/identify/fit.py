@@ -19,7 +19,7 @@ from ..logs import DIFFERENTIATED, VELOCITIES_KEY, RunLog, read_log
 from ..model import STATE_NAMES, MecanumModel, ModelVariant
 from ..params import RobotParams
 from .checks import (FITTABLE, check_fit, check_intervals, check_motion, check_rank, check_rows, check_sampling,
-                     noise_std)
+                     dropped_rows, noise_std)
 from .problem import Data, Problem, prepare, reduced_sensitivity
 from .misfit import NEGLIGIBLE, lag1_correlation, segment_robust_covariance, widen
 from .record import recorded_robot
@@ -104,6 +104,7 @@ def identify(
     check_rows(len(log), source)
     check_intervals(log.t, source)
     check_sampling(log.t, known, source)
+    gaps = dropped_rows(log.t, source)
 
     data = prepare(log, segment)
     sigma = noise_std(data.y)
@@ -139,6 +140,8 @@ def identify(
     check_rank(sensitivity, data.y, sigma, names, source)
     result = _result(problem, data, z, r, sensitivity, X, known, names, model_variant, level, source, evaluations,
                      known_from, observed)
+    if gaps is not None:
+        result = dataclasses.replace(result, warnings=(gaps,) + result.warnings)
     if stopped:
         note = (f"the least-squares solver stopped at its limit of {MAX_EVALUATIONS} evaluations before "
                 "converging: the values may not be the best fit")
