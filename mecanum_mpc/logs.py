@@ -6,9 +6,13 @@ from t until the next row's time. The CSV form has a header row naming these col
 t is strictly increasing, uniform or not. Optional columns ``x_ref, y_ref, theta_ref, vx_ref, vy_ref, omega_ref``
 hold the reference state at t; other columns are ignored. The NPZ form holds the same names as arrays, plus the
 per-step solver record (``status``, ``success``, ``iterations``, ``solve_time_s``, ``fallback``, ``clamped``,
-``u_commanded``, and ``x_pred`` when predictions were kept) and ``meta``, a JSON text describing the run.
+``u_commanded``, and ``x_pred`` when predictions were kept) and ``meta``, a JSON text describing the run. A CSV
+carries the same ``meta`` in comment lines before its header, ``# meta: {...}`` (one JSON object a line, merged);
+other lines starting with ``#`` are comments.
 
-Note that ``vx, vy, omega`` here are the state's robot-frame velocities; a trajectory CSV's are global-frame.
+Note that ``vx, vy, omega`` here are the state's robot-frame velocities; a trajectory CSV's are global-frame. A log
+without all three (a robot that logs its poses only) is read with them differentiated from the poses, and its
+``meta["velocities"]`` says so.
 
 A log can also be a ROS 2 bag (``.mcap``, ``.db3``, or a bag folder to read) on standard topics and types, with the
 optional ``rosbags`` package (:mod:`mecanum_mpc.bags`, docs/logs.md).
@@ -39,6 +43,11 @@ __all__ = ["LOG_COLUMNS", "REFERENCE_COLUMNS", "RunLog", "from_result", "write_l
 STATE_COLUMNS: tuple[str, ...] = ("x", "y", "theta", "vx", "vy", "omega")
 TORQUE_COLUMNS: tuple[str, ...] = ("T1", "T2", "T3", "T4")
 LOG_COLUMNS: tuple[str, ...] = ("t", *STATE_COLUMNS, *TORQUE_COLUMNS)
+#: The velocity columns a log of poses lacks: :func:`read_log` then differentiates the poses and says so in the
+#: meta (``meta[VELOCITIES_KEY] == DIFFERENTIATED``), so that a fit can weigh the poses alone.
+VELOCITY_COLUMNS: tuple[str, ...] = ("vx", "vy", "omega")
+VELOCITIES_KEY = "velocities"
+DIFFERENTIATED = "differentiated from the poses"
 #: The optional reference columns.
 REFERENCE_COLUMNS: tuple[str, ...] = tuple(f"{c}_ref" for c in STATE_COLUMNS)
 #: The solver record's arrays in the NPZ form.
@@ -46,6 +55,8 @@ RECORD_FIELDS: tuple[str, ...] = (
     "status", "success", "iterations", "solve_time_s", "fallback", "clamped", "u_commanded", "x_pred",
 )
 SUFFIXES = (".csv", ".npz")
+#: A CSV line that starts so holds (part of) the log's ``meta`` as a JSON object.
+META_PREFIX = "# meta: "
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -141,6 +152,8 @@ def _write_csv(log: RunLog, tmp: str) -> None:
     parts = [log.t[:, None], log.x, log.u] + ([log.reference] if log.reference is not None else [])
     table = np.hstack(parts)
     with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        if log.meta:
+            fh.write(META_PREFIX + json.dumps(log.meta, default=str) + "\n")
         writer = csv.writer(fh)
         writer.writerow(header)
         writer.writerows([[repr(float(v)) for v in row] for row in table])
@@ -201,14 +214,22 @@ def _read_csv(path: Path) -> RunLog:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"log {str(path)!r} cannot be read as UTF-8 text: {exc}") from None
-    reader = csv.reader(io.StringIO(text))
+    meta: dict[str, Any] = {}
+    lines = text.splitlines()
+    for i, comment in enumerate(lines):
+        if comment.lstrip().startswith("#"):
+            if comment.lstrip().startswith(META_PREFIX.strip()):
+                meta.update(_meta_line(path, i + 1, comment.lstrip()[len(META_PREFIX.strip()):]))
+            lines[i] = ""  # a comment: kept as an empty line, so that the rows keep their line numbers
+    reader = csv.reader(io.StringIO("\n".join(lines)))
     rows = [(reader.line_num, [c.strip() for c in cells]) for cells in reader if any(c.strip() for c in cells)]
     if not rows:
         raise ValueError(f"log {str(path)!r} is empty (expected a header {','.join(LOG_COLUMNS)} and rows)")
     header = rows[0][1]
     index = {name.lower(): i for i, name in enumerate(header)}
     missing = [c for c in LOG_COLUMNS if c.lower() not in index]
-    if missing:
+    poses_only = sorted(missing) == sorted(VELOCITY_COLUMNS)
+    if missing and not poses_only:
         raise ValueError(_missing_message(path, header, missing))
     wanted = list(LOG_COLUMNS) + [c for c in REFERENCE_COLUMNS if c in index]
     has_reference = len(wanted) == len(LOG_COLUMNS) + len(REFERENCE_COLUMNS)
@@ -217,6 +238,9 @@ def _read_csv(path: Path) -> RunLog:
         if len(cells) != len(header):
             raise ValueError(f"log {str(path)!r}: row {line} has {len(cells)} cells, the header has {len(header)}")
         for c, name in enumerate(wanted):
+            if name.lower() not in index:  # a velocity of a log of poses: differentiated below
+                values[r, c] = 0.0
+                continue
             cell = cells[index[name.lower()]]
             try:
                 v = float(cell)
@@ -227,7 +251,30 @@ def _read_csv(path: Path) -> RunLog:
             values[r, c] = v
     ref = values[:, len(LOG_COLUMNS):] if has_reference else None
     _check_arrays(values[:, 0], values[:, 1:7], values[:, 7:11], ref, f"log {str(path)!r}", [r[0] for r in rows[1:]])
-    return RunLog(values[:, 0], values[:, 1:7], values[:, 7:11], ref, source=str(path))
+    if poses_only:
+        values[:, 4:7] = body_velocities(values[:, 0], values[:, 1:4])
+        meta[VELOCITIES_KEY] = DIFFERENTIATED
+    return RunLog(values[:, 0], values[:, 1:7], values[:, 7:11], ref, meta=meta, source=str(path))
+
+
+def body_velocities(t: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Robot-frame velocities (n, 3) of poses (n, 3) at times t (n,): second-order differences of the pose (the
+    heading unwrapped) rotated into the robot frame, ``[vx, vy] = Rot(theta)^T [X', Y']``, ``omega = theta'``."""
+    theta = np.unwrap(pose[:, 2])
+    dX, dY, dtheta = (np.gradient(c, t) for c in (pose[:, 0], pose[:, 1], theta))
+    c, s = np.cos(theta), np.sin(theta)
+    return np.column_stack([c * dX + s * dY, -s * dX + c * dY, dtheta])
+
+
+def _meta_line(path: Path, line: int, text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = None
+    if not isinstance(value, dict):
+        raise ValueError(f"log {str(path)!r}: line {line}: a '{META_PREFIX.strip()}' comment must hold a JSON "
+                         f"object, got {text.strip()[:40]!r}")
+    return value
 
 
 def _read_npz(path: Path) -> RunLog:
@@ -237,11 +284,13 @@ def _read_npz(path: Path) -> RunLog:
     except (OSError, ValueError) as exc:
         raise ValueError(f"log {str(path)!r} is not a readable NPZ file: {exc}") from None
     missing = [c for c in LOG_COLUMNS if c not in arrays]
-    if missing:
+    poses_only = sorted(missing) == sorted(VELOCITY_COLUMNS)
+    if missing and not poses_only:
         raise ValueError(_missing_message(path, list(arrays), missing))
     try:
         t = np.asarray(arrays["t"], dtype=float)
-        x = np.column_stack([np.asarray(arrays[c], dtype=float) for c in STATE_COLUMNS])
+        x = np.column_stack([np.asarray(arrays[c] if c in arrays else np.zeros_like(arrays["t"]), dtype=float)
+                             for c in STATE_COLUMNS])
         u = np.column_stack([np.asarray(arrays[c], dtype=float) for c in TORQUE_COLUMNS])
         ref = None
         if all(c in arrays for c in REFERENCE_COLUMNS):
@@ -255,6 +304,10 @@ def _read_npz(path: Path) -> RunLog:
         except json.JSONDecodeError:
             raise ValueError(f"log {str(path)!r}: its 'meta' entry is not JSON") from None
     record = {k: arrays[k] for k in RECORD_FIELDS if k in arrays}
+    if poses_only:
+        _check_arrays(t, x, u, ref, f"log {str(path)!r}")
+        x[:, 3:6] = body_velocities(t, x[:, 0:3])
+        meta[VELOCITIES_KEY] = DIFFERENTIATED
     return RunLog(t, x, u, ref, record, meta, str(path))
 
 

@@ -29,14 +29,16 @@ class IdentificationResult:
         The model variant fitted ("seed" or "rigid_body").
     standard_error : dict of str to float
         Per fitted field, in its unit: ``value * se(log value)`` (the Gauss-Newton covariance of the
-        log-parameters with the segment states eliminated, scaled by the residual variance).
+        log-parameters with the segment states eliminated, scaled by the residual variance; raised to the
+        segment-robust one where the segments disagree more than that explains, see ``widened``).
     interval : dict of str to (float, float)
         Per fitted field, the ``level`` confidence interval ``value * exp(+-z se(log value))`` (positive, and
-        asymmetric like the uncertainty of a positive quantity).
+        asymmetric like the uncertainty of a positive quantity); z is the normal quantile, or Student's t with
+        segments - 1 degrees of freedom for a widened error.
     level : float
         The intervals' confidence level.
     covariance : ndarray, shape (n_fit, n_fit)
-        Covariance of the log-parameters (relative errors), in the order of ``fitted``.
+        Covariance of the log-parameters (relative errors), in the order of ``fitted`` (widened as the errors are).
     rms_one_step, rms_fit : ndarray, shape (6,)
         RMS per state of the one-step prediction error (each measured state to the next) and of the
         multiple-shooting fit (the measured states against the segments' predictions).
@@ -50,6 +52,19 @@ class IdentificationResult:
         Where the log came from.
     iterations : int
         Evaluations of the residuals by the least-squares solver (all passes).
+    known_from : {"known", "log", "reference"}
+        Where the fields not fitted came from: ``known=``, the log's record of its robot, or the reference robot
+        (assumed).
+    widened : dict of str to float
+        Per fitted field, the factor its standard error was widened by (1: the Gauss-Newton one stands) because
+        the segments disagree more than white noise of a right model explains.
+    residual_correlation : ndarray, shape (6,)
+        Lag-1 autocorrelation of the fit's residuals per state (0 for white noise).
+    poses_only : bool
+        The log held poses only: its velocities were differentiated from them and the fit weighed the poses
+        alone (``rms_fit`` of the velocities is then against the differentiated ones).
+    warnings : tuple of str
+        What a reader of the numbers should know (widened intervals, the reason).
     """
 
     params: RobotParams
@@ -68,6 +83,11 @@ class IdentificationResult:
     segment_starts: np.ndarray
     source: str = ""
     iterations: int = 0
+    known_from: str = "known"
+    widened: dict[str, float] = dataclasses.field(default_factory=dict)
+    residual_correlation: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6))
+    poses_only: bool = False
+    warnings: tuple[str, ...] = ()
 
     def relative_error(self, truth: RobotParams) -> dict[str, float]:
         """``(fitted - true) / true`` per fitted field."""
@@ -92,6 +112,8 @@ class IdentificationResult:
         fit = ", ".join(f"{n} {v:.3g}" for n, v in zip(STATE_NAMES, self.rms_fit))
         step = ", ".join(f"{n} {v:.3g}" for n, v in zip(STATE_NAMES, self.rms_one_step))
         lines += ["", f"RMS of the fit ({self.variant} model):  {fit}", f"RMS of one-step predictions: {step}"]
+        if self.poses_only:
+            lines.append("the log holds poses only: its velocities were differentiated, and the fit weighs the poses")
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -109,6 +131,11 @@ class IdentificationResult:
             "rms_fit": dict(zip(STATE_NAMES, self.rms_fit.tolist())),
             "rms_one_step": dict(zip(STATE_NAMES, self.rms_one_step.tolist())),
             "singular_values": self.singular_values.tolist(),
+            "known_from": self.known_from,
+            "widened": dict(self.widened),
+            "residual_correlation": dict(zip(STATE_NAMES, self.residual_correlation.tolist())),
+            "poses_only": self.poses_only,
+            "warnings": list(self.warnings),
             "samples": int(self.t.shape[0]),
             "segments": int(self.segment_starts.shape[0]),
         }
