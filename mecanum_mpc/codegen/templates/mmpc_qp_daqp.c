@@ -71,7 +71,7 @@ struct mmpc_route {
     int same_time; /* the warm rows belong to the next solve's own stages (mmpc_warm_start) */
     /* what a round's set-up (assembly, the warm working set's factorization) costs on this machine, s: the
      * largest seen, decaying across steps; with a deadline, a new round starts only when it fits */
-    double est_setup;
+    double est_setup[2]; /* [hard, soft]: the soft LDP has more variables and rows */
     DAQPProblem dq;
     DAQPWorkspace dw;
     DAQPResult dr;
@@ -296,8 +296,8 @@ static int daqp_round(mmpc_route *q, const mmpc_solver *s, int soft, int left, i
             q->dw.sense[j] &= ~(ACTIVE | LOWER);
         reset_daqp_workspace(&q->dw);
     }
-    if (mmpc_cpu_clock_s() - t_a > q->est_setup)
-        q->est_setup = mmpc_cpu_clock_s() - t_a;
+    if (mmpc_cpu_clock_s() - t_a > q->est_setup[soft])
+        q->est_setup[soft] = mmpc_cpu_clock_s() - t_a;
     /* DAQP's iterations, in chunks when there is a deadline: its workspace keeps the working set and its
      * factorization between calls, so the solve resumes where it stopped, and the clock is read between chunks */
     *cut = 0;
@@ -347,7 +347,7 @@ static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
          * preemption) fits before the deadline; the step's first round always runs, so that every step makes
          * progress */
         if (q->rounds > 0 && s->budget_time > 0.0 &&
-            s->budget_time - (mmpc_clock_s() - s->t_start) <= q->est_setup)
+            s->budget_time - (mmpc_clock_s() - s->t_start) <= q->est_setup[soft])
             return OUT_OF_BUDGET;
         if (left <= 0)
             return OUT_OF_BUDGET;
@@ -412,7 +412,8 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
 {
     int i, k, flag, iters = 0, soft = 0, need_soft = 0, have_feasible = 0, budget = 0;
     q->rounds = 0;
-    q->est_setup *= 0.95; /* costs seen long ago count less: the estimate follows the machine */
+    q->est_setup[0] *= 0.95; /* costs seen long ago count less: the estimate follows the machine */
+    q->est_setup[1] *= 0.95;
     if (!mmpc_riccati_solve(&q->ric, s))
         return MMPC_QP_NAN;
     /* candidates: the previous active rows (shifted one stage), then what the unconstrained optimum violates */
