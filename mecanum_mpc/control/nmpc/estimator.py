@@ -268,7 +268,7 @@ class ParameterEstimator:
         Pphi = self.P @ phi
         spread = float(phi @ Pphi)
         e = y - float(phi @ self.rho)
-        limit = self.gate * math.sqrt(1.0 + spread)
+        limit = self.gate * math.sqrt(1.0 + max(spread, 0.0))  # a covariance that lost positivity by rounding
         weight = 1.0
         if abs(e) > limit:
             # Huber: the row counts with weight limit / |e|, in the estimate and in its covariance alike (a
