@@ -15,6 +15,12 @@ Definitions (the fields of the command line's JSON output, see the README):
   solver's own C clock, the wall time of the whole step for the Python controllers); ``step_time_ms`` is the
   wall time of each ``controller.step`` call through Python as the simulator measures it, the same clock for
   every controller (``None`` for a result without it).
+- With a state estimator (``simulate(..., sensors=, estimator=)``): ``estimation_rmse_position_settled`` is the
+  RMS distance between the estimated and the true position over the control steps with t >= 5 s (m);
+  ``nees_mean`` the mean over them of the normalized estimation error squared ``e' C^-1 e`` of the estimated
+  state x (6,) with its covariance C (heading error wrapped), ``nees_dim`` its dimension (6): a consistent
+  estimator's NEES is chi-squared with ``nees_dim`` degrees of freedom. ``rmse_position_settled`` stays the
+  true tracking error. Without an estimator the three are ``None``.
 - A metric with no samples is ``None``.
 """
 
@@ -37,6 +43,7 @@ __all__ = [
     "position_rmse",
     "heading_rmse",
     "summarize",
+    "estimation_metrics",
     "FIELDS",
 ]
 
@@ -67,6 +74,9 @@ FIELDS: tuple[str, ...] = (
     "duration",
     "control_dt",
     "plant",
+    "estimation_rmse_position_settled",
+    "nees_mean",
+    "nees_dim",
 )
 
 
@@ -117,6 +127,28 @@ def _time_stats(seconds: np.ndarray | None) -> dict[str, float | None]:
     }
 
 
+def estimation_metrics(result: "SimResult", t_min: float = SETTLE_TIME) -> dict[str, Any]:
+    """``estimation_rmse_position_settled`` (m), ``nees_mean`` and ``nees_dim`` over the control steps with
+    t >= t_min (see the module docstring); None each for a run without an estimator."""
+    x_est, x_true, cov = result.x_estimated, result.x_true_u, result.estimate_covariance
+    if x_est is None or x_true is None or cov is None:
+        return {"estimation_rmse_position_settled": None, "nees_mean": None, "nees_dim": None}
+    k = result.t_u >= t_min - 1e-12
+    e = x_true[k] - x_est[k]
+    e[:, 2] = wrap_angle(e[:, 2])
+    values = []
+    for ej, cj in zip(e, cov[k]):
+        try:
+            values.append(float(ej @ np.linalg.solve(cj, ej)))
+        except np.linalg.LinAlgError:
+            values.append(math.inf)
+    return {
+        "estimation_rmse_position_settled": _rms(np.hypot(e[:, 0], e[:, 1])),
+        "nees_mean": float(np.mean(values)) if values else None,
+        "nees_dim": int(x_est.shape[1]),
+    }
+
+
 def summarize(result: "SimResult") -> dict[str, Any]:
     """Every metric of the JSON contract, as plain Python values (see the module docstring)."""
     pos = position_errors(result)
@@ -148,4 +180,5 @@ def summarize(result: "SimResult") -> dict[str, Any]:
         "duration": float(result.t[-1]),
         "control_dt": float(dt_c),
         "plant": result.plant_variant,
+        **estimation_metrics(result),
     }

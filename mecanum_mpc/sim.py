@@ -15,9 +15,13 @@ import numpy as np
 from . import kinematics
 from ._util import integer, nonnegative, positive
 from .control.base import Controller, StepInfo, check_plausible, implausible, state_limits
+from .estimation import Estimator
 from .model import MecanumModel
+from .plants import SlipPlant, augmented_step, initial_augmented, plant_name, wheel_speeds
+from .sensing import AppliedTorques, Sensors, SensorStreams
 
 if TYPE_CHECKING:
+    from .sensing import Reading
     from .trajectory import Trajectory
 
 __all__ = ["simulate", "SimResult", "StepRecord", "force_pulse", "RunSize", "run_size", "check_run_size",
@@ -170,6 +174,16 @@ class SimResult:
     x_measured: np.ndarray | None = None
     reference_u: np.ndarray | None = None
     step_time_s: np.ndarray | None = None
+    # with sensors and an estimator (see :func:`simulate`): on the control grid, the true state ``x_true_u``
+    # (m, 6), the estimate ``x_estimated`` (m, 6) the controller was given and its covariance
+    # ``estimate_covariance`` (m, 6, 6); the raw streams ``sensor_log`` (every reading made, in order); the
+    # estimator's ``rejected`` counts (reason -> count).
+    x_true_u: np.ndarray | None = None
+    x_estimated: np.ndarray | None = None
+    estimate_covariance: np.ndarray | None = None
+    sensor_log: "list[Reading] | None" = None
+    rejected: dict[str, int] | None = None
+    estimator: str = ""
 
 
 def force_pulse(
@@ -283,13 +297,87 @@ def _check_reference(t: np.ndarray, states: np.ndarray, limits: np.ndarray) -> N
         raise ValueError(f"the reference at t={t[k]:g} s: {why}")
 
 
+class _SensedPlant:
+    """The plant integrated to every sensor sample time (in steps of at most a ``substeps``-th of the control period),
+    with its wheel angles and (the slip plant) its slip speeds, making the sensors' readings on the way."""
+
+    def __init__(self, plant: MecanumModel | SlipPlant, sensors: Sensors | None, control_dt: float,
+                 substeps: int) -> None:
+        self.plant = plant
+        self.streams = SensorStreams(sensors) if sensors is not None else None
+        self.max_h = control_dt / substeps
+        rates = [getattr(sensors, n).rate for n in ("encoders", "gyro", "pose") if getattr(sensors, n, None) is not None]
+        # one call a control period: every step of it (to each sample time, at most max_h long), padded with h = 0
+        self.k = substeps + sum(math.ceil(control_dt * r) + 1 for r in rates)
+        self.steps = augmented_step(plant, 1).mapaccum("plant_steps", self.k)
+        self.xa = np.zeros(0)
+
+    def start(self, x0: np.ndarray) -> None:
+        self.xa = initial_augmented(self.plant, x0)
+        if self.streams is not None:
+            self.streams.reset()
+            self.streams.sample(0.0, self.xa[:6], self.xa[-4:])
+
+    def wheel_speeds(self) -> np.ndarray:
+        return wheel_speeds(self.plant, self.xa)
+
+    def advance(self, t: float, dt: float, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Integrate over [t, t + dt] with u and d held, sampling the sensors on the way; the state (6,) at t + dt."""
+        end = t + dt
+        targets = [s for s in (self.streams.times(end) if self.streams is not None else []) if s > t + 1e-12]
+        if not targets or targets[-1] < end - 1e-9:
+            targets.append(end)
+        hs: list[float] = []
+        ends = []
+        now = t
+        for target in targets:
+            k = max(1, math.ceil((target - now) / self.max_h - 1e-9))
+            hs += [(target - now) / k] * k
+            ends.append(len(hs) - 1)
+            now = target
+        states = []
+        xa = self.xa
+        for first in range(0, len(hs), self.k):
+            chunk = hs[first:first + self.k]
+            out = np.asarray(self.steps(xa, u, d, np.array(chunk + [0.0] * (self.k - len(chunk)))))
+            states.append(out[:, :len(chunk)])
+            xa = out[:, len(chunk) - 1]
+        path = np.hstack(states)
+        if self.streams is not None:
+            for target, i in zip(targets, ends):
+                self.streams.sample(target, path[:6, i], path[-4:, i])
+        self.xa = path[:, -1].copy()
+        return self.xa[:6].copy()
+
+    def delivered(self, t: float, t_prev: float | None, u_prev: np.ndarray | None) -> "list[Reading]":
+        """The readings that arrived by t, after the torques applied at the previous control step."""
+        assert self.streams is not None
+        batch: list[Reading] = [] if u_prev is None or t_prev is None else [AppliedTorques(float(t_prev), u_prev.copy())]
+        return batch + self.streams.deliver(t)
+
+
+class _EstimateRecord:
+    """The true state, the estimate and its covariance at every control step."""
+
+    def __init__(self, m: int) -> None:
+        self.x_true = np.zeros((m, 6))
+        self.x = np.zeros((m, 6))
+        self.P = np.zeros((m, 6, 6))
+
+    def record(self, j: int, x_true: np.ndarray, estimate: Any) -> np.ndarray:
+        self.x_true[j] = x_true
+        self.x[j] = estimate.x
+        self.P[j] = estimate.covariance
+        return np.asarray(estimate.x, dtype=float).copy()
+
+
 def simulate(
     controller: Controller,
     reference: "Trajectory",
     x0: Any,
     duration: float = 20.0,
     dt: float = 0.05,
-    plant: MecanumModel | None = None,
+    plant: MecanumModel | SlipPlant | None = None,
     substeps: int = 10,
     keep_predictions: bool = True,
     *,
@@ -301,6 +389,8 @@ def simulate(
     progress: Progress | None = None,
     max_steps: int = MAX_STEPS,
     max_memory: int | None = None,
+    sensors: Sensors | None = None,
+    estimator: Estimator | None = None,
 ) -> SimResult:
     """Run ``controller`` in closed loop on ``plant`` along ``reference``.
 
@@ -318,9 +408,9 @@ def simulate(
         Simulated time, s; the run records ``n = floor(duration / dt)`` intervals.
     dt : float
         Recording period, s.
-    plant : MecanumModel, optional
+    plant : MecanumModel or SlipPlant, optional
         The simulated robot (default: the controller's model). It may differ from the
-        controller's in parameters and variant.
+        controller's in parameters and variant; a :class:`~mecanum_mpc.plants.SlipPlant`'s wheels slip.
     substeps : int
         RK4 steps per control period.
     keep_predictions : bool
@@ -344,6 +434,14 @@ def simulate(
         The run is refused (ValueError, before anything is allocated) beyond ``max_steps`` control steps
         (:data:`MAX_STEPS`) or when its record needs more than ``max_memory`` bytes (default:
         :func:`memory_limit`); see :func:`check_run_size`.
+    sensors : Sensors, optional
+        The robot's sensors: their streams are made from the plant at each sensor's own times (the plant is
+        integrated to each sample time, in steps of at most a ``substeps``-th of the control period) and kept in
+        ``sensor_log``.
+    estimator : Estimator, optional
+        With ``sensors``: before each control step the estimator gets the readings that arrived since the
+        previous one and the torques applied since, and the controller gets its estimate instead of the true state
+        (``noise_std`` does not apply). The result keeps the true and the estimated state.
 
     Raises
     ------
@@ -364,12 +462,20 @@ def simulate(
     if not np.all(np.isfinite(noise)) or np.any(noise < 0):
         raise ValueError(f"noise_std={noise_std!r} must be non-negative and finite")
     plant = controller.model if plant is None else plant
-    if not isinstance(plant, MecanumModel):
-        raise ValueError(f"plant={plant!r} must be a MecanumModel")
+    if not isinstance(plant, (MecanumModel, SlipPlant)):
+        raise ValueError(f"plant={plant!r} must be a MecanumModel or a SlipPlant")
+    if sensors is not None and not isinstance(sensors, Sensors):
+        raise ValueError(f"sensors={sensors!r} must be a Sensors")
+    if estimator is not None and not isinstance(estimator, Estimator):
+        raise ValueError(f"estimator={estimator!r} does not implement reset/update")
+    if estimator is not None and sensors is None:
+        raise ValueError("an estimator needs sensors: simulate(..., sensors=Sensors(...), estimator=...)")
     x0 = check_plausible(x0, plant.params, "x0")
 
     n, m = size.samples - 1, size.steps
-    step_plant = plant.discretize(ctrl_dt, steps=substeps, disturbance=True)
+    sensed = _SensedPlant(plant, sensors, ctrl_dt, substeps) if sensors is not None or isinstance(
+        plant, SlipPlant) else None
+    step_plant = plant.discretize(ctrl_dt, steps=substeps, disturbance=True) if sensed is None else None
     J = kinematics.inverse_kinematics_matrix(plant.params)
     rng = np.random.default_rng(seed)
     zero_wrench = np.zeros(3)
@@ -395,15 +501,25 @@ def simulate(
     report_every = max(1, min(m // PROGRESS_REPORTS, PROGRESS_EVERY))
     next_report = report_every if progress is not None else m + 1  # one comparison a step when there is none
 
+    estimated = _EstimateRecord(m) if estimator is not None else None
     controller.reset(x0)
+    if sensed is not None:
+        sensed.start(x0)
+    if estimator is not None:
+        estimator.reset(x0, 0.0)
     x = x0.copy()
     for j in range(m):
         t = float(t_u[j])
-        w_u[j] = J @ x[3:6]
+        w_u[j] = J @ x[3:6] if sensed is None else sensed.wheel_speeds()
         if j % ratio == 0:
             x_rec[j // ratio] = x
             w_rec[j // ratio] = w_u[j]
-        x_meas = x + noise * rng.standard_normal(6) if np.any(noise) else x.copy()
+        if estimated is not None:
+            assert sensed is not None and estimator is not None
+            x_meas = estimated.record(j, x, estimator.update(t, sensed.delivered(t, t_u[j - 1] if j else None,
+                                                                                  u_app[j - 1] if j else None)))
+        else:
+            x_meas = x + noise * rng.standard_normal(6) if np.any(noise) else x.copy()
         if measurement is not None:
             x_meas = np.asarray(measurement(t, x_meas), dtype=float)
         x_seen[j] = x_meas if np.shape(x_meas) == (6,) else np.nan  # a bad hook: the controller says so
@@ -420,7 +536,7 @@ def simulate(
             u = pending.pop(0)
         u_app[j] = u
         d = zero_wrench if disturbance is None else np.asarray(disturbance(t), dtype=float)
-        x = np.asarray(step_plant(x, u, d)).ravel()
+        x = np.asarray(step_plant(x, u, d)).ravel() if sensed is None else sensed.advance(t, ctrl_dt, u, d)
         if not np.all(np.isfinite(x)):
             raise RuntimeError(f"the plant state became non-finite at t={t + ctrl_dt}: {x.tolist()}")
         if j + 1 >= next_report:
@@ -430,7 +546,7 @@ def simulate(
     if progress is not None and m % report_every:
         progress(m, m)
     x_rec[n] = x
-    w_rec[n] = J @ x[3:6]
+    w_rec[n] = J @ x[3:6] if sensed is None else sensed.wheel_speeds()
 
     failures = int(np.count_nonzero(~record.success))
     result = SimResult(
@@ -452,11 +568,18 @@ def simulate(
         wheel_speed_max=plant.params.wheel_speed_max,
         controller=str(getattr(controller, "name", type(controller).__name__)),
         trajectory=str(getattr(reference, "name", "")),
-        plant_variant=plant.variant.value,
+        plant_variant=plant_name(plant),
         x_measured=x_seen,
         reference_u=ref_u,
         step_time_s=step_time,
     )
+    if sensed is not None and sensed.streams is not None:
+        result.sensor_log = sensed.streams.log
+    if estimated is not None:
+        assert estimator is not None
+        result.x_true_u, result.x_estimated, result.estimate_covariance = estimated.x_true, estimated.x, estimated.P
+        result.rejected = dict(estimator.rejected)
+        result.estimator = str(getattr(estimator, "name", type(estimator).__name__))
     if failures:
         logger.info("%d of %d control steps failed (%s)", failures, m, record.status_counts())
     return result

@@ -1,0 +1,8 @@
+"""The robot as it is sensed: wheel encoders, a gyro and a delayed pose, their settings and their streams."""
+
+from .config import Encoders, Gyro, PoseSensor, Sensors, realistic
+from .readings import AppliedTorques, EncoderReading, GyroReading, PoseReading, Reading
+from .streams import SensorStreams
+
+__all__ = ["Encoders", "Gyro", "PoseSensor", "Sensors", "realistic", "SensorStreams", "EncoderReading",
+           "GyroReading", "PoseReading", "AppliedTorques", "Reading"]
