@@ -95,6 +95,9 @@ class EKF:
         A gyro window ends at a gap between samples longer than this, s.
     slip_gate : float
         Standard deviations of the slip residual beyond which an encoder reading is slip; ``inf``: never.
+    slip_accel_noise, slip_hold : float
+        Within ``slip_hold`` s of a flagged slip the torques did not all reach the floor: the process noise on the
+        accelerations is ``slip_accel_noise`` m/s^2/sqrt(Hz) (and that over the half length L on the yaw).
     max_gated : int
         Poses gated in a row after which the next one is taken.
     """
@@ -120,6 +123,8 @@ class EKF:
         fusion_period: float = 0.01,
         gyro_gap: float = 0.1,
         slip_gate: float = 5.0,
+        slip_accel_noise: float = 2.0,
+        slip_hold: float = 0.1,
         max_gated: int = 10,
     ) -> None:
         if not isinstance(model, MecanumModel):
@@ -134,6 +139,7 @@ class EKF:
         self.gyro_gap = positive(gyro_gap, "gyro_gap", "s")
         self.fusion_period = nonnegative(fusion_period, "fusion_period", "s")
         self.slip_gate = real(slip_gate, "slip_gate", low=0.0, low_open=True, allow_inf=True)
+        self.slip_hold = nonnegative(slip_hold, "slip_hold", "s")
         self.max_gated = int(max_gated)
         gate = real(gate, "gate", low=0.0, low_open=True, allow_inf=True)
         self.gate = math.inf if gate >= 1.0 else float(chi2.ppf(gate, 3))
@@ -150,6 +156,10 @@ class EKF:
         if disturbance:
             q += [positive(disturbance_noise, "disturbance_noise")] * 3
         self._Qc = np.diag(np.asarray(q) ** 2)
+        slip_q = positive(slip_accel_noise, "slip_accel_noise")
+        self._Qc_slip = self._Qc.copy()
+        self._Qc_slip[3, 3] = self._Qc_slip[4, 4] = slip_q**2
+        self._Qc_slip[5, 5] = (slip_q / self.model.params.half_length) ** 2
         self._build()
         self.reset(np.zeros(6))
 
@@ -183,6 +193,7 @@ class EKF:
         self._before: collections.deque[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = collections.deque()
         self._last: dict[str, float] = {}
         self._enc_last = -math.inf
+        self._slip_times: collections.deque[float] = collections.deque()
         self._rates: list[tuple[float, float]] = []
         self._gated = 0
         self.rejected: dict[str, int] = dict.fromkeys(REJECTION_REASONS, 0)
@@ -214,7 +225,7 @@ class EKF:
         for event in pose_now:
             self._insert(*event)
         self._prune(t)
-        z, P = self._propagate(self._z, self._P, self._u, t - self._t)
+        z, P = self._propagate(self._z, self._P, self._u, t - self._t, self._t)
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(P))):
             self.rejected["numerical"] += 1
             z, P = self._z, self._P
@@ -337,21 +348,28 @@ class EKF:
         while len(self._events) > 1 and self._events[0][0] < t - self.history:
             self._events.popleft()
             self._before.popleft()
+        while self._slip_times and self._slip_times[0] < t - self.history - self.slip_hold:
+            self._slip_times.popleft()
 
-    def _propagate(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    def _propagate(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, h: float, t0: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """z and P propagated over h s from t0 with u held (the slip's process noise within ``slip_hold`` of a
+        flagged slip: the torques did not all reach the floor)."""
         if h <= 0:
             return z, P
+        slipping = any(t0 - self.slip_hold <= ts <= t0 + h for ts in self._slip_times)
+        Qc = self._Qc_slip if slipping else self._Qc
         n = max(1, math.ceil(h / self.max_step - 1e-9))
         for _ in range(n):
             zz, AA = self._predict(z, u, h / n)
             A = AA.full()
-            z, P = zz.full().ravel(), A @ P @ A.T + self._Qc * (h / n)
+            z, P = zz.full().ravel(), A @ P @ A.T + Qc * (h / n)
         return z, P
 
     def _apply(self, stamp: float, kind: str, payload: Any, first: bool) -> None:
         """Propagate to ``stamp`` and apply the event (``first``: its first time, when its decisions are made and
         logged; a replay repeats them)."""
-        z, P = self._propagate(self._z, self._P, self._u, stamp - self._t)
+        z, P = self._propagate(self._z, self._P, self._u, stamp - self._t, self._t)
         self._t = stamp
         if kind == "torques":
             self._z, self._P, self._u = z, P, payload
@@ -372,6 +390,7 @@ class EKF:
                 self.slip_log.append((stamp, residual, slipping))
                 if slipping:
                     self.rejected["slip"] += 1
+                    self._slip_times.append(stamp)
             if slipping:  # the wheels turned without the body: the angles start again from the counts
                 self._z, self._P = self._anchored(z, P, angles, var)
                 return
