@@ -250,13 +250,18 @@ class EKF:
             if stamp <= self._last.get(kind or "", -math.inf) + (_TOL if kind != "torques" else -_TOL):
                 self.rejected["non_monotone"] += 1
                 continue
-            if stamp < self._oldest() - _TOL:
+            if stamp < max(self._oldest(), t - self.history) - _TOL:
                 self.rejected["too_old"] += 1
                 continue
+            before = self.rejected_total
             event = self._event(stamp, m)
-            if event is not None:
+            if self.rejected_total == before:
                 self._last[str(kind)] = stamp
+            if event is not None:
                 out.append(event)
+        window = self._rates
+        if window and t - window[0][0] >= self.fusion_period - _TOL:  # a complete gyro window goes now
+            out.append(self._gyro_event())
         return out
 
     def _event(self, stamp: float, m: Any) -> tuple[float, str, Any] | None:
@@ -295,15 +300,18 @@ class EKF:
 
     def _gyro_window(self, stamp: float, rate: float) -> tuple[float, str, Any] | None:
         """A yaw-rate event per ``fusion_period``: the mean of the window's samples at their mean time (its
-        variance one sample's over their number), given when the next window's first sample comes."""
+        variance one sample's over their number), given when the window is complete."""
         window = self._rates
         out = None
         if window and (stamp - window[0][0] >= self.fusion_period - _TOL or stamp - window[-1][0] > self.gyro_gap):
-            times, values = zip(*window)
-            out = float(np.mean(times)), "gyro", (float(np.mean(values)), self._gyro_var / len(values))
-            window.clear()
+            out = self._gyro_event()
         window.append((stamp, rate))
         return out
+
+    def _gyro_event(self) -> tuple[float, str, Any]:
+        times, values = zip(*self._rates)
+        self._rates.clear()
+        return float(np.mean(times)), "gyro", (float(np.mean(values)), self._gyro_var / len(values))
 
     def _checked(self, stamp: float, kind: str, value: np.ndarray | None) -> tuple[float, str, Any] | None:
         if value is None:

@@ -1,0 +1,160 @@
+"""The EKF against the model it is built on, against bad data, and in closed loops under the realistic sensor suite
+(2048-count encoders at 500 Hz, a consumer gyro, a 20 Hz pose 60 ms late with 3 mm of noise)."""
+
+import dataclasses
+import functools
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from mecanum_mpc import NMPC, CascadedPI, MecanumModel, TrackingOCP, metrics, simulate, trajectory
+from mecanum_mpc.estimation import EKF, Estimator, nees
+from mecanum_mpc.estimation.models import StateLayout, process_step
+from mecanum_mpc.plants import SlipPlant
+from mecanum_mpc.sensing import AppliedTorques, EncoderReading, GyroReading, PoseReading, realistic
+
+DURATION = 7.0  # the settled metrics use t >= 5 s
+MODEL = MecanumModel()
+SENSORS = realistic(seed=0)
+NEES_BAND = (chi2.ppf(0.025, 6), chi2.ppf(0.975, 6))  # one 6-dof NEES sample's 95 % interval
+
+
+@functools.cache
+def _run(controller: str, **kind):
+    """One closed loop on the nominal lemniscate through an EKF: (metrics, result, estimator)."""
+    ref = trajectory.lemniscate()
+    x0 = np.concatenate([ref.sample(0.0).pose + [0.3, -0.3, 0.2], np.zeros(3)])
+    sensors = SENSORS
+    if kind.get("outliers"):
+        sensors = SENSORS.replace(pose=dataclasses.replace(SENSORS.pose, outlier_rate=0.02, outlier_size=0.3))
+    ekf_options = {"latency_aware": False, "gate": 1.0} if kind.get("on_arrival") else {}
+    est = EKF(MODEL, sensors, **ekf_options)
+    ctrl = NMPC(TrackingOCP(MODEL, horizon=20, dt=0.05), solver="rti") if controller == "mpc" else CascadedPI(MODEL)
+    plant = SlipPlant(MODEL.params) if kind.get("slip") else None
+    res = simulate(ctrl, ref, x0, duration=DURATION, sensors=sensors, estimator=est, plant=plant)
+    return metrics.summarize(res), res, est
+
+
+def test_the_process_is_the_controllers_rk4_step():
+    layout = StateLayout(disturbance=True)
+    z, u, h, z_next = process_step(MODEL, layout)
+    f = ca.Function("f", [z, u, h], [z_next])
+    rng = np.random.default_rng(0)
+    zz = rng.normal(size=layout.nz)
+    uu = rng.normal(scale=0.3, size=4)
+    out = np.asarray(f(zz, uu, 0.01)).ravel()
+    x_ref = np.asarray(MODEL.discretize(0.01, disturbance=True)(zz[:6], uu, zz[11:14])).ravel()
+    np.testing.assert_allclose(out[:6], x_ref, atol=1e-12)
+    np.testing.assert_allclose(out[6], zz[6])  # the bias is a random walk: constant in the mean
+    np.testing.assert_allclose(out[11:14], zz[11:14])
+    # the wheel angles integrate the wheel speeds: against a fine quadrature of J v along the RK4 path
+    fine = MODEL.discretize(0.0001, disturbance=True)
+    x, angle = zz[:6].copy(), np.zeros(4)
+    for _ in range(100):
+        w0 = np.asarray(MODEL.wheel_speeds(x)).ravel()
+        x = np.asarray(fine(x, uu, zz[11:14])).ravel()
+        angle += 0.0001 * (w0 + np.asarray(MODEL.wheel_speeds(x)).ravel()) / 2
+    np.testing.assert_allclose(out[7:11] - zz[7:11], angle, atol=1e-9)
+
+
+def test_the_ekf_fuses_better_than_the_pose_sensor_and_is_consistent():
+    m, res, est = _run("mpc")
+    assert m["estimation_rmse_position_settled"] < SENSORS.pose.noise[0]
+    assert m["nees_dim"] == 6
+    assert NEES_BAND[0] <= m["nees_mean"] <= NEES_BAND[1]
+    assert est.rejected["outlier"] == 0 and sum(res.rejected.values()) == 0
+    # the pose's normalized innovations: chi-squared(3), mean 3
+    assert 2.5 < np.mean(est.nis["pose"]) < 3.5
+    # the estimate's own x equals what the controller was given
+    np.testing.assert_array_equal(res.x_estimated, res.x_measured)
+
+
+def test_the_mpc_through_the_ekf_settles_within_twice_the_estimation_error():
+    m, _, _ = _run("mpc")
+    assert m["rmse_position_settled"] <= 2 * m["estimation_rmse_position_settled"]
+
+
+def test_the_pi_through_the_ekf_settles_within_twice_the_estimation_error():
+    m, _, _ = _run("pi")
+    assert m["estimation_rmse_position_settled"] < SENSORS.pose.noise[0]
+    assert m["rmse_position_settled"] <= 2 * m["estimation_rmse_position_settled"]
+
+
+def test_outliers_are_gated_and_grow_the_error_by_at_most_half():
+    clean, _, _ = _run("mpc")
+    m, res, est = _run("mpc", outliers=True)
+    assert est.rejected["outlier"] >= 1
+    assert m["estimation_rmse_position_settled"] <= 1.5 * clean["estimation_rmse_position_settled"]
+
+
+def test_fusing_a_late_pose_at_its_time_beats_fusing_it_on_arrival():
+    at_time, _, est = _run("mpc")
+    assert est.rejected["outlier"] == 0  # the gate never acted: the same filter as the ungated one below
+    on_arrival, _, _ = _run("mpc", on_arrival=True)
+    ratio = on_arrival["estimation_rmse_position_settled"] / at_time["estimation_rmse_position_settled"]
+    assert ratio > 10  # docs/estimation.md states the measured ratio
+
+
+def test_on_the_slip_plant_the_slip_is_flagged_and_the_error_stays_within_three_times():
+    clean, _, _ = _run("mpc")
+    m, res, est = _run("mpc", slip=True)
+    flagged = [t for t, _, slipping in est.slip_log if slipping]
+    assert flagged and min(flagged) < 1.0  # the start's saturated torques exceed the grip
+    none, _, no_slip_est = _run("mpc")
+    assert not any(s for _, _, s in no_slip_est.slip_log)  # no false alarm without slip
+    assert m["estimation_rmse_position_settled"] <= 3 * clean["estimation_rmse_position_settled"]
+    assert res.plant_variant == "slip"
+
+
+def _ekf():
+    return EKF(MODEL, SENSORS)
+
+
+def _assert_finite(estimate):
+    assert np.all(np.isfinite(estimate.x)) and np.all(np.isfinite(estimate.covariance))
+
+
+def test_bad_data_is_rejected_with_a_count_and_never_makes_a_nan():
+    est = _ekf()
+    est.reset(np.zeros(6))
+    u = AppliedTorques(0.0, np.zeros(4))
+    e = est.update(0.01, [u, EncoderReading(0.0, np.zeros(4, int)), EncoderReading(0.01, np.zeros(4, int)),
+                          GyroReading(0.005, 0.0)])
+    _assert_finite(e)
+    assert sum(est.rejected.values()) == 0
+    # non-monotone stamps, NaNs, a pose from the future, a wrong shape, an update back in time
+    e = est.update(0.02, [EncoderReading(0.005, np.zeros(4, int)),          # older than the last encoder reading
+                          GyroReading(0.015, math.nan),                     # NaN reading
+                          PoseReading(math.nan, np.zeros(3), 0.02),         # NaN stamp
+                          PoseReading(0.5, np.zeros(3), 0.5),               # from the future
+                          PoseReading(0.015, np.array([0.0, math.inf, 0.0]), 0.02),
+                          EncoderReading(0.02, np.zeros(3, int))])          # three wheels
+    _assert_finite(e)
+    assert est.rejected["non_monotone"] == 1 and est.rejected["non_finite"] == 3
+    assert est.rejected["future"] == 1 and est.rejected["malformed"] == 1
+    before = est.rejected_total
+    assert est.update(0.01, []) is e and est.rejected["non_monotone"] == 2
+    # a pose older than the filter's history cannot be fused at its time
+    est.update(2.0, [])
+    est.update(2.01, [PoseReading(0.5, np.zeros(3), 2.01)])
+    assert est.rejected["too_old"] == 1 and est.rejected_total == before + 2
+    # a gap of seconds: the covariance grows, the next readings are fused, nothing is NaN
+    e_gap = est.update(5.0, [EncoderReading(5.0, np.zeros(4, int)), GyroReading(5.0, 0.0),
+                             PoseReading(4.95, np.array([0.001, 0.0, 0.0]), 5.0)])
+    _assert_finite(e_gap)
+    assert e_gap.covariance[0, 0] < 0.01**2 and est.rejected["outlier"] == 0
+
+
+def test_estimators_follow_the_protocol_and_nees_is_the_quadratic_form():
+    est = _ekf()
+    assert isinstance(est, Estimator)
+    e = est.update(0.0, [])
+    err = np.array([0.01, -0.02, 0.03, 0.1, 0.0, -0.05])
+    assert nees(e.x + err, e) == pytest.approx(float(err @ np.linalg.inv(e.covariance) @ err), rel=1e-9)
+    with pytest.raises(ValueError, match="x0"):
+        est.reset([0.0, math.nan, 0.0])
+    with pytest.raises(ValueError, match="an estimator needs sensors"):
+        simulate(CascadedPI(MODEL), trajectory.line(), np.zeros(6), duration=0.1, estimator=est)
