@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ._util import atomic_write
+from .sensing import stream_arrays
 
 if TYPE_CHECKING:
     from .sim import SimResult
@@ -96,6 +97,10 @@ def from_result(result: "SimResult", meta: dict[str, Any] | None = None) -> RunL
     }
     if info.x_pred is not None:
         record["x_pred"] = info.x_pred.copy()
+    if result.sensor_log is not None:  # the raw sensor streams, and the truth next to the estimate
+        record.update(stream_arrays(result.sensor_log))
+    if result.x_true_u is not None:
+        record["x_true"] = result.x_true_u.copy()
     described = {"controller": result.controller, "trajectory": result.trajectory, "plant": result.plant_variant,
                  "control_dt": result.control_dt}
     described.update(meta or {})

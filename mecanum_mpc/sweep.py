@@ -33,8 +33,11 @@ import numpy as np
 
 from ._util import ProgressBar, integer, positive
 from .control.base import Controller
+from .estimation import make_estimator
 from .model import MecanumModel
+from .plants import SlipPlant
 from .params import RobotParams
+from .sensing import Sensors
 
 __all__ = [
     "Case",
@@ -65,6 +68,9 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "delay_0.05s": {"delay": 0.05},
     "delay_0.05s_compensated": {"delay": 0.05, "compensate_delay": True},
 }
+
+#: The state estimators a case can run its controller through.
+STATE_ESTIMATORS: tuple[str, ...] = ("ekf", "mhe")
 
 #: Offset of the default start from the reference's first pose: (+0.3 m, -0.3 m, +0.2 rad).
 DEFAULT_X0_OFFSET = (0.3, -0.3, 0.2)
@@ -149,6 +155,12 @@ class Case:
     pi_options : Options
         Further :class:`~mecanum_mpc.control.pi.CascadedPI` keywords (not ``dt``); ``gains``, a mapping of
         :class:`~mecanum_mpc.control.pi.PIGains` fields, replaces those of the default gains.
+    sensors : Sensors or None
+        The robot's sensors (:mod:`mecanum_mpc.sensing`); None: the controller is given the state.
+    state_estimator : {"ekf", "mhe"} or None
+        With ``sensors``: the controller runs on this estimator's estimate (:mod:`mecanum_mpc.estimation`).
+
+    ``plant_variant="slip"`` simulates a :class:`~mecanum_mpc.plants.SlipPlant` of the plant's parameters.
     """
 
     controller: str = "mpc"
@@ -175,6 +187,8 @@ class Case:
     ocp_options: Options = Options()
     mpc_options: Options = Options()
     pi_options: Options = Options()
+    sensors: Sensors | None = None
+    state_estimator: str | None = None
 
     def __post_init__(self) -> None:
         if self.controller not in ("mpc", "pi"):
@@ -189,6 +203,13 @@ class Case:
                 raise ValueError(f"x0={self.x0!r} must be 3 finite numbers X,Y,THETA")
         if self.estimator not in (None, "rls"):
             raise ValueError(f"estimator={self.estimator!r} is not one of: None, 'rls'")
+        if self.state_estimator not in (None, *STATE_ESTIMATORS):
+            raise ValueError(f"state_estimator={self.state_estimator!r} is not one of: None, "
+                             + ", ".join(repr(e) for e in STATE_ESTIMATORS))
+        if self.sensors is not None and not isinstance(self.sensors, Sensors):
+            raise ValueError(f"sensors={self.sensors!r} must be a Sensors or None")
+        if self.state_estimator is not None and self.sensors is None:
+            raise ValueError(f"state_estimator={self.state_estimator!r} needs sensors")
         for name in ("ocp_options", "mpc_options", "pi_options"):
             value = getattr(self, name)
             if not isinstance(value, Options):
@@ -223,6 +244,8 @@ class Case:
             "plant_variant": self.plant_variant,
             "plant_scale": dict(self.plant_scale),
             "seed": self.seed,
+            "sensors": self.sensors is not None,
+            "state_estimator": self.state_estimator,
         }
 
 
@@ -343,7 +366,12 @@ def simulate_case(
         from .control.base import DelayCompensation
 
         controller = DelayCompensation(controller, case.delay)
-    plant = MecanumModel(case.plant_params, case.plant_variant)
+    plant: Any = (SlipPlant(case.plant_params) if case.plant_variant == "slip"
+                  else MecanumModel(case.plant_params, case.plant_variant))
+    estimator = None
+    if case.state_estimator is not None:
+        assert case.sensors is not None
+        estimator = make_estimator(case.state_estimator, MecanumModel(case.params, case.model_variant), case.sensors)
     disturbance = None
     if case.pulse is not None:
         start, length, fx, fy, tz = case.pulse
@@ -361,6 +389,8 @@ def simulate_case(
         delay=case.delay,
         seed=case.seed,
         progress=progress,
+        sensors=case.sensors,
+        estimator=estimator,
     )
 
 

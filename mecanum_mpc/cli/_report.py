@@ -33,6 +33,8 @@ def run_metadata(case: Any, controller: Any, params_file: Path | None, config_fi
         trajectory=case.trajectory,
         duration=case.duration,
         plant=case.plant_variant,
+        sensors=None if case.sensors is None else dataclasses.asdict(case.sensors),
+        state_estimator=case.state_estimator,
         x0=None if case.x0 is None else list(case.x0),
         record_dt=case.record_dt,
         params={**file_record(params_file), "values": {
@@ -116,6 +118,12 @@ _ROWS = (
     ("failures", "failed steps", "{:d}"),
     ("steps", "control steps", "{:d}"),
 )
+#: The rows of a run through a state estimator.
+_ESTIMATION_ROWS = (
+    ("estimation_rmse_position_settled", "settled estimation RMSE (t>=5 s) [m]", "{:.3g}"),
+    ("nees_mean", "mean NEES (t>=5 s)", "{:.3g}"),
+    ("nees_dim", "NEES dimension", "{:d}"),
+)
 #: The two clocks of a step: the controller's own account, and the simulator's wall time through Python.
 _TIMES = (
     ("solve_time_ms", "solve time {} [ms] (controller's clock)"),
@@ -138,6 +146,9 @@ def format_table(summaries: dict[str, dict[str, Any]]) -> str:
     rows = [("metric", *names)]
     for key, label, fmt in _ROWS:
         rows.append((label, *(_format(summaries[n].get(key), fmt) for n in names)))
+    if any(summaries[n].get("nees_mean") is not None for n in names):  # a run through a state estimator
+        for key, label, fmt in _ESTIMATION_ROWS:
+            rows.append((label, *(_format(summaries[n].get(key), fmt) for n in names)))
     for key, label in _TIMES:
         for stat in ("median", "p95", "max"):
             rows.append((label.format(stat),

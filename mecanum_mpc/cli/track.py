@@ -83,7 +83,8 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
     p.add_argument("--solver", type=_solver, default=None,
                    help=f"MPC backend: {', '.join(SOLVERS)} or codegen:DIR (default rti; overrides the config's "
                    "[solver] name)")
-    p.add_argument("--plant", choices=("seed", "rigid_body"), default="seed", help="plant model variant (default seed)")
+    p.add_argument("--plant", choices=("seed", "rigid_body", "slip"), default="seed",
+                   help="plant model variant; slip: rollers that slip beyond the friction limit (default seed)")
     p.add_argument("--x0", type=_pose, default=None,
                    help="absolute start pose X,Y,THETA at rest (default: reference start + (0.3, -0.3, 0.2))")
     p.add_argument("--params", type=Path, default=None, help="robot parameters, TOML")
@@ -95,6 +96,10 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
                    help="write the run's log, RUN.csv or RUN.npz (compare: RUN-mpc.csv and RUN-pi.csv)")
     p.add_argument("--animate", type=Path, default=None,
                    help="write an animation, RUN.gif (or RUN.mp4 with ffmpeg on the PATH)")
+    p.add_argument("--sensors", type=Path, default=None,
+                   help="the robot's sensors, a TOML file with a [sensors] table (encoders, gyro, pose)")
+    p.add_argument("--estimator", choices=("ekf", "mhe"), default=None,
+                   help="run the controllers on this state estimator's estimate from --sensors")
     p.add_argument("--keep-going", action="store_true",
                    help="write the results even when a controller failed every control step (else: exit status 3, "
                    "nothing written)")
@@ -141,10 +146,21 @@ def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) ->
     periods = [fields.get("mpc_dt", defaults.mpc_dt) if c == "mpc" else fields.get("pi_dt", defaults.pi_dt)
                for c in controllers]
     common = dict(trajectory=args.trajectory, duration=args.duration, params=params, plant_variant=args.plant,
-                  x0=args.x0, record_dt=_record_dt(periods))
+                  x0=args.x0, record_dt=_record_dt(periods), **_sensing(args))
     cases = [Case(controller=c, **common, **fields) for c in controllers]
     _check_scenario(args, cases)
     return cases
+
+
+def _sensing(args: argparse.Namespace) -> dict[str, Any]:
+    """The case fields of ``--sensors`` and ``--estimator``."""
+    from ..sensing import Sensors
+
+    if args.estimator is not None and args.sensors is None:
+        raise UsageError(f"--estimator {args.estimator} needs --sensors FILE.toml (the sensors it estimates from)")
+    if args.sensors is None:
+        return {}
+    return {"sensors": Sensors.from_toml(args.sensors), "state_estimator": args.estimator}
 
 
 def _for_generated(args: argparse.Namespace, fields: dict[str, Any], params: Any,

@@ -2,7 +2,7 @@
 
 from .config import Encoders, Gyro, PoseSensor, Sensors, realistic
 from .readings import AppliedTorques, EncoderReading, GyroReading, PoseReading, Reading
-from .streams import SensorStreams
+from .streams import SensorStreams, stream_arrays
 
-__all__ = ["Encoders", "Gyro", "PoseSensor", "Sensors", "realistic", "SensorStreams", "EncoderReading",
+__all__ = ["Encoders", "Gyro", "PoseSensor", "Sensors", "realistic", "SensorStreams", "stream_arrays", "EncoderReading",
            "GyroReading", "PoseReading", "AppliedTorques", "Reading"]

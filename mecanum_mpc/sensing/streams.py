@@ -133,3 +133,23 @@ class SensorStreams:
         self._outbox = []
         out.sort(key=lambda r: r.t)
         return out
+
+
+def stream_arrays(readings: list[Reading]) -> dict[str, np.ndarray]:
+    """The raw streams as arrays (for a log): ``encoders_t`` (k,), ``encoders_counts`` (k, 4); ``gyro_t``,
+    ``gyro_rate``; ``pose_t``, ``pose_arrival``, ``pose`` (k, 3). A sensor without readings has none."""
+    out: dict[str, np.ndarray] = {}
+    enc = [r for r in readings if isinstance(r, EncoderReading)]
+    gyro = [r for r in readings if isinstance(r, GyroReading)]
+    pose = [r for r in readings if isinstance(r, PoseReading)]
+    if enc:
+        out["encoders_t"] = np.array([r.t for r in enc])
+        out["encoders_counts"] = np.array([r.counts for r in enc], dtype=np.int64)
+    if gyro:
+        out["gyro_t"] = np.array([r.t for r in gyro])
+        out["gyro_rate"] = np.array([r.rate for r in gyro])
+    if pose:
+        out["pose_t"] = np.array([r.t for r in pose])
+        out["pose_arrival"] = np.array([r.arrival for r in pose])
+        out["pose"] = np.array([r.pose for r in pose])
+    return out
