@@ -11,7 +11,8 @@ import pytest
 from scipy.stats import chi2
 
 from mecanum_mpc import NMPC, CascadedPI, MecanumModel, TrackingOCP, metrics, simulate, trajectory
-from mecanum_mpc.estimation import EKF, Estimator, nees
+from mecanum_mpc.estimation import EKF, Estimator, make_estimator, nees
+from mecanum_mpc.estimation.mhe import MHE
 from mecanum_mpc.estimation.models import StateLayout, process_step
 from mecanum_mpc.plants import SlipPlant
 from mecanum_mpc.sensing import AppliedTorques, EncoderReading, GyroReading, PoseReading, realistic
@@ -31,7 +32,7 @@ def _run(controller: str, **kind):
     if kind.get("outliers"):
         sensors = SENSORS.replace(pose=dataclasses.replace(SENSORS.pose, outlier_rate=0.02, outlier_size=0.3))
     ekf_options = {"latency_aware": False, "gate": 1.0} if kind.get("on_arrival") else {}
-    est = EKF(MODEL, sensors, **ekf_options)
+    est = MHE(MODEL, sensors) if kind.get("mhe") else EKF(MODEL, sensors, **ekf_options)
     ctrl = NMPC(TrackingOCP(MODEL, horizon=20, dt=0.05), solver="rti") if controller == "mpc" else CascadedPI(MODEL)
     plant = SlipPlant(MODEL.params) if kind.get("slip") else None
     res = simulate(ctrl, ref, x0, duration=DURATION, sensors=sensors, estimator=est, plant=plant)
@@ -107,6 +108,18 @@ def test_on_the_slip_plant_the_slip_is_flagged_and_the_error_stays_within_three_
     assert not any(s for _, _, s in no_slip_est.slip_log)  # no false alarm without slip
     assert m["estimation_rmse_position_settled"] <= 3 * clean["estimation_rmse_position_settled"]
     assert res.plant_variant == "slip"
+
+
+def test_the_mhe_is_as_accurate_as_the_ekf_under_outliers():
+    ekf, _, _ = _run("mpc", outliers=True)
+    m, _, est = _run("mpc", outliers=True, mhe=True)
+    assert est.solves >= 20 and est.failed_solves == 0
+    assert m["estimation_rmse_position_settled"] < SENSORS.pose.noise[0]
+    assert m["estimation_rmse_position_settled"] <= 1.25 * ekf["estimation_rmse_position_settled"]
+    assert m["rmse_position_settled"] <= 2 * m["estimation_rmse_position_settled"]
+    assert isinstance(make_estimator("mhe", MODEL, SENSORS), Estimator)
+    with pytest.raises(ValueError, match="estimator='ukf' is not one of: ekf, mhe"):
+        make_estimator("ukf", MODEL, SENSORS)
 
 
 def _ekf():
