@@ -18,7 +18,7 @@ from .control.base import Controller, StepInfo, check_plausible, implausible, st
 from .estimation import Estimator
 from .model import MecanumModel
 from .plants import SlipPlant, augmented_step, initial_augmented, plant_name, wheel_speeds
-from .sensing import AppliedTorques, Sensors, SensorStreams
+from .sensing import AppliedTorques, EncoderReading, Sensors, SensorStreams
 
 if TYPE_CHECKING:
     from .sensing import Reading
@@ -311,9 +311,11 @@ class _SensedPlant:
         self.k = substeps + sum(math.ceil(control_dt * r) + 1 for r in rates)
         self.steps = augmented_step(plant, 1).mapaccum("plant_steps", self.k)
         self.xa = np.zeros(0)
+        self._encoders: tuple[tuple[float, Any], tuple[float, Any]] = ((0.0, None), (0.0, None))
 
     def start(self, x0: np.ndarray) -> None:
         self.xa = initial_augmented(self.plant, x0)
+        self._encoders = ((0.0, None), (0.0, None))
         if self.streams is not None:
             self.streams.reset()
             self.streams.sample(0.0, self.xa[:6], self.xa[-4:])
@@ -353,7 +355,21 @@ class _SensedPlant:
         """The readings that arrived by t, after the torques applied at the previous control step."""
         assert self.streams is not None
         batch: list[Reading] = [] if u_prev is None or t_prev is None else [AppliedTorques(float(t_prev), u_prev.copy())]
-        return batch + self.streams.deliver(t)
+        readings = self.streams.deliver(t)
+        latest = self._encoders[1]
+        for r in readings:
+            if isinstance(r, EncoderReading):
+                latest = (r.t, r.counts)
+        self._encoders = (self._encoders[1], latest)
+        return batch + readings
+
+    def encoder_speeds(self, fallback: np.ndarray) -> np.ndarray:
+        """The wheel speeds (4,) rad/s over the last control period: the counts of the latest encoder reading
+        delivered now against those of the latest at the previous step (``fallback`` without two)."""
+        (t0, c0), (t1, c1) = self._encoders
+        if c0 is None or c1 is None or t1 <= t0 or self.streams is None or self.streams.sensors.encoders is None:
+            return fallback
+        return (c1 - c0) * self.streams.sensors.encoders.quantum / (t1 - t0)
 
 
 class _EstimateRecord:
@@ -475,7 +491,10 @@ def simulate(
     n, m = size.samples - 1, size.steps
     sensed = _SensedPlant(plant, sensors, ctrl_dt, substeps) if sensors is not None or isinstance(
         plant, SlipPlant) else None
-    step_plant = plant.discretize(ctrl_dt, steps=substeps, disturbance=True) if sensed is None else None
+    step_plant = None
+    if sensed is None:
+        assert isinstance(plant, MecanumModel)
+        step_plant = plant.discretize(ctrl_dt, steps=substeps, disturbance=True)
     J = kinematics.inverse_kinematics_matrix(plant.params)
     rng = np.random.default_rng(seed)
     zero_wrench = np.zeros(3)
@@ -502,6 +521,8 @@ def simulate(
     next_report = report_every if progress is not None else m + 1  # one comparison a step when there is none
 
     estimated = _EstimateRecord(m) if estimator is not None else None
+    wheel_loops = bool(getattr(controller, "takes_wheel_speeds", False)) and sensors is not None and (
+        sensors.encoders is not None)
     controller.reset(x0)
     if sensed is not None:
         sensed.start(x0)
@@ -524,7 +545,12 @@ def simulate(
             x_meas = np.asarray(measurement(t, x_meas), dtype=float)
         x_seen[j] = x_meas if np.shape(x_meas) == (6,) else np.nan  # a bad hook: the controller says so
         started = time.perf_counter()
-        out = controller.step(t, x_meas, reference)
+        if estimated is not None and wheel_loops:  # the PI's wheel loops on the encoders' speeds
+            assert sensed is not None
+            pi_step: Any = controller.step
+            out = pi_step(t, x_meas, reference, wheel_speeds=sensed.encoder_speeds(J @ x_meas[3:6]))
+        else:
+            out = controller.step(t, x_meas, reference)
         step_time[j] = time.perf_counter() - started
         u = np.asarray(out.u, dtype=float).ravel()
         if u.shape != (4,) or not np.all(np.isfinite(u)):
@@ -536,7 +562,11 @@ def simulate(
             u = pending.pop(0)
         u_app[j] = u
         d = zero_wrench if disturbance is None else np.asarray(disturbance(t), dtype=float)
-        x = np.asarray(step_plant(x, u, d)).ravel() if sensed is None else sensed.advance(t, ctrl_dt, u, d)
+        if step_plant is not None:
+            x = np.asarray(step_plant(x, u, d)).ravel()
+        else:
+            assert sensed is not None
+            x = sensed.advance(t, ctrl_dt, u, d)
         if not np.all(np.isfinite(x)):
             raise RuntimeError(f"the plant state became non-finite at t={t + ctrl_dt}: {x.tolist()}")
         if j + 1 >= next_report:

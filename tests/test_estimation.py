@@ -117,7 +117,7 @@ def test_the_mhe_is_as_accurate_as_the_ekf_under_outliers():
     assert m["estimation_rmse_position_settled"] < SENSORS.pose.noise[0]
     assert m["estimation_rmse_position_settled"] <= 1.25 * ekf["estimation_rmse_position_settled"]
     assert m["rmse_position_settled"] <= 2 * m["estimation_rmse_position_settled"]
-    assert isinstance(make_estimator("mhe", MODEL, SENSORS), Estimator)
+    assert isinstance(est, Estimator)
     with pytest.raises(ValueError, match="estimator='ukf' is not one of: ekf, mhe"):
         make_estimator("ukf", MODEL, SENSORS)
 

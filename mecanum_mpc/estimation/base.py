@@ -57,7 +57,8 @@ class Estimator(Protocol):
     is rejected and counted in ``rejected`` (a dict, reason -> count, reasons of :data:`REJECTION_REASONS`).
     """
 
-    rejected: dict[str, int]
+    @property
+    def rejected(self) -> dict[str, int]: ...
 
     def reset(self, x0: Any, t0: float = 0.0) -> None: ...
 

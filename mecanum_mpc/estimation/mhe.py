@@ -117,8 +117,8 @@ class MHE:
                         cost += ca.sumsqr(W[:, c] * r)
         p = ca.vertcat(*[ca.vec(v) for v in params])
         self._param_shapes = [v.shape for v in params]
-        nlp = {"x": ca.vec(Z), "f": cost, "p": p}
-        opts = {"expand": True, "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": self.max_iter,
+        nlp: dict[str, Any] = {"x": ca.vec(Z), "f": cost, "p": p}
+        opts: dict[str, Any] = {"expand": True, "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": self.max_iter,
                 "ipopt.sb": "yes", "ipopt.tol": 1e-8, "ipopt.hessian_approximation": "exact"}
         self._solver = ca.nlpsol("mhe", "ipopt", nlp, opts)
 

@@ -111,11 +111,10 @@ class PoseSensor:
         positive(self.rate, "pose.rate", "Hz")
         nonnegative(self.latency, "pose.latency", "s")
         noise = self.noise
-        if isinstance(noise, (list, tuple)) and len(noise) == 3:
-            noise = tuple(nonnegative(v, f"pose.noise[{i}]") for i, v in enumerate(noise))
-        else:
+        if not (isinstance(noise, (list, tuple)) and len(noise) == 3):
             raise ValueError(f"pose.noise={self.noise!r} must be three standard deviations (sx m, sy m, stheta rad)")
-        object.__setattr__(self, "noise", noise)
+        sx, sy, sth = (nonnegative(v, f"pose.noise[{i}]") for i, v in enumerate(noise))
+        object.__setattr__(self, "noise", (sx, sy, sth))
         _probability(self.outlier_rate, "pose.outlier_rate")
         nonnegative(self.outlier_size, "pose.outlier_size", "m")
         _probability(self.dropout_rate, "pose.dropout_rate")

@@ -87,6 +87,8 @@ class CascadedPI:
     """
 
     name = "pi"
+    #: ``step`` takes the encoders' wheel speeds for its wheel loops (``wheel_speeds=``), as the document builds it.
+    takes_wheel_speeds = True
 
     def __init__(
         self,
@@ -182,20 +184,24 @@ class CascadedPI:
             self._pending = (ex, ey, eth)
         return np.array([vgx, vgy, w])
 
-    def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:
+    def step(self, t: float, x: np.ndarray, reference: "Trajectory",
+             wheel_speeds: np.ndarray | None = None) -> ControlOutput:
         """Controller protocol: the wheel torques (4,) N m to hold over [t, t + dt].
 
-        A non-finite measured state (or any internal error) gives zero torque with ``success=False``,
+        ``wheel_speeds`` (4,) rad/s, when given, are what the wheel loops measure (the encoders': the document's
+        cascade, the pose loop on the state x, the wheel loops on the wheels); else ``J x[3:6]``. A non-finite
+        measured state or wheel speed (or any internal error) gives zero torque with ``success=False``,
         ``fallback=True``; the integrators are left untouched.
         """
         start = time.perf_counter()
         try:
             xx = np.asarray(x, dtype=float).reshape(6)
-            if not np.isfinite(xx).all():
+            omega = None if wheel_speeds is None else np.asarray(wheel_speeds, dtype=float).reshape(4)
+            if not np.isfinite(xx).all() or (omega is not None and not np.isfinite(omega).all()):
                 return _fallback(start, "invalid measurement")
             pose_ref, vel_ref, u_ff = self.reference_at(float(t), reference)
             v_g = self.command(xx, pose_ref, vel_ref)
-            u = self.speed.update(v_g, xx, u_ff)
+            u = self.speed.update(v_g, xx, u_ff, omega)
             if self.pose_integral:
                 robot = self.speed.robot
                 if robot.scale == 1.0 and not robot.wheel.saturated:

@@ -240,9 +240,12 @@ class RobotSpeedController:
                 omega_ref *= self.scale
         return omega_ref
 
-    def update(self, v_body: np.ndarray, x: np.ndarray, u_ff: np.ndarray | None = None) -> np.ndarray:
-        """Torques (4,) N m for the robot-frame velocity command v_body (3,) at the measured state x (6,)."""
-        return self.wheel.update(self.wheel_references(v_body), self.J @ x[3:6], u_ff)
+    def update(self, v_body: np.ndarray, x: np.ndarray, u_ff: np.ndarray | None = None,
+               wheel_speeds: np.ndarray | None = None) -> np.ndarray:
+        """Torques (4,) N m for the robot-frame velocity command v_body (3,) at the measured state x (6,); the wheel
+        loops act on ``wheel_speeds`` (4,) rad/s when given (the encoders'), else on ``J x[3:6]``."""
+        omega = self.J @ x[3:6] if wheel_speeds is None else wheel_speeds
+        return self.wheel.update(self.wheel_references(v_body), omega, u_ff)
 
     def step(self, t: float, x: np.ndarray, reference: Any) -> ControlOutput:
         """Controller protocol for a robot-frame velocity command (see the class)."""
@@ -282,9 +285,11 @@ class GlobalSpeedController:
         """``Rot(theta)^T`` applied to ``[vgx, vgy]``; theta_dot passes through. Shape (3,)."""
         return kinematics.global_to_local(theta, v_global)
 
-    def update(self, v_global: np.ndarray, x: np.ndarray, u_ff: np.ndarray | None = None) -> np.ndarray:
-        """Torques (4,) N m for the global-frame command v_global (3,) at the measured state x (6,)."""
-        return self.robot.update(self.to_body(float(x[2]), v_global), x, u_ff)
+    def update(self, v_global: np.ndarray, x: np.ndarray, u_ff: np.ndarray | None = None,
+               wheel_speeds: np.ndarray | None = None) -> np.ndarray:
+        """Torques (4,) N m for the global-frame command v_global (3,) at the measured state x (6,) (the wheel
+        loops on ``wheel_speeds`` (4,) rad/s when given)."""
+        return self.robot.update(self.to_body(float(x[2]), v_global), x, u_ff, wheel_speeds)
 
     def step(self, t: float, x: np.ndarray, reference: Any) -> ControlOutput:
         """Controller protocol for a global-frame velocity command (see the class)."""
