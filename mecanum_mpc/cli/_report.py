@@ -146,7 +146,7 @@ def format_table(summaries: dict[str, dict[str, Any]]) -> str:
     rows = [("metric", *names)]
     for key, label, fmt in _ROWS:
         rows.append((label, *(_format(summaries[n].get(key), fmt) for n in names)))
-    if any(summaries[n].get("nees_mean") is not None for n in names):  # a run through a state estimator
+    if any(summaries[n].get("nees_dim") is not None for n in names):  # a run through a state estimator
         for key, label, fmt in _ESTIMATION_ROWS:
             rows.append((label, *(_format(summaries[n].get(key), fmt) for n in names)))
     for key, label in _TIMES:

@@ -1,0 +1,55 @@
+"""`mecanum-mpc track|compare --sensors FILE.toml --estimator ekf|mhe --plant slip`: the pinned contract, and bad
+input as one line with exit status 2 and nothing written."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mecanum_mpc import logs
+from mecanum_mpc.cli.main import main
+
+SENSORS = Path(__file__).resolve().parent.parent / "examples" / "sensors.toml"
+
+
+def test_track_through_the_ekf_on_the_slip_plant_reports_estimation_metrics(tmp_path, capsys):
+    out, log = tmp_path / "run.json", tmp_path / "run.npz"
+    status = main(["track", "--sensors", str(SENSORS), "--estimator", "ekf", "--plant", "slip",
+                   "--duration", "1", "--json", str(out), "--log", str(log)])
+    assert status == 0, capsys.readouterr().err
+    data = json.loads(out.read_text())
+    assert data["plant"] == "slip" and data["nees_dim"] == 6
+    assert data["meta"]["state_estimator"] == "ekf" and data["meta"]["sensors"]["pose"]["latency"] == 0.06
+    # t >= 5 s has no sample in a 1 s run: null, as every metric without samples
+    assert data["estimation_rmse_position_settled"] is None and data["nees_mean"] is None
+    assert "settled estimation RMSE" in capsys.readouterr().out
+    with np.load(log) as arrays:  # the raw streams, next to the estimate the controller ran on
+        assert arrays["encoders_counts"].shape == (501, 4) and arrays["encoders_counts"].dtype.kind == "i"
+        assert arrays["gyro_t"].size == 201 and arrays["pose"].shape == (21, 3)
+        np.testing.assert_allclose(arrays["pose_arrival"] - arrays["pose_t"], 0.06, atol=1e-12)
+        assert arrays["x_true"].shape == (20, 6)
+    run = logs.read_log(log)
+    assert len(run) == 20
+
+
+def test_without_sensors_the_estimation_metrics_are_null(tmp_path):
+    out = tmp_path / "run.json"
+    assert main(["track", "--controller", "pi", "--duration", "0.5", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["estimation_rmse_position_settled"] is None and data["nees_dim"] is None
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--estimator", "ekf"], "--estimator ekf needs --sensors FILE.toml"),
+    (["--sensors", "missing.toml"], "sensor file 'missing.toml' does not exist"),
+    (["--sensors", "{bad}", "--estimator", "ekf"], "unknown key sensors.gyro.'rat'"),
+])
+def test_bad_sensing_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bad.toml").write_text("[sensors]\n[sensors.gyro]\nrat = 100.0\n")
+    args = [a.replace("{bad}", "bad.toml") for a in args]
+    status = main(["track", "--duration", "1", "--json", "out.json", *args])
+    err = capsys.readouterr().err
+    assert status == 2 and message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out.json").exists()
