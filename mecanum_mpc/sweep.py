@@ -37,11 +37,12 @@ from .estimation import make_estimator
 from .model import MecanumModel
 from .plants import SlipPlant
 from .params import RobotParams
-from .sensing import Sensors
+from .sensing import Sensors, realistic
 
 __all__ = [
     "Case",
     "CONDITIONS",
+    "SENSING_CONDITIONS",
     "TRAJECTORIES",
     "build_controller",
     "build_reference",
@@ -71,6 +72,14 @@ CONDITIONS: dict[str, dict[str, Any]] = {
 
 #: The state estimators a case can run its controller through.
 STATE_ESTIMATORS: tuple[str, ...] = ("ekf", "mhe")
+
+#: The sensing axis of the matrix: the full state (as every condition above), the realistic sensor suite through the
+#: EKF (:func:`~mecanum_mpc.sensing.realistic`), and the same on the slip plant. ``matrix`` takes these names too.
+SENSING_CONDITIONS: dict[str, dict[str, Any]] = {
+    "full_state": {},
+    "realistic_sensing": {"sensors": realistic(), "state_estimator": "ekf"},
+    "realistic_sensing_slip": {"sensors": realistic(), "state_estimator": "ekf", "plant_variant": "slip"},
+}
 
 #: Offset of the default start from the reference's first pose: (+0.3 m, -0.3 m, +0.2 rad).
 DEFAULT_X0_OFFSET = (0.3, -0.3, 0.2)
@@ -461,15 +470,17 @@ def matrix(
 ) -> list[Case]:
     """The scenario matrix: every trajectory x condition x controller, each a :class:`Case`.
 
-    ``common`` fields (e.g. ``duration=10.0``, ``solver="rti"``) apply to every case.
+    A condition is a name of :data:`CONDITIONS` or of :data:`SENSING_CONDITIONS`. ``common`` fields (e.g.
+    ``duration=10.0``, ``solver="rti"``) apply to every case.
     """
+    table = {**CONDITIONS, **SENSING_CONDITIONS}
     cases = []
     for traj in trajectories:
         for cond in conditions:
-            if cond not in CONDITIONS:
-                raise ValueError(f"condition {cond!r} is not one of: {', '.join(CONDITIONS)}")
+            if cond not in table:
+                raise ValueError(f"condition {cond!r} is not one of: {', '.join(table)}")
             for ctrl in controllers:
-                fields = {**common, **CONDITIONS[cond]}
+                fields = {**common, **table[cond]}
                 cases.append(Case(controller=ctrl, trajectory=traj, label=cond, **fields))
     return cases
 

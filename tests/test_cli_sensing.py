@@ -53,3 +53,16 @@ def test_bad_sensing_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch,
     err = capsys.readouterr().err
     assert status == 2 and message in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "out.json").exists()
+
+
+def test_the_matrix_has_a_sensing_axis():
+    from mecanum_mpc import sweep
+
+    cases = sweep.matrix(["lemniscate"], ["full_state", "realistic_sensing", "realistic_sensing_slip"], ["mpc"],
+                         duration=0.5)
+    assert [c.state_estimator for c in cases] == [None, "ekf", "ekf"]
+    assert cases[2].plant_variant == "slip" and cases[1].sensors == cases[2].sensors
+    row = sweep.run_case(cases[2])
+    assert row["state_estimator"] == "ekf" and row["sensors"] and row["nees_dim"] == 6 and row["plant"] == "slip"
+    with pytest.raises(ValueError, match="state_estimator='ekf' needs sensors"):
+        sweep.Case(state_estimator="ekf")

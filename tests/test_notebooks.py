@@ -25,4 +25,4 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
 
 def test_the_notebooks_are_there():
     assert [p.name for p in NOTEBOOKS] == ["01_model.ipynb", "02_tracking.ipynb", "03_mpc_vs_pi.ipynb", "04_codegen.ipynb",
-                                           "05_identification.ipynb", "06_planning.ipynb"]
+                                           "05_identification.ipynb", "06_planning.ipynb", "07_sensing.ipynb"]
