@@ -297,6 +297,17 @@ def _check_reference(t: np.ndarray, states: np.ndarray, limits: np.ndarray) -> N
         raise ValueError(f"the reference at t={t[k]:g} s: {why}")
 
 
+#: Bytes a kept sensor reading takes (a small Python object and its array).
+_READING_BYTES = 250
+
+
+def _sensed_bytes(sensors: Sensors, duration: float, steps: int, estimated: bool) -> int:
+    """What a run's sensor log (and, ``estimated``, its record of the true state, the estimate and its covariance
+    a control step) adds to its record, bytes."""
+    rates = sum(getattr(sensors, n).rate for n in ("encoders", "gyro", "pose") if getattr(sensors, n) is not None)
+    return int(rates * duration * _READING_BYTES) + (steps * 8 * (6 + 6 + 36) if estimated else 0)
+
+
 class _SensedPlant:
     """The plant integrated to every sensor sample time (in steps of at most a ``substeps``-th of the control period),
     with its wheel angles and (the slip plant) its slip speeds, making the sensors' readings on the way."""
@@ -469,6 +480,9 @@ def simulate(
         raise ValueError(f"controller={controller!r} does not implement reset/step/dt/model")
     ctrl_dt = positive(controller.dt, "controller.dt", "s")
     size = run_size(duration, dt, ctrl_dt, int(getattr(controller, "horizon", 0) or 0), keep_predictions)
+    if isinstance(sensors, Sensors):  # the streams' readings, and the estimate and its covariance a step
+        size = dataclasses.replace(size, nbytes=size.nbytes + _sensed_bytes(sensors, size.duration, size.steps,
+                                                                            estimator is not None))
     check_run_size(size, max_steps=max_steps, max_memory=max_memory)
     dt = float(dt)
     substeps = integer(substeps, "substeps", 1)
