@@ -468,7 +468,8 @@ def simulate(
     estimator : Estimator, optional
         With ``sensors``: before each control step the estimator gets the readings that arrived since the
         previous one and the torques applied since, and the controller gets its estimate instead of the true state
-        (``noise_std`` does not apply). The result keeps the true and the estimated state.
+        (``noise_std`` must be 0: the sensors' own noise applies). The result keeps the true and the estimated
+        state.
 
     Raises
     ------
@@ -500,6 +501,8 @@ def simulate(
         raise ValueError(f"estimator={estimator!r} does not implement reset/update")
     if estimator is not None and sensors is None:
         raise ValueError("an estimator needs sensors: simulate(..., sensors=Sensors(...), estimator=...)")
+    if estimator is not None and np.any(noise):
+        raise ValueError(f"noise_std={noise_std!r} with an estimator: the sensors' own noise applies (give 0)")
     x0 = check_plausible(x0, plant.params, "x0")
 
     n, m = size.samples - 1, size.steps

@@ -171,3 +171,6 @@ def test_estimators_follow_the_protocol_and_nees_is_the_quadratic_form():
         est.reset([0.0, math.nan, 0.0])
     with pytest.raises(ValueError, match="an estimator needs sensors"):
         simulate(CascadedPI(MODEL), trajectory.line(), np.zeros(6), duration=0.1, estimator=est)
+    with pytest.raises(ValueError, match="the sensors' own noise applies"):
+        simulate(CascadedPI(MODEL), trajectory.line(), np.zeros(6), duration=0.1, sensors=SENSORS, estimator=est,
+                 noise_std=0.01)
