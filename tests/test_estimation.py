@@ -148,6 +148,9 @@ def test_bad_data_is_rejected_with_a_count_and_never_makes_a_nan():
     _assert_finite(e)
     assert est.rejected["non_monotone"] == 1 and est.rejected["non_finite"] == 3
     assert est.rejected["future"] == 1 and est.rejected["malformed"] == 1
+    e = est.update(0.02, None)  # not even a list
+    _assert_finite(e)
+    assert est.rejected["malformed"] == 2
     before = est.rejected_total
     assert est.update(0.01, []) is e and est.rejected["non_monotone"] == 2
     # a pose older than the filter's history cannot be fused at its time

@@ -236,8 +236,13 @@ class EKF:
     # -- readings to events -------------------------------------------------------------------------------------
     def _intake(self, t: float, measurements: Sequence[Any]) -> list[tuple[float, str, Any]]:
         """Check each reading and turn it into an event (stamp, kind, payload); count the rejected."""
-        out = []
-        for m in sorted(measurements, key=lambda r: getattr(r, "t", 0.0) if _finite(getattr(r, "t", 0.0)) else 0.0):
+        out: list[tuple[float, str, Any]] = []
+        try:
+            items = list(measurements)
+        except TypeError:
+            self.rejected["malformed"] += 1
+            items = []
+        for m in sorted(items, key=lambda r: float(getattr(r, "t", 0.0)) if _finite(getattr(r, "t", 0.0)) else 0.0):
             kind = getattr(m, "kind", None)
             stamp = getattr(m, "t", math.nan)
             if not _finite(stamp):
