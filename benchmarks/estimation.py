@@ -1,7 +1,7 @@
 """The robot as it is sensed: the MPC and the PI on the full state and through the EKF (and the MHE) under the
 realistic sensor suite, on the nominal lemniscate; outliers, late-pose fusion, the slip plant.
 
-    python benchmarks/estimation.py [--duration 20] [--out benchmarks/results/estimation.md]
+    python benchmarks/estimation.py [--duration 12] [--out benchmarks/results/estimation.md]
 
 Every row is one closed loop of ``--duration`` s from the default start (reference + (0.3 m, -0.3 m, 0.2 rad));
 settled: t >= 5 s. The ratios are of runs made in this one invocation.
@@ -13,6 +13,7 @@ import argparse
 import concurrent.futures
 import dataclasses
 import datetime
+import json
 import os
 import time
 from pathlib import Path
@@ -69,7 +70,7 @@ def run_row(row: tuple, duration: float) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--duration", type=float, default=12.0)
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "estimation.md")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = ap.parse_args()
@@ -81,7 +82,7 @@ def main() -> None:
     by = {r["label"]: r for r in results}
 
     def mm(v: float | None) -> str:
-        return "n/a" if v is None else f"{v * 1e3:.3f}"
+        return "n/a" if v is None else f"{v * 1e3:.3g}"
 
     lines = [
         "# The robot as it is sensed: estimation and control through it",
@@ -132,6 +133,7 @@ def main() -> None:
         "",
     ]
     args.out.write_text("\n".join(lines), encoding="utf-8")
+    args.out.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
     print("\n".join(lines))
 
 
