@@ -66,3 +66,29 @@ def test_the_matrix_has_a_sensing_axis():
     assert row["state_estimator"] == "ekf" and row["sensors"] and row["nees_dim"] == 6 and row["plant"] == "slip"
     with pytest.raises(ValueError, match="state_estimator='ekf' needs sensors"):
         sweep.Case(state_estimator="ekf")
+
+
+def test_the_readme_sensing_words_are_the_results_file():
+    """README's "The robot as it is sensed" and its MPC-vs-PI bullet state benchmarks/results/estimation.md."""
+    import re
+
+    root = Path(__file__).resolve().parent.parent
+    text = (root / "benchmarks" / "results" / "estimation.md").read_text(encoding="utf-8")
+
+    def ratio(label: str) -> list[float]:
+        line = next(line for line in text.splitlines() if line.startswith(f"- {label}"))
+        return [float(v) for v in re.findall(r"(?<![\w.])\d+\.\d+", line.split(":", 1)[1])]
+
+    assert 0.07 <= ratio("EKF estimation error over the pose sensor's noise")[0] <= 0.15   # "about a tenth"
+    assert ratio("fusing the 60 ms late pose on arrival")[0] >= 100                          # "two orders"
+    assert all(0.8 <= r <= 1.25 for r in ratio("MHE / EKF"))                                 # "matches"
+    assert 1.3 <= ratio("slip plant / nominal")[0] <= 1.7                                    # "grows by half"
+    mpc, pi = ratio("tracking over the EKF's own error")
+    assert mpc <= 1.2 and pi <= 1.2                                                          # "within about it"
+    through = ratio("through the EKF / on the full state")
+    assert min(through[:2]) >= 1000 and 0.8 <= through[2] <= 1.25                            # "a thousand", "neither"
+    assert 4 <= 1 / through[3] <= 7                                                          # "about fivefold"
+    readme = (root / "README.md").read_text(encoding="utf-8")
+    for words in ("about a tenth of the pose sensor's", "two orders of magnitude worse", "the MHE\nmatches the EKF",
+                  "its error grows by half", "grows about fivefold", "a thousand times and more"):
+        assert words in readme, words
