@@ -122,6 +122,18 @@ def test_the_mhe_is_as_accurate_as_the_ekf_under_outliers():
         make_estimator("ukf", MODEL, SENSORS)
 
 
+def test_the_augmented_ekf_estimates_a_constant_wrench():
+    from mecanum_mpc import Feedforward
+
+    est = EKF(MODEL, SENSORS, disturbance=True)
+    wrench = np.array([1.5, -1.0, 0.05])  # global frame, N, N, N m
+    simulate(Feedforward(MODEL, dt=0.05), trajectory.line(), np.zeros(6), duration=4.0, sensors=SENSORS,
+             estimator=est, disturbance=lambda t: wrench)
+    e = est.update(4.0, [])
+    np.testing.assert_allclose(e.disturbance, wrench, atol=[0.3, 0.3, 0.03])
+    assert np.all(np.abs(e.disturbance - wrench) <= 3 * np.sqrt(np.diag(e.P)[11:14]))
+
+
 def _ekf():
     return EKF(MODEL, SENSORS)
 
