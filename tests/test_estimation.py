@@ -130,7 +130,7 @@ def test_the_augmented_ekf_estimates_a_constant_wrench():
     simulate(Feedforward(MODEL, dt=0.05), trajectory.line(), np.zeros(6), duration=4.0, sensors=SENSORS,
              estimator=est, disturbance=lambda t: wrench)
     e = est.update(4.0, [])
-    np.testing.assert_allclose(e.disturbance, wrench, atol=[0.3, 0.3, 0.03])
+    assert np.all(np.abs(e.disturbance - wrench) <= [0.3, 0.3, 0.03]), e.disturbance
     assert np.all(np.abs(e.disturbance - wrench) <= 3 * np.sqrt(np.diag(e.P)[11:14]))
 
 
