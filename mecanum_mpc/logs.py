@@ -32,6 +32,7 @@ import numpy as np
 
 from . import bags
 from ._util import atomic_write
+from .sensing import stream_arrays
 
 if TYPE_CHECKING:
     from .params import RobotParams
@@ -112,6 +113,10 @@ def from_result(result: "SimResult", meta: dict[str, Any] | None = None) -> RunL
     }
     if info.x_pred is not None:
         record["x_pred"] = info.x_pred.copy()
+    if result.sensor_log is not None:  # the raw sensor streams, and the truth next to the estimate
+        record.update(stream_arrays(result.sensor_log))
+    if result.x_true_u is not None:
+        record["x_true"] = result.x_true_u.copy()
     described = {"controller": result.controller, "trajectory": result.trajectory, "plant": result.plant_variant,
                  "control_dt": result.control_dt}
     described.update(meta or {})

@@ -88,7 +88,8 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
     p.add_argument("--solver", type=_solver, default=None,
                    help=f"MPC backend: {', '.join(SOLVERS)} or codegen:DIR (default rti; overrides the config's "
                    "[solver] name)")
-    p.add_argument("--plant", choices=("seed", "rigid_body"), default="seed", help="plant model variant (default seed)")
+    p.add_argument("--plant", choices=("seed", "rigid_body", "slip"), default="seed",
+                   help="plant model variant; slip: rollers that slip beyond the friction limit (default seed)")
     _scenario.add_options(p)
     p.add_argument("--x0", type=_pose, default=None,
                    help="absolute start pose X,Y,THETA at rest (default: reference start + (0.3, -0.3, 0.2))")
@@ -102,6 +103,10 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
                         "folder RUN (compare: RUN-mpc.csv and RUN-pi.csv)")
     p.add_argument("--animate", type=Path, default=None,
                    help="write an animation, RUN.gif (or RUN.mp4 with ffmpeg on the PATH)")
+    p.add_argument("--sensors", type=Path, default=None,
+                   help="the robot's sensors, a TOML file with a [sensors] table (encoders, gyro, pose)")
+    p.add_argument("--estimator", choices=("ekf", "mhe"), default=None,
+                   help="run the controllers on this state estimator's estimate from --sensors")
     p.add_argument("--keep-going", action="store_true",
                    help="write the results even when a controller failed every control step (else: exit status 3, "
                    "nothing written)")
@@ -155,7 +160,7 @@ def _cases(args: argparse.Namespace, controllers: Sequence[str], config: Any) ->
     preview = (fields.get("horizon", defaults.horizon) * periods["mpc"]) if "mpc" in periods else None
     duration, note = _scenario.reference_end(build_reference(args.trajectory), args.duration, preview)
     common = dict(trajectory=args.trajectory, duration=duration, params=params, plant_variant=args.plant,
-                  x0=args.x0, record_dt=_record_dt(list(periods.values())))
+                  x0=args.x0, record_dt=_record_dt(list(periods.values())), **_sensing(args))
     cases = [Case(controller=c, **common, **conditions, **fields) for c in controllers]
     _check_scenario(args, cases)
     return cases, [note] if note else []
@@ -174,6 +179,17 @@ def _check_flags(args: argparse.Namespace, controllers: Sequence[str]) -> None:
             raise UsageError(f"{', '.join(given)} {'applies' if len(given) == 1 else 'apply'} to the {owner}, not "
                              f"to --controller {controllers[0]}: drop {'it' if len(given) == 1 else 'them'} or use "
                              f"--controller {owner}")
+
+
+def _sensing(args: argparse.Namespace) -> dict[str, Any]:
+    """The case fields of ``--sensors`` and ``--estimator``."""
+    from ..sensing import Sensors
+
+    if args.estimator is not None and args.sensors is None:
+        raise UsageError(f"--estimator {args.estimator} needs --sensors FILE.toml (the sensors it estimates from)")
+    if args.sensors is None:
+        return {}
+    return {"sensors": Sensors.from_toml(args.sensors), "state_estimator": args.estimator}
 
 
 def _for_generated(args: argparse.Namespace, fields: dict[str, Any], params: Any,
