@@ -78,6 +78,7 @@ def test_the_mpc_through_the_ekf_settles_within_twice_the_estimation_error():
     assert m["rmse_position_settled"] <= 2 * m["estimation_rmse_position_settled"]
 
 
+@pytest.mark.slow
 def test_the_pi_through_the_ekf_settles_within_twice_the_estimation_error():
     m, _, _ = _run("pi")
     assert m["estimation_rmse_position_settled"] < SENSORS.pose.noise[0]
@@ -110,6 +111,7 @@ def test_on_the_slip_plant_the_slip_is_flagged_and_the_error_stays_within_three_
     assert res.plant_variant == "slip"
 
 
+@pytest.mark.slow
 def test_the_mhe_is_as_accurate_as_the_ekf_under_outliers():
     ekf, _, _ = _run("mpc", outliers=True)
     m, _, est = _run("mpc", outliers=True, mhe=True)
