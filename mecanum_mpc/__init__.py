@@ -15,7 +15,7 @@ from ._version import __version__
 from .control.base import Controller, ControlOutput, DelayCompensation, Feedforward, StepInfo
 from .model import MecanumModel
 from .params import RobotParams
-from .sim import SimResult, simulate
+from .sim import SimResult, register_plant, simulate
 
 __all__ = [
     "__version__",
@@ -63,6 +63,23 @@ _LAZY = {
     "identify": ("mecanum_mpc.identify", None),
     "ParameterEstimator": ("mecanum_mpc.control.nmpc", "ParameterEstimator"),
 }
+
+
+
+
+def _mujoco_plant(params: RobotParams) -> Any:
+    """``simulate(..., plant="mujoco")``: the MuJoCo room (the ``mujoco`` extra), imported only when asked for."""
+    try:
+        from .mujoco import MujocoPlant
+    except ModuleNotFoundError as exc:
+        if exc.name != "mujoco":
+            raise
+        raise ImportError("plant 'mujoco' needs MuJoCo: pip install 'mecanum_mpc[mujoco]'") from None
+    return MujocoPlant(params)
+
+
+# The root wires the rooms together: the sim knows plants only by the names registered with it.
+register_plant("mujoco", _mujoco_plant)
 
 
 def __getattr__(name: str) -> Any:

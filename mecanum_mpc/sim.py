@@ -8,7 +8,7 @@ import math
 import resource
 import time
 from collections.abc import Callable, Iterator, Sequence
-from typing import TYPE_CHECKING, Any, overload
+from typing import TYPE_CHECKING, Any, Protocol, overload, runtime_checkable
 
 import numpy as np
 
@@ -16,12 +16,13 @@ from . import kinematics
 from ._util import integer, nonnegative, positive
 from .control.base import Controller, StepInfo, check_plausible, implausible, state_limits
 from .model import MecanumModel
+from .params import RobotParams
 
 if TYPE_CHECKING:
     from .trajectory import Trajectory
 
 __all__ = ["simulate", "SimResult", "StepRecord", "force_pulse", "RunSize", "run_size", "check_run_size",
-           "memory_limit", "MAX_STEPS"]
+           "memory_limit", "MAX_STEPS", "Plant", "ModelPlant", "register_plant", "make_plant", "plant_names"]
 
 logger = logging.getLogger(__name__)
 
@@ -172,6 +173,89 @@ class SimResult:
     step_time_s: np.ndarray | None = None
 
 
+@runtime_checkable
+class Plant(Protocol):
+    """What :func:`simulate` runs a controller against: a robot stepped one control period at a time.
+
+    ``params`` gives the limits the run reports (``torque_max``, ``wheel_speed_max``) and ``name`` the plant's
+    label in results. :meth:`reset` starts the plant at ``x0`` (6,) for a control period ``dt`` (s);
+    :meth:`step` holds the wheel torques ``u`` (4,) N m and the world-frame wrench [Fx, Fy, T] over one period
+    (zero-order hold; the plant integrates at whatever rate it likes inside) and returns the new state (6,);
+    :meth:`wheel_speeds` gives the wheel speeds (4,) rad/s now. The model plant is :class:`ModelPlant`; a
+    physics engine's plant lives in a room above this one and may register a name (:func:`register_plant`).
+    """
+
+    params: RobotParams
+    name: str
+
+    def reset(self, x0: np.ndarray, dt: float) -> None: ...
+
+    def step(self, u: np.ndarray, wrench: np.ndarray) -> np.ndarray: ...
+
+    def wheel_speeds(self) -> np.ndarray: ...
+
+
+class ModelPlant:
+    """A :class:`~mecanum_mpc.model.MecanumModel` as a :class:`Plant`: ``substeps`` RK4 steps a control period."""
+
+    def __init__(self, model: MecanumModel, substeps: int = 10) -> None:
+        self.model = model
+        self.params = model.params
+        self.name = model.variant.value
+        self.substeps = integer(substeps, "substeps", 1)
+        self._J = kinematics.inverse_kinematics_matrix(model.params)
+        self._step: Any = None
+        self._dt: float | None = None
+        self._x = np.zeros(6)
+
+    def reset(self, x0: np.ndarray, dt: float) -> None:
+        if self._dt != dt:  # built once per control period, before the loop
+            self._step = self.model.discretize(dt, steps=self.substeps, disturbance=True)
+            self._dt = dt
+        self._x = np.array(x0, dtype=float)
+
+    def step(self, u: np.ndarray, wrench: np.ndarray) -> np.ndarray:
+        self._x = np.asarray(self._step(self._x, u, wrench)).ravel()
+        return self._x
+
+    def wheel_speeds(self) -> np.ndarray:
+        return np.asarray(self._J @ self._x[3:6])
+
+
+#: A plant factory: the robot's parameters -> a Plant.
+PlantFactory = Callable[[RobotParams], Plant]
+_PLANTS: dict[str, PlantFactory] = {}
+
+
+def register_plant(name: str, factory: PlantFactory) -> None:
+    """Make ``simulate(..., plant=name)`` build its plant as ``factory(controller.model.params)``.
+
+    The model variants are registered here; plants of rooms above this one (a physics engine's) are registered
+    by the package's root, which imports them only when the factory is called.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"plant name {name!r} must be a non-empty string")
+    _PLANTS[name] = factory
+
+
+def plant_names() -> tuple[str, ...]:
+    """The registered plant names."""
+    return tuple(_PLANTS)
+
+
+def make_plant(name: str, params: RobotParams) -> Plant:
+    """The plant registered as ``name``, built for ``params`` (ValueError naming the known ones)."""
+    try:
+        factory = _PLANTS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"plant={name!r} is not one of: {', '.join(_PLANTS)}") from None
+    return factory(params)
+
+
+for _variant in ("seed", "rigid_body"):
+    register_plant(_variant, lambda params, _v=_variant: ModelPlant(MecanumModel(params, _v)))
+
+
 def force_pulse(
     start: float, duration: float, wrench: Sequence[float] = (5.0, 0.0, 0.0)
 ) -> Callable[[float], np.ndarray]:
@@ -289,7 +373,7 @@ def simulate(
     x0: Any,
     duration: float = 20.0,
     dt: float = 0.05,
-    plant: MecanumModel | None = None,
+    plant: MecanumModel | Plant | str | None = None,
     substeps: int = 10,
     keep_predictions: bool = True,
     *,
@@ -318,11 +402,13 @@ def simulate(
         Simulated time, s; the run records ``n = floor(duration / dt)`` intervals.
     dt : float
         Recording period, s.
-    plant : MecanumModel, optional
+    plant : MecanumModel, Plant or str, optional
         The simulated robot (default: the controller's model). It may differ from the
-        controller's in parameters and variant.
+        controller's in parameters and variant. A :class:`Plant` object (e.g.
+        :class:`mecanum_mpc.mujoco.MujocoPlant`) is stepped as it is; a name (``"seed"``, ``"rigid_body"``,
+        ``"mujoco"``: :func:`plant_names`) builds that plant with the controller's parameters.
     substeps : int
-        RK4 steps per control period.
+        RK4 steps per control period (of a model plant).
     keep_predictions : bool
         Keep each step's predicted trajectory (``info[j].x_pred``); off saves memory in long runs.
     noise_std : float or (6,) array
@@ -364,13 +450,15 @@ def simulate(
     if not np.all(np.isfinite(noise)) or np.any(noise < 0):
         raise ValueError(f"noise_std={noise_std!r} must be non-negative and finite")
     plant = controller.model if plant is None else plant
-    if not isinstance(plant, MecanumModel):
-        raise ValueError(f"plant={plant!r} must be a MecanumModel")
+    if isinstance(plant, str):
+        plant = make_plant(plant, controller.model.params)
+    if isinstance(plant, MecanumModel):
+        plant = ModelPlant(plant, substeps)
+    if not isinstance(plant, Plant):
+        raise ValueError(f"plant={plant!r} must be a MecanumModel, a Plant or one of: {', '.join(_PLANTS)}")
     x0 = check_plausible(x0, plant.params, "x0")
 
     n, m = size.samples - 1, size.steps
-    step_plant = plant.discretize(ctrl_dt, steps=substeps, disturbance=True)
-    J = kinematics.inverse_kinematics_matrix(plant.params)
     rng = np.random.default_rng(seed)
     zero_wrench = np.zeros(3)
 
@@ -396,10 +484,11 @@ def simulate(
     next_report = report_every if progress is not None else m + 1  # one comparison a step when there is none
 
     controller.reset(x0)
+    plant.reset(x0, ctrl_dt)
     x = x0.copy()
     for j in range(m):
         t = float(t_u[j])
-        w_u[j] = J @ x[3:6]
+        w_u[j] = plant.wheel_speeds()
         if j % ratio == 0:
             x_rec[j // ratio] = x
             w_rec[j // ratio] = w_u[j]
@@ -420,7 +509,7 @@ def simulate(
             u = pending.pop(0)
         u_app[j] = u
         d = zero_wrench if disturbance is None else np.asarray(disturbance(t), dtype=float)
-        x = np.asarray(step_plant(x, u, d)).ravel()
+        x = np.asarray(plant.step(u, d), dtype=float).ravel()
         if not np.all(np.isfinite(x)):
             raise RuntimeError(f"the plant state became non-finite at t={t + ctrl_dt}: {x.tolist()}")
         if j + 1 >= next_report:
@@ -430,7 +519,7 @@ def simulate(
     if progress is not None and m % report_every:
         progress(m, m)
     x_rec[n] = x
-    w_rec[n] = J @ x[3:6]
+    w_rec[n] = plant.wheel_speeds()
 
     failures = int(np.count_nonzero(~record.success))
     result = SimResult(
@@ -452,7 +541,7 @@ def simulate(
         wheel_speed_max=plant.params.wheel_speed_max,
         controller=str(getattr(controller, "name", type(controller).__name__)),
         trajectory=str(getattr(reference, "name", "")),
-        plant_variant=plant.variant.value,
+        plant_variant=plant.name,
         x_measured=x_seen,
         reference_u=ref_u,
         step_time_s=step_time,

@@ -114,7 +114,9 @@ class Case:
     params : RobotParams
         The robot the controller assumes (a generated solver's run-time parameters are set to it) and, unless
         ``plant_scale`` changes it, the plant.
-    model_variant, plant_variant : {"seed", "rigid_body"}
+    model_variant : {"seed", "rigid_body"}
+    plant_variant : str
+        A plant name of :func:`~mecanum_mpc.sim.plant_names`: ``"seed"``, ``"rigid_body"``, ``"mujoco"``.
     plant_scale : tuple of (field, factor)
         The plant's parameters are the controller's with these fields scaled (model mismatch).
     x0 : (X, Y, theta) or None
@@ -335,7 +337,7 @@ def simulate_case(
     case: Case, keep_predictions: bool = False, progress: Callable[[int, int], None] | None = None
 ) -> Any:
     """Run one case and return its :class:`~mecanum_mpc.sim.SimResult` (``progress``: see :func:`~.sim.simulate`)."""
-    from .sim import force_pulse, simulate
+    from .sim import force_pulse, make_plant, simulate
 
     reference = build_reference(case.trajectory)
     controller = build_controller(case)
@@ -343,7 +345,7 @@ def simulate_case(
         from .control.base import DelayCompensation
 
         controller = DelayCompensation(controller, case.delay)
-    plant = MecanumModel(case.plant_params, case.plant_variant)
+    plant = make_plant(case.plant_variant, case.plant_params)
     disturbance = None
     if case.pulse is not None:
         start, length, fx, fy, tz = case.pulse

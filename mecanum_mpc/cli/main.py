@@ -13,7 +13,7 @@ import sys
 from typing import Sequence
 
 from .._version import __version__
-from . import bench, codegen, config, identify, plan, track
+from . import bench, codegen, config, identify, mujoco_model, plan, track
 from ._common import EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, Parser, RunFailed, UsageError
 
 __all__ = ["build_parser", "main"]
@@ -37,6 +37,7 @@ def build_parser() -> Parser:
     identify.add_parser(sub)
     config.add_parser(sub)
     plan.add_parser(sub)
+    mujoco_model.add_parser(sub)
     for command in sub.choices.values():
         # also after the command (`track ... --quiet`); SUPPRESS keeps a --quiet given before it
         command.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help=QUIET_HELP)

@@ -83,7 +83,9 @@ def add_run_options(p: argparse.ArgumentParser, with_controller: bool) -> None:
     p.add_argument("--solver", type=_solver, default=None,
                    help=f"MPC backend: {', '.join(SOLVERS)} or codegen:DIR (default rti; overrides the config's "
                    "[solver] name)")
-    p.add_argument("--plant", choices=("seed", "rigid_body"), default="seed", help="plant model variant (default seed)")
+    p.add_argument("--plant", choices=("seed", "rigid_body", "mujoco"), default="seed",
+                   help="plant: a model variant, or mujoco (the robot with its rollers in MuJoCo, the mujoco extra; "
+                   "default seed)")
     p.add_argument("--x0", type=_pose, default=None,
                    help="absolute start pose X,Y,THETA at rest (default: reference start + (0.3, -0.3, 0.2))")
     p.add_argument("--params", type=Path, default=None, help="robot parameters, TOML")
@@ -205,6 +207,20 @@ def _check_scenario(args: argparse.Namespace, cases: Sequence[Any]) -> None:
         sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")
 
 
+def _check_mujoco(cases: Sequence[Any]) -> None:
+    """MuJoCo installed, and every control period a multiple of its timestep, before any run."""
+    from .mujoco_model import require_mujoco
+
+    timestep = require_mujoco().MujocoOptions().timestep
+    for case in cases:
+        period = case.mpc_dt if case.controller == "mpc" else case.pi_dt
+        k = round(period / timestep)
+        if k < 1 or abs(period / timestep - k) > 1e-6 * max(1.0, period / timestep):
+            flag = "--dt" if case.controller == "mpc" else "--pi-dt"
+            raise UsageError(f"{flag} {period:g} s: on the mujoco plant a control period must be a multiple of "
+                             f"its timestep {timestep:g} s")
+
+
 def _keeps_predictions(args: argparse.Namespace, case: Any) -> bool:
     return args.animate is not None and case.controller == "mpc"  # the animation shows the MPC's plan
 
@@ -246,6 +262,8 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
     log_files = _check_outputs(args, controllers)
     config = load(args.config) if args.config is not None else None
     cases = _cases(args, controllers, config)
+    if args.plant == "mujoco":
+        _check_mujoco(cases)
     results, summaries, metas = {}, {}, {}
     for case in cases:
         controller = checked_controller(case, config)  # built once here; the run reuses it
