@@ -204,7 +204,7 @@ def mjcf(params: RobotParams, options: MujocoOptions | None = None) -> str:
     # the tangential rows keep MuJoCo's default stiffness (a time constant of two steps, critically damped): soft
     # friction rows would let the rollers creep
     solreffriction = f"{_f(2 * options.timestep)} 1"
-    box = (L + 0.2 * R, L - 0.5 * mass["hub_width"] - 0.1 * R, 0.5 * options.chassis_height)
+    box = (L + 0.2 * R, L - 0.9 * R, 0.5 * options.chassis_height)  # clear of the rollers' sides
     # roll and pitch are no joints: their inertia only has to be a valid one (A + B >= C)
     chassis_ixx = 0.6 * mass["chassis_izz"]
     lines = [
