@@ -17,26 +17,49 @@ import datetime
 import json
 import os
 import resource
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mecanum_mpc import NMPC, CascadedPI, MecanumModel, RobotParams, TrackingOCP, __version__, metrics, simulate
+from mecanum_mpc import NMPC, CascadedPI, MecanumModel, RobotParams, TrackingOCP, __version__, codegen, metrics, simulate
 from mecanum_mpc import trajectory
 from mecanum_mpc._util import cpu_model, package_versions
+from mecanum_mpc.control.nmpc import DEFAULT_OBSERVER_GAIN
 from mecanum_mpc.mujoco import MujocoOptions, MujocoPlant
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TRAJECTORIES = ("lemniscate", "square", "circle")
+CONTROLLERS = ("mpc", "mpc+obs", "mpc-fast", "pi")
 OFFSET = np.array([0.3, -0.3, 0.2])
 
 
-def controller(kind: str, params: RobotParams, variant: str) -> Any:
+FAST_N, FAST_DT, FAST_GAIN = 50, 0.01, 0.13  # the fast MPC of benchmarks/compare_mpc_pi.py
+_GENERATED: dict[str, Path] = {}
+
+
+def generated(variant: str, folder: Path) -> Path:
+    """The fast MPC's generated solver for a model variant, built once (its parameters are set at run time)."""
+    if variant not in _GENERATED:
+        out = folder / f"fast_{variant}"
+        codegen.generate(TrackingOCP(MecanumModel(RobotParams(), variant), horizon=FAST_N, dt=FAST_DT), out,
+                         disturbance_observer=FAST_GAIN)
+        codegen.build(out)
+        _GENERATED[variant] = out
+    return _GENERATED[variant]
+
+
+def controller(kind: str, params: RobotParams, variant: str, folder: Path) -> Any:
     model = MecanumModel(params, variant)
-    if kind == "mpc":
-        return NMPC(TrackingOCP(model, horizon=20, dt=0.05), solver="rti")
+    if kind in ("mpc", "mpc+obs"):
+        return NMPC(TrackingOCP(model, horizon=20, dt=0.05), solver="rti",
+                    disturbance_observer=DEFAULT_OBSERVER_GAIN if kind == "mpc+obs" else None)
+    if kind == "mpc-fast":
+        fast = codegen.load(generated(variant, folder))
+        fast.set_params(params)
+        return fast
     return CascadedPI(model)
 
 
@@ -45,10 +68,10 @@ def cpu_seconds() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def run(kind: str, params: RobotParams, variant: str, name: str, duration: float) -> dict[str, Any]:
+def run(kind: str, params: RobotParams, variant: str, name: str, duration: float, folder: Path) -> dict[str, Any]:
     ref = getattr(trajectory, name)()
     x0 = ref.sample(0.0).pose + OFFSET
-    ctrl = controller(kind, params, variant)
+    ctrl = controller(kind, params, variant, folder)
     plant = MujocoPlant(RobotParams())
     wall, cpu = time.perf_counter(), cpu_seconds()
     res = simulate(ctrl, ref, x0, duration=duration, dt=0.05, plant=plant, keep_predictions=False)
@@ -69,12 +92,13 @@ def main() -> None:
                                              "rigid_body")}
     rows = []
     load = os.getloadavg()[0]
-    for label, (params, variant) in sets.items():
-        for name in TRAJECTORIES:
-            for kind in ("mpc", "pi"):
-                row = {"parameters": label, **run(kind, params, variant, name, args.duration)}
-                rows.append(row)
-                print(row, flush=True)
+    with tempfile.TemporaryDirectory() as scratch:
+        for label, (params, variant) in sets.items():
+            for name in TRAJECTORIES:
+                for kind in CONTROLLERS:
+                    row = {"parameters": label, **run(kind, params, variant, name, args.duration, Path(scratch))}
+                    rows.append(row)
+                    print(row, flush=True)
     opts = MujocoOptions()
     lines = [
         "# The MPC and the PI on the MuJoCo robot with rollers",
@@ -82,8 +106,10 @@ def main() -> None:
         f"mecanum_mpc {__version__}, MuJoCo {package_versions(('mujoco',))['mujoco']}, {cpu_model()}, "
         f"{datetime.date.today().isoformat()}. Written by `benchmarks/mujoco_closed_loop.py`.",
         "",
-        f"Plant: `MujocoPlant(RobotParams())`, {opts.rollers} rollers a wheel, timestep {opts.timestep:g} s. MPC: "
-        "RTI, horizon 20, 20 Hz; PI: the cascaded PI+Sat at 200 Hz with its default gains; both built on the "
+        f"Plant: `MujocoPlant(RobotParams())`, {opts.rollers} rollers a wheel, timestep {opts.timestep:g} s. `mpc`: "
+        f"the RTI NMPC, horizon 20, 20 Hz; `mpc+obs`: with its disturbance observer (gain {DEFAULT_OBSERVER_GAIN}); "
+        f"`mpc-fast`: the generated solver at {1 / FAST_DT:.0f} Hz, N = {FAST_N}, "
+        f"with its disturbance observer (gain {FAST_GAIN}); `pi`: the cascaded PI+Sat at 200 Hz with its default gains; both built on the "
         f"model and parameters of the row. {args.duration:g} s from the reference's start offset by (0.3 m, -0.3 m, "
         "0.2 rad). Settled: t >= 5 s. Wall and CPU time of the whole closed loop (controller, MuJoCo, recording) "
         f"on a machine shared with other work (load average {load:.1f} at the start, {os.getloadavg()[0]:.1f} at the "
@@ -99,12 +125,14 @@ def main() -> None:
                      f"{1e3 * r['rmse_position_settled']:.3g} | {1e3 * r['max_position_error']:.3g} | "
                      f"{r['rmse_heading']:.3g} | {r['saturation_fraction']:.2f} | {r['failures']} | "
                      f"{r['wall_s']:.1f} | {r['cpu_s']:.1f} |")
-    lines += ["", "Settled RMSE, MPC over PI (below 1: the MPC tracks better):", ""]
+    lines += ["", "Settled RMSE over the PI's (below 1: that MPC tracks better):", "",
+              "| parameters | trajectory | mpc / pi | mpc+obs / pi | mpc-fast / pi |", "|---|---|---|---|---|"]
     for label in sets:
         for name in TRAJECTORIES:
-            mpc = next(r for r in rows if r["parameters"] == label and r["trajectory"] == name and r["controller"] == "mpc")
-            pi = next(r for r in rows if r["parameters"] == label and r["trajectory"] == name and r["controller"] == "pi")
-            lines.append(f"- {label}, {name}: {mpc['rmse_position_settled'] / pi['rmse_position_settled']:.2f}")
+            got = {r["controller"]: r["rmse_position_settled"] for r in rows
+                   if r["parameters"] == label and r["trajectory"] == name}
+            lines.append(f"| {label} | {name} | {got['mpc'] / got['pi']:.3g} | {got['mpc+obs'] / got['pi']:.3g} | "
+                         f"{got['mpc-fast'] / got['pi']:.3g} |")
     lines.append("")
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "mujoco_closed_loop.md").write_text("\n".join(lines), encoding="utf-8")

@@ -252,8 +252,15 @@ def make_plant(name: str, params: RobotParams) -> Plant:
     return factory(params)
 
 
+def _model_plant(variant: str) -> PlantFactory:
+    def build(params: RobotParams) -> Plant:
+        return ModelPlant(MecanumModel(params, variant))
+
+    return build
+
+
 for _variant in ("seed", "rigid_body"):
-    register_plant(_variant, lambda params, _v=_variant: ModelPlant(MecanumModel(params, _v)))
+    register_plant(_variant, _model_plant(_variant))
 
 
 def force_pulse(
@@ -452,6 +459,8 @@ def simulate(
     plant = controller.model if plant is None else plant
     if isinstance(plant, str):
         plant = make_plant(plant, controller.model.params)
+        if isinstance(plant, ModelPlant):
+            plant.substeps = substeps
     if isinstance(plant, MecanumModel):
         plant = ModelPlant(plant, substeps)
     if not isinstance(plant, Plant):

@@ -165,3 +165,11 @@ def test_track_on_the_mujoco_plant_writes_its_json(tmp_path, capsys):
     assert main(["track", "--plant", "mujoco", "--controller", "pi", "--pi-dt", "0.0025", "--duration", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "multiple of its timestep" in err[0]
+
+
+def test_a_scenario_of_the_matrix_runs_on_the_mujoco_plant():
+    from mecanum_mpc import sweep
+
+    case = sweep.Case(controller="pi", trajectory="circle", duration=1.0, plant_variant="mujoco")
+    row = sweep.run_case(case)
+    assert row["plant_variant"] == "mujoco" and row["failures"] == 0 and 0 < row["rmse_position"] < 0.5

@@ -51,9 +51,9 @@ def test_model_plant_by_object_or_name_gives_the_model_plants_run():
     ctrl = _Constant(model, [0.1, -0.05, 0.2, 0.0], 0.01)
     ref = trajectory.line()
     x0 = np.zeros(6)
-    base = simulate(ctrl, ref, x0, duration=1.0, dt=0.05, plant=MecanumModel(variant="rigid_body"))
-    named = simulate(ctrl, ref, x0, duration=1.0, dt=0.05, plant="rigid_body")
-    wrapped = simulate(ctrl, ref, x0, duration=1.0, dt=0.05, plant=ModelPlant(MecanumModel(variant="rigid_body")))
+    base = simulate(ctrl, ref, x0, duration=1.0, dt=0.05, plant=MecanumModel(variant="rigid_body"), substeps=2)
+    wrapped = simulate(ctrl, ref, x0, duration=1.0, dt=0.05, plant=ModelPlant(MecanumModel(variant="rigid_body"), 2))
+    named = simulate(ctrl, ref, x0, duration=1.0, dt=0.05, plant="rigid_body", substeps=2)
     np.testing.assert_array_equal(base.x, named.x)
     np.testing.assert_array_equal(base.x, wrapped.x)
     assert named.plant_variant == "rigid_body"

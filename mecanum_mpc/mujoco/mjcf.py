@@ -274,4 +274,8 @@ def mjcf(params: RobotParams, options: MujocoOptions | None = None) -> str:
 def write_mjcf(path: str | Path, params: RobotParams, options: MujocoOptions | None = None) -> Path:
     """Write :func:`mjcf` to ``path`` whole or not at all (a file MuJoCo's viewer opens); returns the path."""
     text = mjcf(params, options)
-    return atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+    def write(tmp: str) -> None:
+        Path(tmp).write_text(text, encoding="utf-8")
+
+    return atomic_write(path, write)
