@@ -109,7 +109,7 @@ def main() -> None:
         f"Plant: `MujocoPlant(RobotParams())`, {opts.rollers} rollers a wheel, timestep {opts.timestep:g} s. `mpc`: "
         f"the RTI NMPC, horizon 20, 20 Hz; `mpc+obs`: with its disturbance observer (gain {DEFAULT_OBSERVER_GAIN}); "
         f"`mpc-fast`: the generated solver at {1 / FAST_DT:.0f} Hz, N = {FAST_N}, "
-        f"with its disturbance observer (gain {FAST_GAIN}); `pi`: the cascaded PI+Sat at 200 Hz with its default gains; both built on the "
+        f"with its disturbance observer (gain {FAST_GAIN}); `pi`: the cascaded PI+Sat at 200 Hz with its default gains; each built on the "
         f"model and parameters of the row. {args.duration:g} s from the reference's start offset by (0.3 m, -0.3 m, "
         "0.2 rad). Settled: t >= 5 s. Wall and CPU time of the whole closed loop (controller, MuJoCo, recording) "
         f"on a machine shared with other work (load average {load:.1f} at the start, {os.getloadavg()[0]:.1f} at the "

@@ -42,6 +42,30 @@ def mujoco_run(params: RobotParams, seed: int, level: float = 1.0, options: Mujo
     return logs.from_result(res)
 
 
+def steady_speeds() -> list[str]:
+    """Constant torques for 10 s on a robot with b = 5 N s/m, beta = 1 N m s (time constants 2 s and 0.4 s): the
+    speeds MuJoCo reaches against the lecture's model, v = F / b and w = T / beta."""
+    from mecanum_mpc import kinematics
+
+    params = RobotParams(viscous_friction=5.0, rotational_friction=1.0)
+    plant = MujocoPlant(params)
+    lines = ["| command | torques N m | MuJoCo | model (document's mapping) | model (power-consistent) | MuJoCo / model |",
+             "|---|---|---|---|---|---|"]
+    for label, u, column in (("forward", (0.05, 0.05, 0.05, 0.05), 0), ("sideways", (-0.05, 0.05, 0.05, -0.05), 1),
+                             ("yaw", (-0.02, 0.02, -0.02, 0.02), 2)):
+        plant.reset(np.zeros(6), 0.01)
+        for _ in range(1000):
+            x = plant.step(np.asarray(u), np.zeros(3))
+        friction = params.rotational_friction if column == 2 else params.viscous_friction
+        doc = (kinematics.torque_to_wrench_matrix(params) @ np.asarray(u))[column] / friction
+        pc = (kinematics.torque_to_wrench_matrix(params.replace(torque_mapping="power_consistent"))
+              @ np.asarray(u))[column] / friction
+        got = x[3 + column]
+        unit = "rad/s" if column == 2 else "m/s"
+        lines.append(f"| {label} | {u} | {got:.4g} {unit} | {doc:.4g} | {pc:.4g} | {got / pc:.3f} |")
+    return lines
+
+
 def prediction_errors(model: MecanumModel, log: logs.RunLog) -> dict[str, float]:
     """One-step and 1 s open-loop prediction errors of ``model`` on ``log``."""
     step = model.discretize(DT, steps=4)
@@ -101,6 +125,8 @@ def main() -> None:
         idf = next(e for v, lab, _, e in rows if v == variant and lab == "identified")
         lines.append(f"- {variant}: {nom['one_s_pos_mm'] / idf['one_s_pos_mm']:.2f} (heading "
                      f"{nom['one_s_heading'] / idf['one_s_heading']:.2f})")
+    lines += ["", "## Steady speeds under constant torques (b = 5 N s/m, beta = 1 N m s, after 10 s)", ""]
+    lines += steady_speeds()
     # where the model and MuJoCo part: the nominal seed model on other runs
     lines += ["", "## Where they part: the lecture's seed model, 1 s open loop, on other runs", "",
               "| run | 1 s: position mm | 1 s: heading rad | one step: velocity m/s |", "|---|---|---|---|"]

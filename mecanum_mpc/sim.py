@@ -205,13 +205,13 @@ class ModelPlant:
         self.substeps = integer(substeps, "substeps", 1)
         self._J = kinematics.inverse_kinematics_matrix(model.params)
         self._step: Any = None
-        self._dt: float | None = None
+        self._built: tuple[float, int] | None = None
         self._x = np.zeros(6)
 
     def reset(self, x0: np.ndarray, dt: float) -> None:
-        if self._dt != dt:  # built once per control period, before the loop
+        if self._built != (dt, self.substeps):  # built once per period and substeps, before the loop
             self._step = self.model.discretize(dt, steps=self.substeps, disturbance=True)
-            self._dt = dt
+            self._built = (dt, self.substeps)
         self._x = np.array(x0, dtype=float)
 
     def step(self, u: np.ndarray, wrench: np.ndarray) -> np.ndarray:
