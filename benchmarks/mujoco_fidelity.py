@@ -49,7 +49,7 @@ def steady_speeds() -> list[str]:
 
     params = RobotParams(viscous_friction=5.0, rotational_friction=1.0)
     plant = MujocoPlant(params)
-    lines = ["| command | torques N m | MuJoCo | model (document's mapping) | model (power-consistent) | MuJoCo / model |",
+    lines = ["| command | torques N m | MuJoCo | model (document's mapping) | model (power-consistent) | MuJoCo / power-consistent model |",
              "|---|---|---|---|---|---|"]
     for label, u, column in (("forward", (0.05, 0.05, 0.05, 0.05), 0), ("sideways", (-0.05, 0.05, 0.05, -0.05), 1),
                              ("yaw", (-0.02, 0.02, -0.02, 0.02), 2)):

@@ -39,6 +39,7 @@ from .params import RobotParams
 __all__ = [
     "Case",
     "CONDITIONS",
+    "EXTRA_CONDITIONS",
     "TRAJECTORIES",
     "build_controller",
     "build_reference",
@@ -64,6 +65,12 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "force_pulse": {"pulse": (6.0, 0.5, 8.0, -8.0, 0.5)},
     "delay_0.05s": {"delay": 0.05},
     "delay_0.05s_compensated": {"delay": 0.05, "compensate_delay": True},
+}
+
+#: Conditions whose plant needs an optional extra (``mujoco_plant``: ``mecanum_mpc[mujoco]``): :func:`matrix`
+#: runs them when asked for by name; they are not in its default.
+EXTRA_CONDITIONS: dict[str, dict[str, Any]] = {
+    "mujoco_plant": {"plant_variant": "mujoco"},
 }
 
 #: Offset of the default start from the reference's first pose: (+0.3 m, -0.3 m, +0.2 rad).
@@ -435,13 +442,14 @@ def matrix(
 
     ``common`` fields (e.g. ``duration=10.0``, ``solver="rti"``) apply to every case.
     """
+    known = {**CONDITIONS, **EXTRA_CONDITIONS}
     cases = []
     for traj in trajectories:
         for cond in conditions:
-            if cond not in CONDITIONS:
-                raise ValueError(f"condition {cond!r} is not one of: {', '.join(CONDITIONS)}")
+            if cond not in known:
+                raise ValueError(f"condition {cond!r} is not one of: {', '.join(known)}")
             for ctrl in controllers:
-                fields = {**common, **CONDITIONS[cond]}
+                fields = {**common, **known[cond]}
                 cases.append(Case(controller=ctrl, trajectory=traj, label=cond, **fields))
     return cases
 

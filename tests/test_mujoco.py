@@ -153,6 +153,8 @@ def test_mujoco_model_writes_a_file_mujoco_loads(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "rollers=2" in err[0]
     assert not (tmp_path / "bad.xml").exists()
+    assert main(["mujoco-model", "--out", str(tmp_path / "nowhere" / "robot.xml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
 
 
 def test_track_on_the_mujoco_plant_writes_its_json(tmp_path, capsys):
@@ -161,6 +163,7 @@ def test_track_on_the_mujoco_plant_writes_its_json(tmp_path, capsys):
                  "--json", str(out), "--quiet"]) == 0
     data = json.loads(out.read_text())
     assert data["meta"]["plant"] == "mujoco" and data["rmse_position"] < 0.5
+    assert data["meta"]["versions"]["mujoco"] == mujoco.__version__
     capsys.readouterr()
     assert main(["track", "--plant", "mujoco", "--controller", "pi", "--pi-dt", "0.0025", "--duration", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -170,6 +173,42 @@ def test_track_on_the_mujoco_plant_writes_its_json(tmp_path, capsys):
 def test_a_scenario_of_the_matrix_runs_on_the_mujoco_plant():
     from mecanum_mpc import sweep
 
-    case = sweep.Case(controller="pi", trajectory="circle", duration=1.0, plant_variant="mujoco")
+    [case] = sweep.matrix(["circle"], ["mujoco_plant"], ["pi"], duration=1.0)
+    assert case.plant_variant == "mujoco" and all(c.label != "mujoco_plant" for c in sweep.matrix(["circle"]))
     row = sweep.run_case(case)
     assert row["plant_variant"] == "mujoco" and row["failures"] == 0 and 0 < row["rmse_position"] < 0.5
+
+
+def _mujoco_log(seed):
+    from mecanum_mpc import identify, logs
+
+    params = RobotParams()
+    t, u = identify.excitation(10.0, 0.02, params.torque_max, seed=seed)
+    res = simulate(identify.OpenLoop(MecanumModel(params), t, u), trajectory.line(), np.zeros(6), duration=10.0,
+                   dt=0.02, plant=MujocoPlant(params), keep_predictions=False)
+    return logs.from_result(res)
+
+
+def _one_second_position_error(model, log):
+    """RMS over the log's whole seconds of the position error after 1 s of open-loop prediction, m."""
+    step = model.discretize(0.02, steps=4)
+    errors = []
+    for k0 in range(0, log.u.shape[0] - 50, 50):
+        x = log.x[k0]
+        for k in range(k0, k0 + 50):
+            x = np.asarray(step(x, log.u[k])).ravel()
+        errors.append(np.linalg.norm(x[:2] - log.x[k0 + 50, :2]))
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+@pytest.mark.slow
+def test_parameters_identified_on_mujoco_predict_another_run_twice_as_well():
+    from mecanum_mpc import identify
+
+    train, test = _mujoco_log(1), _mujoco_log(2)
+    fit = identify.identify(train, variant="rigid_body")
+    nominal = _one_second_position_error(MecanumModel(RobotParams(), "rigid_body"), test)
+    identified = _one_second_position_error(MecanumModel(fit.params, "rigid_body"), test)
+    assert identified < 0.5 * nominal
+    # the fit scales the yaw inertia by the lever arms' ratio, sqrt(2) L / 2 L (the rollers' is 2 L)
+    assert fit.params.inertia == pytest.approx(0.4 / math.sqrt(2), rel=0.1)

@@ -42,6 +42,8 @@ def run_metadata(case: Any, controller: Any, params_file: Path | None, config_fi
         python=platform.python_version(),
         cpu=cpu_model(),
     )
+    if case.plant_variant == "mujoco":  # the physics engine's version is part of what the run was
+        meta["versions"] = {**meta["versions"], **package_versions(("mujoco",))}
     return meta
 
 
