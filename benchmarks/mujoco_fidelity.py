@@ -63,6 +63,14 @@ def steady_speeds() -> list[str]:
         got = x[3 + column]
         unit = "rad/s" if column == 2 else "m/s"
         lines.append(f"| {label} | {u} | {got:.4g} {unit} | {doc:.4g} | {pc:.4g} | {got / pc:.3f} |")
+    # slip: full torque from rest for 0.5 s, the wheels' rim speed against the robot's speed
+    plant.reset(np.zeros(6), 0.01)
+    for _ in range(50):
+        x = plant.step(np.full(4, params.torque_max), np.zeros(3))
+    rim = float(np.mean(plant.wheel_speeds())) * params.wheel_radius
+    lines += ["", f"Full torque ({params.torque_max:g} N m a wheel) from rest, after 0.5 s: speed {x[3]:.4g} m/s, the "
+              f"wheels' rim speed {rim:.4g} m/s (slip {rim / x[3] - 1:.2%}; floor friction "
+              f"{plant.options.floor_friction:g})."]
     return lines
 
 

@@ -57,14 +57,13 @@ class MujocoPlant:
         mujoco.mj_resetData(m, d)
         d.qpos[self._z] = 0.0
         saved = m.dof_damping.copy()
-        m.dof_damping[:] = 1e3  # heavy damping everywhere but the vertical slide: the robot only sinks in
-        m.dof_damping[int(self.model.joint("z").dofadr[0])] = 2 * math.sqrt(1e4) * self.params.mass
+        m.dof_damping[:] = 1e3  # heavy damping everywhere: nothing moves but the height, which sinks in
+        m.dof_damping[int(self.model.joint("z").dofadr[0])] = 200.0 * self.params.mass  # settles well within 0.3 s
         for _ in range(int(round(0.3 / m.opt.timestep))):
             mujoco.mj_step(m, d)
         m.dof_damping[:] = saved
         qpos = d.qpos.copy()
         qpos[self._qpos] = 0.0
-        qpos[self._z + 0] = d.qpos[self._z]
         return qpos
 
     # -- the Plant protocol ---------------------------------------------------------------------------
