@@ -117,6 +117,12 @@ CATALOG: list[tuple[list[str], str]] = [
     (["plan", "line.csv", "--out", "timed.csv", "--params", "nope.toml"], "does not exist"),
     (["plan", "line.csv", "--out", "no/such/dir/out.csv"], "does not exist"),
     (["plan", "line.csv", "--out", "line.csv"], "is the input path"),
+    # mujoco-model: checked before MuJoCo is imported (these need no MuJoCo)
+    (["mujoco-model"], "the following arguments are required: --out"),
+    (["mujoco-model", "--out", "no/such/dir/robot.xml"], "does not exist"),
+    (["mujoco-model", "--params", "negative_mass.toml", "--out", "robot.xml"], "mass"),
+    (["mujoco-model", "--rollers", "0", "--out", "robot.xml"], "rollers '0' must be an integer >= 1"),
+    (["track", "--plant", "bullet"], "invalid choice: 'bullet'"),
 ]
 
 
