@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from . import _registry
 from ._version import __version__
 
 if TYPE_CHECKING:
@@ -76,7 +77,24 @@ _LAZY = {
     "config": ("mecanum_mpc.config", None),
     "identify": ("mecanum_mpc.identify", None),
     "ParameterEstimator": ("mecanum_mpc.control.nmpc", "ParameterEstimator"),
+    "register_plant": ("mecanum_mpc._registry", "register_plant"),
 }
+
+
+def _mujoco_plant(params: Any) -> Any:
+    """``simulate(..., plant="mujoco")``: the MuJoCo room (the ``mujoco`` extra), imported only when asked for."""
+    try:
+        from .mujoco import MujocoPlant
+    except ModuleNotFoundError as exc:
+        if exc.name != "mujoco":
+            raise
+        raise ImportError("plant 'mujoco' needs MuJoCo: pip install 'mecanum_mpc[mujoco]'") from None
+    return MujocoPlant(params)
+
+
+# The root wires the rooms together: the sim knows plants only by the names registered with it (a registry of no
+# imports: registering loads nothing).
+_registry.register_plant("mujoco", _mujoco_plant)
 
 
 def __getattr__(name: str) -> Any:

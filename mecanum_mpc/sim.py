@@ -8,7 +8,7 @@ import math
 import resource
 import time
 from collections.abc import Callable, Iterator, Sequence
-from typing import TYPE_CHECKING, Any, overload
+from typing import TYPE_CHECKING, Any, Protocol, overload, runtime_checkable
 
 import numpy as np
 
@@ -17,6 +17,8 @@ from ._util import integer, nonnegative, positive
 from .control.base import Controller, StepInfo, check_plausible, implausible, state_limits
 from .estimation import Estimator
 from .model import MecanumModel
+from ._registry import make_plant, plant_names, register_plant
+from .params import RobotParams
 from .plants import SlipPlant, plant_name
 from .sensing import Sensors
 from .sensing.rig import SensedPlant, sensed_bytes
@@ -26,7 +28,7 @@ if TYPE_CHECKING:
     from .trajectory import Trajectory
 
 __all__ = ["simulate", "SimResult", "StepRecord", "force_pulse", "RunSize", "run_size", "check_run_size",
-           "memory_limit", "MAX_STEPS"]
+           "memory_limit", "MAX_STEPS", "Plant", "ModelPlant", "register_plant", "make_plant", "plant_names"]
 
 logger = logging.getLogger(__name__)
 
@@ -191,6 +193,77 @@ class SimResult:
     estimator: str = ""
 
 
+@runtime_checkable
+class Plant(Protocol):
+    """What :func:`simulate` runs a controller against: a robot stepped one control period at a time.
+
+    ``params`` gives the limits the run reports (``torque_max``, ``wheel_speed_max``) and ``name`` the plant's
+    label in results. :meth:`reset` starts the plant at ``x0`` (6,) for a control period ``dt`` (s);
+    :meth:`step` holds the wheel torques ``u`` (4,) N m and the world-frame wrench [Fx, Fy, T] over one period
+    (zero-order hold; the plant integrates at whatever rate it likes inside) and returns the new state (6,);
+    :meth:`wheel_speeds` gives the wheel speeds (4,) rad/s now. The model plant is :class:`ModelPlant`; a
+    physics engine's plant lives in a room above this one and may register a name (:func:`register_plant`).
+    """
+
+    params: RobotParams
+    name: str
+
+    def reset(self, x0: np.ndarray, dt: float) -> None: ...
+
+    def step(self, u: np.ndarray, wrench: np.ndarray) -> np.ndarray: ...
+
+    def wheel_speeds(self) -> np.ndarray: ...
+
+
+class ModelPlant:
+    """A :class:`~mecanum_mpc.model.MecanumModel` as a :class:`Plant`: ``substeps`` RK4 steps a control period."""
+
+    def __init__(self, model: MecanumModel, substeps: int = 10) -> None:
+        self.model = model
+        self.params = model.params
+        self.name = model.variant.value
+        self.substeps = integer(substeps, "substeps", 1)
+        self._J = kinematics.inverse_kinematics_matrix(model.params)
+        self._step: Any = None
+        self._built: tuple[float, int] | None = None
+        self._x = np.zeros(6)
+
+    def reset(self, x0: np.ndarray, dt: float) -> None:
+        if self._built != (dt, self.substeps):  # built once per period and substeps, before the loop
+            self._step = self.model.discretize(dt, steps=self.substeps, disturbance=True)
+            self._built = (dt, self.substeps)
+        self._x = np.array(x0, dtype=float)
+
+    def step(self, u: np.ndarray, wrench: np.ndarray) -> np.ndarray:
+        self._x = np.asarray(self._step(self._x, u, wrench)).ravel()
+        return self._x
+
+    def wheel_speeds(self) -> np.ndarray:
+        return np.asarray(self._J @ self._x[3:6])
+
+
+def _model_plant(variant: str) -> Any:
+    def build(params: RobotParams) -> MecanumModel:
+        return MecanumModel(params, variant)
+
+    return build
+
+
+for _variant in ("seed", "rigid_body"):
+    register_plant(_variant, _model_plant(_variant))
+register_plant("slip", SlipPlant)
+
+
+def _wheels(J: np.ndarray, x: np.ndarray, sensed: Any, generic: Any) -> np.ndarray:
+    """The wheel speeds now (4,) rad/s: the plant's own when it has them, else the kinematics of its state."""
+    if sensed is not None:
+        return np.asarray(sensed.wheel_speeds())
+    if generic is not None:
+        return np.asarray(generic.wheel_speeds())
+    return np.asarray(J @ x[3:6])
+
+
+
 def force_pulse(
     start: float, duration: float, wrench: Sequence[float] = (5.0, 0.0, 0.0)
 ) -> Callable[[float], np.ndarray]:
@@ -323,7 +396,7 @@ def simulate(
     x0: Any,
     duration: float = 20.0,
     dt: float = 0.05,
-    plant: MecanumModel | SlipPlant | None = None,
+    plant: MecanumModel | SlipPlant | Plant | str | None = None,
     substeps: int = 10,
     keep_predictions: bool = True,
     *,
@@ -354,11 +427,14 @@ def simulate(
         Simulated time, s; the run records ``n = floor(duration / dt)`` intervals.
     dt : float
         Recording period, s.
-    plant : MecanumModel or SlipPlant, optional
+    plant : MecanumModel, SlipPlant, Plant or str, optional
         The simulated robot (default: the controller's model). It may differ from the
-        controller's in parameters and variant; a :class:`~mecanum_mpc.plants.SlipPlant`'s wheels slip.
+        controller's in parameters and variant; a :class:`~mecanum_mpc.plants.SlipPlant`'s wheels slip. Another
+        :class:`Plant` object (e.g. :class:`mecanum_mpc.mujoco.MujocoPlant`) is stepped as it is; a name
+        (``"seed"``, ``"rigid_body"``, ``"slip"``, ``"mujoco"``: :func:`plant_names`) builds that plant with the
+        controller's parameters.
     substeps : int
-        RK4 steps per control period.
+        RK4 steps per control period (of a model plant).
     keep_predictions : bool
         Keep each step's predicted trajectory (``info[j].x_pred``); off saves memory in long runs.
     noise_std : float or (6,) array
@@ -412,10 +488,16 @@ def simulate(
     if not np.all(np.isfinite(noise)) or np.any(noise < 0):
         raise ValueError(f"noise_std={noise_std!r} must be non-negative and finite")
     plant = controller.model if plant is None else plant
-    if not isinstance(plant, (MecanumModel, SlipPlant)):
-        raise ValueError(f"plant={plant!r} must be a MecanumModel or a SlipPlant")
+    if isinstance(plant, str):
+        plant = make_plant(plant, controller.model.params)
+    if not isinstance(plant, (MecanumModel, SlipPlant, Plant)):
+        raise ValueError(f"plant={plant!r} must be a MecanumModel, a SlipPlant, a Plant or one of: "
+                         f"{', '.join(plant_names())}")
+    generic = None if isinstance(plant, (MecanumModel, SlipPlant)) else plant  # a plant of its own (MuJoCo's)
     if sensors is not None and not isinstance(sensors, Sensors):
         raise ValueError(f"sensors={sensors!r} must be a Sensors")
+    if sensors is not None and generic is not None:
+        raise ValueError(f"sensors need a model plant (seed, rigid_body, slip), not plant {generic.name!r}")
     if estimator is not None and not isinstance(estimator, Estimator):
         raise ValueError(f"estimator={estimator!r} does not implement reset/update")
     if estimator is not None and sensors is None:
@@ -425,10 +507,10 @@ def simulate(
     x0 = check_plausible(x0, plant.params, "x0")
 
     n, m = size.samples - 1, size.steps
-    sensed = SensedPlant(plant, sensors, ctrl_dt, substeps) if sensors is not None or isinstance(
-        plant, SlipPlant) else None
+    sensed = SensedPlant(plant, sensors, ctrl_dt, substeps) if generic is None and (
+        sensors is not None or isinstance(plant, SlipPlant)) else None
     step_plant = None
-    if sensed is None:
+    if sensed is None and generic is None:
         assert isinstance(plant, MecanumModel)
         step_plant = plant.discretize(ctrl_dt, steps=substeps, disturbance=True)
     J = kinematics.inverse_kinematics_matrix(plant.params)
@@ -462,12 +544,14 @@ def simulate(
     controller.reset(x0)
     if sensed is not None:
         sensed.start(x0)
+    if generic is not None:
+        generic.reset(x0, ctrl_dt)
     if estimator is not None:
         estimator.reset(x0, 0.0)
     x = x0.copy()
     for j in range(m):
         t = float(t_u[j])
-        w_u[j] = J @ x[3:6] if sensed is None else sensed.wheel_speeds()
+        w_u[j] = _wheels(J, x, sensed, generic)
         if j % ratio == 0:
             x_rec[j // ratio] = x
             w_rec[j // ratio] = w_u[j]
@@ -500,6 +584,8 @@ def simulate(
         d = zero_wrench if disturbance is None else np.asarray(disturbance(t), dtype=float)
         if step_plant is not None:
             x = np.asarray(step_plant(x, u, d)).ravel()
+        elif generic is not None:
+            x = np.asarray(generic.step(u, d), dtype=float).ravel()
         else:
             assert sensed is not None
             x = sensed.advance(t, ctrl_dt, u, d)
@@ -512,7 +598,7 @@ def simulate(
     if progress is not None and m % report_every:
         progress(m, m)
     x_rec[n] = x
-    w_rec[n] = J @ x[3:6] if sensed is None else sensed.wheel_speeds()
+    w_rec[n] = _wheels(J, x, sensed, generic)
 
     failures = int(np.count_nonzero(~record.success))
     result = SimResult(
@@ -534,7 +620,7 @@ def simulate(
         wheel_speed_max=plant.params.wheel_speed_max,
         controller=str(getattr(controller, "name", type(controller).__name__)),
         trajectory=str(getattr(reference, "name", "")),
-        plant_variant=plant_name(plant),
+        plant_variant=generic.name if generic is not None else plant_name(plant),
         x_measured=x_seen,
         reference_u=ref_u,
         step_time_s=step_time,

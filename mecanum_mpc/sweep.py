@@ -35,7 +35,6 @@ from ._util import ProgressBar, integer, positive
 from .control.base import Controller
 from .estimation import make_estimator
 from .model import MecanumModel
-from .plants import SlipPlant
 from .params import RobotParams
 from .sensing import Sensors, realistic
 
@@ -43,6 +42,7 @@ __all__ = [
     "Case",
     "CONDITIONS",
     "SENSING_CONDITIONS",
+    "EXTRA_CONDITIONS",
     "TRAJECTORIES",
     "build_controller",
     "build_reference",
@@ -79,6 +79,12 @@ SENSING_CONDITIONS: dict[str, dict[str, Any]] = {
     "full_state": {},
     "realistic_sensing": {"sensors": realistic(), "state_estimator": "ekf"},
     "realistic_sensing_slip": {"sensors": realistic(), "state_estimator": "ekf", "plant_variant": "slip"},
+}
+
+#: Conditions whose plant needs an optional extra (``mujoco_plant``: ``mecanum_mpc[mujoco]``): :func:`matrix`
+#: runs them when asked for by name; they are not in its default.
+EXTRA_CONDITIONS: dict[str, dict[str, Any]] = {
+    "mujoco_plant": {"plant_variant": "mujoco"},
 }
 
 #: Offset of the default start from the reference's first pose: (+0.3 m, -0.3 m, +0.2 rad).
@@ -129,7 +135,9 @@ class Case:
     params : RobotParams
         The robot the controller assumes (a generated solver's run-time parameters are set to it) and, unless
         ``plant_scale`` changes it, the plant.
-    model_variant, plant_variant : {"seed", "rigid_body"}
+    model_variant : {"seed", "rigid_body"}
+    plant_variant : str
+        A plant name of :func:`~mecanum_mpc.sim.plant_names`: ``"seed"``, ``"rigid_body"``, ``"mujoco"``.
     plant_scale : tuple of (field, factor)
         The plant's parameters are the controller's with these fields scaled (model mismatch).
     x0 : (X, Y, theta) or None
@@ -367,7 +375,7 @@ def simulate_case(
     case: Case, keep_predictions: bool = False, progress: Callable[[int, int], None] | None = None
 ) -> Any:
     """Run one case and return its :class:`~mecanum_mpc.sim.SimResult` (``progress``: see :func:`~.sim.simulate`)."""
-    from .sim import force_pulse, simulate
+    from .sim import force_pulse, make_plant, simulate
 
     reference = build_reference(case.trajectory)
     controller = build_controller(case)
@@ -375,8 +383,7 @@ def simulate_case(
         from .control.base import DelayCompensation
 
         controller = DelayCompensation(controller, case.delay)
-    plant: Any = (SlipPlant(case.plant_params) if case.plant_variant == "slip"
-                  else MecanumModel(case.plant_params, case.plant_variant))
+    plant: Any = make_plant(case.plant_variant, case.plant_params)
     estimator = None
     if case.state_estimator is not None:
         assert case.sensors is not None
@@ -473,7 +480,7 @@ def matrix(
     A condition is a name of :data:`CONDITIONS` or of :data:`SENSING_CONDITIONS`. ``common`` fields (e.g.
     ``duration=10.0``, ``solver="rti"``) apply to every case.
     """
-    table = {**CONDITIONS, **SENSING_CONDITIONS}
+    table = {**CONDITIONS, **SENSING_CONDITIONS, **EXTRA_CONDITIONS}
     cases = []
     for traj in trajectories:
         for cond in conditions:

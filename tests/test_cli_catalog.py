@@ -176,6 +176,12 @@ CATALOG: list[tuple[list[str], str]] = [
     (["identify", "badmeta.csv", "--out", "robot.toml"], "line 1: a '# meta:' comment must hold a JSON object"),
     (["identify", "norobot.csv", "--known", "nope.toml", "--out", "robot.toml"], "does not exist"),
     (["identify", "norobot.csv", "--out", "robot.txt"], "must end in .toml"),
+    # mujoco-model: checked before MuJoCo is imported (these need no MuJoCo)
+    (["mujoco-model"], "the following arguments are required: --out"),
+    (["mujoco-model", "--out", "no/such/dir/robot.xml"], "does not exist"),
+    (["mujoco-model", "--params", "negative_mass.toml", "--out", "robot.xml"], "mass"),
+    (["mujoco-model", "--rollers", "0", "--out", "robot.xml"], "rollers '0' must be an integer >= 1"),
+    (["track", "--plant", "bullet"], "invalid choice: 'bullet'"),
 ]
 
 
