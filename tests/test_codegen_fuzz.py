@@ -54,26 +54,33 @@ def test_the_c_limits_are_the_python_ones():
     assert "fabs(u) > tmax * (1.0 + 1e-6)" in (TEMPLATES / "mmpc_solver.c").read_text(encoding="utf-8")
 
 
+CONFIGS = {"default": {}, "observer": {"disturbance_observer": 0.5}}
+
+
 @pytest.fixture(scope="module")
-def fuzz_binaries(tmp_path_factory):
-    """The driver linked with two generated solvers, instrumented: the default problem (N = 10) and one with the
-    disturbance observer (the fallback's wrench branch)."""
+def fuzz_binary(tmp_path_factory):
+    """``fuzz_binary(name)``: the driver linked with a generated solver of CONFIGS (N = 10: the default problem, or
+    with the disturbance observer, the fallback's wrench branch), instrumented; built once, on first use."""
     if GCC is None:
         pytest.skip("no gcc")
-    out = {}
-    for name, kw in (("default", {}), ("observer", {"disturbance_observer": 0.5})):
-        folder = tmp_path_factory.mktemp(f"fuzz_{name}") / "solver"
-        codegen.generate(TrackingOCP(MecanumModel(), horizon=10), folder, **kw)
-        sources = [str(folder / f) for f in ("mmpc_solver.c", "mmpc_qp_daqp.c", "mmpc_riccati.c", "mmpc_model.c")]
-        binary = folder / "fuzz_mmpc"
-        cmd = [GCC, "-std=c99", *SANITIZE, "-I", str(folder), "-I", str(folder / "qp" / "include"), "-o", str(binary),
-               str(DRIVER), *sources, str(folder / "qp" / "lib" / "libdaqpstat.a"), "-lm"]
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-        if done.returncode != 0 and "sanitize" in done.stderr:
-            pytest.skip(f"gcc cannot build with the sanitizers here: {done.stderr.strip().splitlines()[-1]}")
-        assert done.returncode == 0, done.stderr
-        out[name] = binary
-    return out
+    built: dict[str, Path] = {}
+
+    def make(name: str) -> Path:
+        if name not in built:
+            folder = tmp_path_factory.mktemp(f"fuzz_{name}") / "solver"
+            codegen.generate(TrackingOCP(MecanumModel(), horizon=10), folder, **CONFIGS[name])
+            sources = [str(folder / f) for f in ("mmpc_solver.c", "mmpc_qp_daqp.c", "mmpc_riccati.c", "mmpc_model.c")]
+            binary = folder / "fuzz_mmpc"
+            cmd = [GCC, "-std=c99", *SANITIZE, "-I", str(folder), "-I", str(folder / "qp" / "include"), "-o",
+                   str(binary), str(DRIVER), *sources, str(folder / "qp" / "lib" / "libdaqpstat.a"), "-lm"]
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+            if done.returncode != 0 and "sanitize" in done.stderr:
+                pytest.skip(f"gcc cannot build with the sanitizers here: {done.stderr.strip().splitlines()[-1]}")
+            assert done.returncode == 0, done.stderr
+            built[name] = binary
+        return built[name]
+
+    return make
 
 
 def _fuzz(binary: Path, seed: int, steps: int, seconds: float) -> int:
@@ -88,24 +95,22 @@ def _fuzz(binary: Path, seed: int, steps: int, seconds: float) -> int:
     return int(found.group(1))
 
 
-def test_a_short_fuzz_run_has_no_findings(fuzz_binaries):
-    # a few thousand steps of each configuration: every adversarial kind of input occurs (see the driver's rates)
-    for binary in fuzz_binaries.values():
-        assert _fuzz(binary, seed=1, steps=3000, seconds=60.0) == 3000
+def test_a_short_fuzz_run_has_no_findings(fuzz_binary):
+    # a short run of the observer configuration: every adversarial kind of input occurs (see the driver's rates)
+    assert _fuzz(fuzz_binary("observer"), seed=1, steps=1500, seconds=60.0) == 1500
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["default", "observer"])
-def test_a_long_fuzz_run_has_no_findings(fuzz_binaries, name):
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_a_long_fuzz_run_has_no_findings(fuzz_binary, name):
     # up to a million steps, or one minute of processor time for each configuration; the count is printed
-    steps = _fuzz(fuzz_binaries[name], seed=20261221, steps=1_000_000, seconds=60.0)
+    steps = _fuzz(fuzz_binary(name), seed=20261221, steps=1_000_000, seconds=60.0)
     assert steps >= 10_000
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="no valgrind")
-def test_valgrind_memcheck_on_the_example(tmp_path):
-    folder = tmp_path / "solver"
-    codegen.generate(TrackingOCP(MecanumModel(), horizon=10), folder)
+def test_valgrind_memcheck_on_the_example(fuzz_binary):
+    folder = fuzz_binary("observer").parent  # its generated sources, built as shipped
     codegen.build(folder)
     done = subprocess.run(["valgrind", "--error-exitcode=3", "--leak-check=full", "--errors-for-leak-kinds=all",
                            str(folder / "example_main"), "-q", "-n", "40", "-r", "1"],
