@@ -138,8 +138,12 @@ def main() -> None:
     ap.add_argument("--solver", default="codegen", help="the 20 Hz rows: codegen (default) or a Python backend")
     ap.add_argument("--noise-seeds", type=int, default=5, help="runs of the noise condition, one per seed")
     ap.add_argument("--report-only", action="store_true", help="write the report again from the JSON")
+    ap.add_argument("--only", metavar="CONDITION", help="run this condition alone and replace its rows in the JSON")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
+    if args.only:
+        rerun(args)
+        return
     if args.report_only:
         data = json.loads((RESULTS / "mpc_vs_pi.json").read_text())
         text = report(data["rows"], data, data["wall_time_s"], tuple(data["load_average"]))
@@ -158,7 +162,7 @@ def main() -> None:
             row["name"] = name(case)
         data = {"wall_time_s": wall, "workers": args.workers, "load_average": load, "date": str(datetime.date.today()),
                 "cpu": cpu_model(), "version": __version__, "casadi": casadi.__version__, "solver": args.solver,
-                "duration": args.duration, "noise_seeds": args.noise_seeds}
+                "duration": args.duration, "noise_seeds": args.noise_seeds, "runs": len(rows)}
         (RESULTS / "mpc_vs_pi.json").write_text(json.dumps({**data, "rows": rows}, indent=1, default=str))
         text = report(rows, data, wall, load)
         (RESULTS / "mpc_vs_pi.md").write_text(text)
@@ -169,6 +173,33 @@ def main() -> None:
                     and c.seed == 0 and name(c) in ("mpc", "mpc-fast", "mpc-fast+rls", "pi")}
             path = RESULTS / f"mpc_vs_pi_{traj}_{cond.replace('%', '').replace('+', '_')}.png"
             plotting.save_figure(plotting.comparison_figure(runs), path, dpi=70)
+
+
+def rerun(args: argparse.Namespace) -> None:
+    """Run one condition of the matrix again (every trajectory and controller, every seed) and replace its rows
+    in the stored JSON; the report then says which rows come from which run."""
+    path = RESULTS / "mpc_vs_pi.json"
+    data = json.loads(path.read_text())
+    load = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
+        cases = [c for c in matrix(Path(tmp), args.solver, args.duration, args.noise_seeds) if c.label == args.only]
+        print(f"{len(cases)} runs of {args.only!r} on {args.workers} workers; CPU: {cpu_model()}", flush=True)
+        start = time.perf_counter()
+        with ProcessPoolExecutor(args.workers) as pool:
+            rows = sweep.run(cases, executor=pool)
+        wall = time.perf_counter() - start
+    for case, row in zip(cases, rows):
+        row["name"] = name(case)
+    data["rows"] = [r for r in data["rows"] if r["label"] != args.only] + rows
+    data.setdefault("reruns", []).append({"condition": args.only, "date": str(datetime.date.today()),
+                                          "cpu": cpu_model(), "wall_time_s": wall, "load_average": load,
+                                          "runs": len(rows), "noise_seeds": args.noise_seeds})
+    if args.only == SEEDED_CONDITION:
+        data["noise_seeds"] = args.noise_seeds
+    path.write_text(json.dumps(data, indent=1, default=str))
+    text = report(data["rows"], data, data["wall_time_s"], tuple(data["load_average"]))
+    (RESULTS / "mpc_vs_pi.md").write_text(text)
+    print(text[: text.index("## lemniscate")], flush=True)
 
 
 def outcome(a: float, b: float) -> str:
@@ -195,8 +226,11 @@ def report(rows: list[dict], run: dict, wall: float, load: tuple[float, ...]) ->
         "",
         f"mecanum_mpc {run.get('version', __version__)}, casadi {run.get('casadi', casadi.__version__)}, "
         f"{run['date']}, CPU: {run['cpu']}, "
-        f"{run['workers']} worker processes, load average {load[0]:.2f} at the start. The matrix ({len(rows)} runs) "
+        f"{run['workers']} worker processes, load average {load[0]:.2f} at the start. The matrix ({run.get('runs', len(rows))} runs) "
         f"took **{wall:.1f} s** of wall time (solve times are per control step, measured inside the run).",
+        *[f"The `{r['condition']}` rows ({r['runs']} runs) come from a later run of that condition alone: {r['date']}, "
+          f"CPU: {r['cpu']}, load average {r['load_average'][0]:.2f}, {r['wall_time_s']:.1f} s of wall time."
+          for r in run.get("reruns", [])],
         "",
         f"- `mpc`: the NMPC at 20 Hz, N = 20, dt = 0.05 s, with the input reference (the default problem); "
         f"`mpc+obs`: the same with its disturbance observer (gain {DEFAULT_OBSERVER_GAIN}). Both on "

@@ -179,6 +179,9 @@ def test_the_win_counts_are_the_results_file():
     assert int(n) == len(sweep.TRAJECTORIES) * (len(sweep.CONDITIONS) - 1)
     assert "`delay_0.05s_compensated` reproduces `nominal` by construction and is reported below, not counted" in MATRIX
     assert "`delay_0.05s_compensated` gives the outcomes of `nominal` on 5 of 5 trajectories." in MATRIX
+    # the noise condition over several seeds, as the results file ran it
+    seeds = _search(r"The noise condition is the mean over (\d+) seeds", MATRIX_SECTION).group(1)
+    assert f"`noise`: the mean over {seeds} seeds (the spread below)." in MATRIX and int(seeds) > 1
     # the tie rule the README states is the results file's
     assert "both settled errors below 1 µm, or within 10 % of each other" in MATRIX_SECTION
     assert "A tie: both settled RMSEs below 1e-06 m, or within 10 % of each other." in MATRIX
