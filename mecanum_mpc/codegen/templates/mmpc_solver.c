@@ -478,6 +478,39 @@ static void prepare_qp(mmpc_solver *s, const double *x_hat, const double *d_new)
 #endif
 }
 
+/* The least-norm du (4) with Bv du = r (3), Bv the velocity rows 3..5 of B (column-major, leading dimension ld):
+ * du = Bv' (Bv Bv')^-1 r, by Cramer's rule (Bv Bv' is 3 x 3). Returns 0, du untouched, when Bv Bv' is singular. */
+static int least_norm_velocity(const double *B, int ld, const double *r, double *du)
+{
+    double M[9], y[3], det;
+    int i, j, k;
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) {
+            double v = 0.0;
+            for (k = 0; k < NU; k++)
+                v += B[(3 + i) + ld * k] * B[(3 + j) + ld * k];
+            M[i + 3 * j] = v;
+        }
+    det = M[0] * (M[4] * M[8] - M[7] * M[5]) - M[3] * (M[1] * M[8] - M[7] * M[2]) + M[6] * (M[1] * M[5] - M[4] * M[2]);
+    if (!(fabs(det) > 0.0) || !isfinite(det))
+        return 0;
+    for (i = 0; i < 3; i++) {
+        double Mi[9];
+        memcpy(Mi, M, sizeof(Mi));
+        for (j = 0; j < 3; j++)
+            Mi[j + 3 * i] = r[j];
+        y[i] = (Mi[0] * (Mi[4] * Mi[8] - Mi[7] * Mi[5]) - Mi[3] * (Mi[1] * Mi[8] - Mi[7] * Mi[2]) +
+                Mi[6] * (Mi[1] * Mi[5] - Mi[4] * Mi[2])) / det;
+    }
+    for (j = 0; j < NU; j++) {
+        double v = 0.0;
+        for (i = 0; i < 3; i++)
+            v += B[(3 + i) + ld * j] * y[i];
+        du[j] = v;
+    }
+    return 1;
+}
+
 /* The fallback once the plan is used up (or when there is none): the least-norm torques that take the model from
  * x_hat to rest (zero body velocities) in one period, by Gauss-Newton on the linearized step from u = 0 (with the
  * wrench estimate d), scaled down as a whole to +-torque_max -- the Python NMPC's braking_input. Zero torque when
@@ -485,7 +518,7 @@ static void prepare_qp(mmpc_solver *s, const double *x_hat, const double *d_new)
 static void brake(mmpc_solver *s, const double *x_hat, const double *d, double *u)
 {
     double xn[NX], A[NX * NX], B[NX * NU], peak = 0.0;
-    int it, i, j;
+    int it, j;
 #if MMPC_OBSERVER
     double d_keep[3];
     memcpy(d_keep, s->d, sizeof(d_keep));
@@ -496,32 +529,13 @@ static void brake(mmpc_solver *s, const double *x_hat, const double *d, double *
     memset(u, 0, NU * sizeof(double));
     if (mmpc_all_finite(x_hat, NX) && plausible_states(s, x_hat, 1))
         for (it = 0; it < 4; it++) {
-            double M[9], y[3], det;
+            double du[NU];
             linearize(s, x_hat, u, MMPC_DT, xn, A, B, NULL);
-            /* M = Bv Bv' with Bv the velocity rows 3..5 of B; y = M^-1 v_next (Cramer's rule: M is 3 x 3) */
-            for (i = 0; i < 3; i++)
-                for (j = 0; j < 3; j++) {
-                    double v = 0.0;
-                    int k;
-                    for (k = 0; k < NU; k++)
-                        v += B[(3 + i) + NX * k] * B[(3 + j) + NX * k];
-                    M[i + 3 * j] = v;
-                }
-            det = M[0] * (M[4] * M[8] - M[7] * M[5]) - M[3] * (M[1] * M[8] - M[7] * M[2]) +
-                  M[6] * (M[1] * M[5] - M[4] * M[2]);
-            if (!(fabs(det) > 0.0) || !isfinite(det))
+            /* the least-norm change that takes the next velocity to 0 */
+            if (!least_norm_velocity(B, NX, xn + 3, du))
                 break;
-            for (i = 0; i < 3; i++) {
-                double Mi[9];
-                memcpy(Mi, M, sizeof(Mi));
-                for (j = 0; j < 3; j++)
-                    Mi[j + 3 * i] = xn[3 + j];
-                y[i] = (Mi[0] * (Mi[4] * Mi[8] - Mi[7] * Mi[5]) - Mi[3] * (Mi[1] * Mi[8] - Mi[7] * Mi[2]) +
-                        Mi[6] * (Mi[1] * Mi[5] - Mi[4] * Mi[2])) / det;
-            }
             for (j = 0; j < NU; j++)
-                for (i = 0; i < 3; i++)
-                    u[j] -= B[(3 + i) + NX * j] * y[i];
+                u[j] -= du[j];
         }
 #if MMPC_OBSERVER
     memcpy(s->d, d_keep, sizeof(d_keep));
@@ -556,7 +570,7 @@ double mmpc_clock_s(void)
 static void wheel_guard(const mmpc_solver *s, double *u)
 {
     const double *A = s->Az, *B = s->Bz, *b = s->bz, *z0 = s->z0;
-    double v0[3], Bv[3 * NU], M[9], r[3], y[3], safe[NU], w0[NW], dw[NW], alpha = 1.0, tmax = s->p[6];
+    double v0[3], Bv[3 * NU], r[3], safe[NU], w0[NW], dw[NW], alpha = 1.0, tmax = s->p[6];
     int i, j, k;
     for (i = 0; i < 3; i++) { /* v_1 = v0 + Bv u (the velocity rows 3..5 of stage 0) */
         double v = b[3 + i];
@@ -567,33 +581,10 @@ static void wheel_guard(const mmpc_solver *s, double *u)
             Bv[i + 3 * j] = B[(3 + i) + NZ * j];
         r[i] = z0[3 + i] - v; /* the change that holds the measured velocity */
     }
-    for (i = 0; i < 3; i++) /* M = Bv Bv' */
-        for (j = 0; j < 3; j++) {
-            double v = 0.0;
-            for (k = 0; k < NU; k++)
-                v += Bv[i + 3 * k] * Bv[j + 3 * k];
-            M[i + 3 * j] = v;
-        }
-    { /* y = M^-1 r by Cramer's rule (M is 3 x 3, positive definite for a mecanum base) */
-        double det = M[0] * (M[4] * M[8] - M[7] * M[5]) - M[3] * (M[1] * M[8] - M[7] * M[2]) +
-                     M[6] * (M[1] * M[5] - M[4] * M[2]);
-        if (!(fabs(det) > 0.0) || !isfinite(det))
-            return;
-        for (k = 0; k < 3; k++) {
-            double C[9];
-            memcpy(C, M, sizeof(C));
-            for (i = 0; i < 3; i++)
-                C[i + 3 * k] = r[i];
-            y[k] = (C[0] * (C[4] * C[8] - C[7] * C[5]) - C[3] * (C[1] * C[8] - C[7] * C[2]) +
-                    C[6] * (C[1] * C[5] - C[4] * C[2])) / det;
-        }
-    }
-    for (j = 0; j < NU; j++) { /* u_safe = Bv' y, clamped */
-        double v = 0.0;
-        for (i = 0; i < 3; i++)
-            v += Bv[i + 3 * j] * y[i];
-        safe[j] = v > tmax ? tmax : (v < -tmax ? -tmax : v);
-    }
+    if (!least_norm_velocity(B, NZ, r, safe))
+        return;
+    for (j = 0; j < NU; j++) /* u_safe, clamped */
+        safe[j] = safe[j] > tmax ? tmax : (safe[j] < -tmax ? -tmax : safe[j]);
     for (i = 0; i < NW; i++) { /* wheel speeds at stage 1: w0 at u_safe, dw per unit of (u - u_safe) */
         double a = 0.0, d = 0.0;
         for (k = 0; k < 3; k++) {
