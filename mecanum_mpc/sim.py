@@ -494,6 +494,7 @@ def simulate(
         raise ValueError(f"plant={plant!r} must be a MecanumModel, a SlipPlant, a Plant or one of: "
                          f"{', '.join(plant_names())}")
     generic = None if isinstance(plant, (MecanumModel, SlipPlant)) else plant  # a plant of its own (MuJoCo's)
+    model = plant if isinstance(plant, (MecanumModel, SlipPlant)) else None
     if sensors is not None and not isinstance(sensors, Sensors):
         raise ValueError(f"sensors={sensors!r} must be a Sensors")
     if sensors is not None and generic is not None:
@@ -507,8 +508,8 @@ def simulate(
     x0 = check_plausible(x0, plant.params, "x0")
 
     n, m = size.samples - 1, size.steps
-    sensed = SensedPlant(plant, sensors, ctrl_dt, substeps) if generic is None and (
-        sensors is not None or isinstance(plant, SlipPlant)) else None
+    sensed = SensedPlant(model, sensors, ctrl_dt, substeps) if model is not None and (
+        sensors is not None or isinstance(model, SlipPlant)) else None
     step_plant = None
     if sensed is None and generic is None:
         assert isinstance(plant, MecanumModel)
@@ -620,7 +621,7 @@ def simulate(
         wheel_speed_max=plant.params.wheel_speed_max,
         controller=str(getattr(controller, "name", type(controller).__name__)),
         trajectory=str(getattr(reference, "name", "")),
-        plant_variant=generic.name if generic is not None else plant_name(plant),
+        plant_variant=plant_name(model) if model is not None else str(getattr(generic, "name", "")),
         x_measured=x_seen,
         reference_u=ref_u,
         step_time_s=step_time,

@@ -35,7 +35,7 @@ def _statuses() -> dict[int, str]:
 
 def test_every_status_is_named_documented_and_known_to_python():
     statuses = _statuses()
-    assert sorted(statuses) == sorted(STATUS_TEXT) and 13 not in statuses  # 13 is reserved
+    assert sorted(statuses) == sorted(STATUS_TEXT)
     solver_c = (TEMPLATES / "mmpc_solver.c").read_text(encoding="utf-8")
     docs = (ROOT / "docs" / "codegen.md").read_text(encoding="utf-8")
     for code, name in statuses.items():

@@ -10,7 +10,7 @@ import pytest
 mujoco = pytest.importorskip("mujoco")
 
 from mecanum_mpc import CascadedPI, MecanumModel, RobotParams, kinematics, metrics, simulate, trajectory  # noqa: E402
-from mecanum_mpc.cli import main  # noqa: E402
+from mecanum_mpc.cli.main import main  # noqa: E402
 from mecanum_mpc.mujoco import MujocoOptions, MujocoPlant, mjcf, roller_geometry  # noqa: E402
 
 # tau = M / b = 2 s and I / beta = 0.4 s: 10 s reach the steady state to 7e-3 of it

@@ -96,7 +96,7 @@ def test_mujoco_plant_name_without_mujoco_is_a_one_line_import_error(monkeypatch
 
 
 def test_cli_without_mujoco_says_so_in_one_line(monkeypatch, tmp_path, capsys):
-    from mecanum_mpc.cli import main
+    from mecanum_mpc.cli.main import main
 
     for name in [m for m in sys.modules if m == "mujoco" or m.startswith(("mujoco.", "mecanum_mpc.mujoco"))]:
         monkeypatch.delitem(sys.modules, name)

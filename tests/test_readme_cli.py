@@ -36,7 +36,8 @@ def _check_outputs(words: list[str], cwd: Path, stdout: str) -> int:
         data = json.loads((cwd / path).read_text())
         runs = [data[c] for c in controllers] if command == "compare" else [data]
         for run in runs:
-            assert run["rmse_position"] > 0 and run["failures"] == 0 and "meta" in run
+            # a bounded step whose budget ran out is no success: the only unsuccessful steps a README run may have
+            assert run["rmse_position"] > 0 and run["failures"] == run.get("steps_over_budget", 0) and "meta" in run
         checked += 1
     if (path := _option(words, "--plot")) is not None:
         assert (cwd / path).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
