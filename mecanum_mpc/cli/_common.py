@@ -25,6 +25,7 @@ __all__ = [
     "positive_float",
     "horizon",
     "nonnegative_float",
+    "real_number",
     "nonnegative_count",
     "count",
     "generated_solver",
@@ -65,19 +66,25 @@ class Parser(argparse.ArgumentParser):
 
 
 # -- argument types -------------------------------------------------------------------------------
-def positive_float(name: str) -> Any:
-    """An argparse type: a positive, finite number of seconds, the error naming the option."""
+def real_number(name: str, *, positive: bool, what: str) -> Any:
+    """An argparse type: a finite number, > 0 (``positive``) or >= 0, the error naming the option and ``what`` it
+    must be ("a positive number of seconds", ...)."""
 
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
-        if not math.isfinite(value) or value <= 0:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} must be a positive number of seconds")
+        if not math.isfinite(value) or value < 0 or (positive and value == 0):
+            raise argparse.ArgumentTypeError(f"{name} {text!r} must be {what}")
         return value
 
     return parse
+
+
+def positive_float(name: str) -> Any:
+    """An argparse type: a positive, finite number of seconds, the error naming the option."""
+    return real_number(name, positive=True, what="a positive number of seconds")
 
 
 def count(name: str) -> Any:
@@ -101,17 +108,7 @@ horizon = count("horizon")
 
 def nonnegative_float(name: str) -> Any:
     """An argparse type: a finite number of seconds >= 0 (0: none), the error naming the option."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
-        if not math.isfinite(value) or value < 0:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} must be a number of seconds >= 0 (0: none)")
-        return value
-
-    return parse
+    return real_number(name, positive=False, what="a number of seconds >= 0 (0: none)")
 
 
 def nonnegative_count(name: str) -> Any:

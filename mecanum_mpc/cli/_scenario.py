@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ._common import UsageError
+from ._common import UsageError, real_number
 
 __all__ = ["PAST_END", "MOVING", "add_options", "case_fields", "conditions", "reference_end", "check_delay"]
 
@@ -41,16 +41,7 @@ def _numbers(name: str, counts: tuple[int, ...], what: str, nonnegative: bool = 
 
 
 def _seconds(name: str) -> Any:
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
-        if not math.isfinite(value) or value < 0:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} must be a number of seconds >= 0")
-        return value
-
-    return parse
+    return real_number(name, positive=False, what="a number of seconds >= 0")
 
 
 def add_options(p: argparse.ArgumentParser) -> None:

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..trajectory import corridor
 from ..trajectory.corridor import TOLERANCE
-from ._common import UsageError, check_grid, check_output, load_params
+from ._common import UsageError, check_grid, check_output, load_params, real_number
 
 __all__ = ["add_parser", "run", "SAMPLES_PER_INTERVAL"]
 
@@ -35,17 +35,7 @@ def _heading(text: str) -> str | float:
 
 def _metres(name: str) -> Any:
     """An argparse type: a positive, finite length in m, the error naming the option."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
-        if not math.isfinite(value) or value <= 0:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} must be a positive length in m")
-        return value
-
-    return parse
+    return real_number(name, positive=True, what="a positive length in m")
 
 
 def add_parser(sub: Any) -> None:
