@@ -87,16 +87,16 @@ def positive_float(name: str) -> Any:
     return real_number(name, positive=True, what="a positive number of seconds")
 
 
-def count(name: str) -> Any:
-    """An argparse type: an integer >= 1, the error naming the option."""
+def count(name: str, minimum: int = 1, what: str = "an integer >= 1") -> Any:
+    """An argparse type: an integer >= ``minimum``, the error naming the option and ``what`` it must be."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} must be an integer >= 1")
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} must be {what}")
         return value
 
     return parse
@@ -113,17 +113,7 @@ def nonnegative_float(name: str) -> Any:
 
 def nonnegative_count(name: str) -> Any:
     """An argparse type: an integer >= 0 (0: none), the error naming the option."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} must be an integer >= 0 (0: none)")
-        return value
-
-    return parse
+    return count(name, 0, "an integer >= 0 (0: none)")
 
 
 def generated_solver(path: Path, horizon: int | None = None, dt: float | None = None,

@@ -276,8 +276,8 @@ def preview_grid(dt: float, preview: float, fine: int = 10, block: int = 5, max_
     ``fine`` intervals of dt first (the control period: the fast feedback and the shift), then blocks of
     ``block`` intervals, each block's intervals twice the previous block's, up to ``max_ratio`` dt or a tenth of
     the preview, whichever is shorter; the last interval is cut so that the grid ends at the preview (rounded to
-    a whole number of periods). For dt = 0.01 and a 1 s preview: 10 x 0.01, 5 x 0.02, 5 x 0.04, then 0.08 s
-    intervals, 26 in all.
+    a whole number of periods). For dt = 0.01 and a 1 s preview: 10 x 0.01, 5 x 0.02, 5 x 0.04, 5 x 0.08 and
+    2 x 0.1 s, 27 in all.
 
     Returns
     -------
