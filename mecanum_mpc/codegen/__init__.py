@@ -3,7 +3,8 @@
 :func:`generate` writes a self-contained C99 solver for one :class:`~mecanum_mpc.control.nmpc.TrackingOCP`
 into a directory; :func:`build` compiles it (a shared library and a closed-loop example) with the system C
 compiler; :func:`load` returns a :class:`CompiledNMPC`, a :class:`~mecanum_mpc.control.base.Controller`
-backed by the library through ctypes, usable anywhere an ``NMPC`` is. The C step is one real-time iteration
+backed by the library through ctypes, usable anywhere an ``NMPC`` is; with ``generate(..., estimator=EKF(...))``
+the folder holds the EKF in C as well, and :func:`load_estimator` returns it as a :class:`CompiledEKF`. The C step is one real-time iteration
 of the Python ``"rti"`` backend's QP, solved by one of two routes (:data:`QP_SOLVERS`). docs/codegen.md
 describes the C API, the files of a generated folder, the QP routes and how to rebuild for another target.
 """
@@ -11,6 +12,7 @@ describes the C API, the files of a generated folder, the QP routes and how to r
 from .build import BuildResult, build
 from .generate import DEFAULT_QP_OPTIONS, HPIPM_MODES, PLANT_SUBSTEPS, generate
 from .layout import CFLAGS, EXAMPLE_NAME, LIBRARY_NAME, MANIFEST_NAME, QP_SOLVERS, STATUS_TEXT, casadi_paths
+from .est_loader import CompiledEKF, load_estimator
 from .loader import CompiledNMPC, load
 
 __all__ = [
@@ -20,6 +22,8 @@ __all__ = [
     "STATUS_TEXT",
     "BuildResult",
     "CompiledNMPC",
+    "CompiledEKF",
+    "load_estimator",
     "generate",
     "build",
     "load",

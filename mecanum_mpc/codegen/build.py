@@ -131,14 +131,15 @@ def build(
         raise ValueError(f"{str(out)!r} has no {QP_INCLUDE}/ (the folder's copy of the QP library): it was written "
                          "by an older mecanum_mpc, generate it again")
     compiler = _compiler(cc, target)
+    estimator = manifest.get("estimator") is not None
     cflags = [*CFLAGS, *extra_cflags, "-pipe", "-I.", f"-I{QP_INCLUDE}"]
     libs, flags = link_flags(route)
     ldflags = [*flags, *libs]
-    library_objects = [object_name(src) for src in sources(route)]
+    library_objects = [object_name(src) for src in sources(route, estimator)]
     example_object = object_name(EXAMPLE_SOURCE)
     start = time.perf_counter()
     compile_cmds = [[compiler, *cflags, "-c", src, "-o", object_name(src)]
-                    for src in (*sources(route), EXAMPLE_SOURCE)]
+                    for src in (*sources(route, estimator), EXAMPLE_SOURCE)]
     # linked under a temporary name and renamed when complete: an interrupted link never leaves a truncated file
     staged = {LIBRARY_NAME: f".{LIBRARY_NAME}.linking", EXAMPLE_NAME: f".{EXAMPLE_NAME}.linking"}
     link_cmds = [

@@ -27,8 +27,11 @@ from ..control.nmpc.controller import shift_map
 from ..control.nmpc.observer import observer_correction
 from ..model import MecanumModel
 from ..params import NUMERIC_FIELDS
+from .estimator import DISABLED_CONFIG, estimator_code
 from .layout import (
     CFLAGS,
+    EST_CONFIG,
+    EST_COPIED,
     EXAMPLE_NAME,
     LIBRARY_NAME,
     MANIFEST_NAME,
@@ -99,6 +102,14 @@ _API = (
     "mmpc_horizon", "mmpc_dt", "mmpc_info_size", "mmpc_memory_bytes", "mmpc_get_disturbance",
     "mmpc_set_budget", "mmpc_get_stage_times", "mmpc_warm_start",
 )
+#: The generated EKF's C API (``mmpc_est.h``), as the manifest lists it.
+_EST_API = (
+    "mmpc_est_create", "mmpc_est_free", "mmpc_est_reset", "mmpc_est_torques", "mmpc_est_encoders", "mmpc_est_gyro",
+    "mmpc_est_pose", "mmpc_est_feed", "mmpc_est_predict", "mmpc_est_get_info", "mmpc_est_reason_string",
+    "mmpc_est_nz", "mmpc_est_info_size", "mmpc_est_memory_bytes",
+)
+_CODEGEN_OPTIONS = {"with_header": True, "casadi_real": "double", "casadi_int": "int", "main": False, "mex": False,
+                    "with_mem": False, "verbose": False}
 
 
 def generate(
@@ -114,6 +125,7 @@ def generate(
     cache_dir: str | os.PathLike[str] | None = None,
     budget: StepBudget | Mapping[str, Any] | None = None,
     prefix: str = "mmpc",
+    estimator: Any = None,
 ) -> Path:
     """Write the C solver of the real-time iteration of ``ocp`` into ``out_dir``.
 
@@ -152,6 +164,11 @@ def generate(
         The C API's symbol prefix (a C identifier): ``mmpc_step`` becomes ``<prefix>_step`` in the libraries
         and the version script, and the static library (``make static``) is ``lib<prefix>.a``, whose only
         global symbols are these; so two solvers under two prefixes link into one program (docs/codegen.md).
+    estimator : EKF or mapping, optional
+        Add the generated EKF (``mmpc_est.h``, docs/codegen.md): a :class:`~mecanum_mpc.estimation.EKF`, or a
+        mapping of its arguments (``sensors`` and its options) for an EKF on ``ocp.model``. Its history's ring
+        buffer and reading queue are sized for the EKF's ``history``, the sensors' rates and the control period
+        ``ocp.dt``. None (default): none.
 
     Returns
     -------
@@ -174,26 +191,35 @@ def generate(
         disturbance_observer, "disturbance_observer", low=0.0, high=1.0, low_open=True)
     opts = _qp_options(qp_options, data["horizon"])
     data["budget"] = StepBudget.parse(budget)
+    est = estimator_code(estimator, ocp.model, data["dt"]) if estimator is not None else None
+    has_est = est is not None
     # everything is built and read before touching the disk: a failure leaves nothing behind
     qp = qp_library(name, tgt, qp_lib, cache_dir)
     functions = _casadi_functions(ocp, data)
     manifest = _manifest(ocp.model, data, opts, name, tgt, qp)
     values = {
         "mmpc_config.h": _config_values(data, ocp.model.p_nominal, opts, name),
-        "Makefile": _makefile_values(route, tgt),
-        "CMakeLists.txt": _cmake_values(route),
+        "Makefile": _makefile_values(route, tgt, has_est),
+        "CMakeLists.txt": _cmake_values(route, has_est),
         "README.md": {"VERSION": __version__, "N": data["horizon"], "DT": data["dt"], "QP_SOLVER": name.value,
                       "LIBRARY": LIBRARY_NAME, "EXAMPLE": EXAMPLE_NAME, "TARGET": tgt.value,
                       "CC": TARGET_SPECS[tgt].cc, "RUN": TARGET_SPECS[tgt].run, "QP_LIBRARY": route.library,
                       "REBUILD": manifest["rebuild_for_another_target"]},
         VERSION_SCRIPT: {},
     }
-    for file, extra in prefix_values(prefix, route, tgt).items():
-        values[file] = {**values[file], **extra}
-    manifest.update(prefix=prefix, api=[prefixed(f, prefix) for f in _API])
-    manifest["build"]["exported"] = list(api_functions(prefix))
-    texts = {file: render(file) for file in copied_templates(route)}
+    if est is not None:
+        values[EST_CONFIG] = est.config
+    for file, extra in prefix_values(prefix, route, tgt, has_est).items():
+        if file in values:
+            values[file] = {**values[file], **extra}
+    manifest.update(prefix=prefix, api=[prefixed(f, prefix) for f in (*_API, *(_EST_API if has_est else ()))])
+    manifest["build"]["exported"] = list(api_functions(prefix, has_est))
+    manifest["build"]["sources"] = list(sources(route, has_est))
+    manifest["files"] = sorted({*folder_files(route, has_est), *qp.files})
+    manifest["estimator"] = est.manifest if est is not None else None
+    texts = {file: render(file) for file in (*copied_templates(route), *(EST_COPIED if has_est else ()))}
     texts.update({file: render(file + ".in", values[file]) for file in RENDERED})
+    texts[EST_CONFIG] = render(EST_CONFIG + ".in", values[EST_CONFIG]) if est is not None else DISABLED_CONFIG
     texts[MANIFEST_NAME] = json.dumps(manifest, indent=2) + "\n"
 
     out = _check_out_dir(out_dir, overwrite)
@@ -201,14 +227,14 @@ def generate(
     # out_dir as it was, never half-written
     scratch = _scratch_dir(out)
     try:
-        cg = ca.CodeGenerator(
-            "mmpc_model.c",
-            {"with_header": True, "casadi_real": "double", "casadi_int": "int", "main": False, "mex": False,
-             "with_mem": False, "verbose": False},
-        )
+        cg = ca.CodeGenerator("mmpc_model.c", _CODEGEN_OPTIONS)
         for f in functions:
             cg.add(f)
         cg.generate(str(scratch) + os.sep)
+        if est is not None:  # the EKF's process step, in a file of its own
+            cg_est = ca.CodeGenerator("mmpc_est_model.c", _CODEGEN_OPTIONS)
+            cg_est.add(est.function)
+            cg_est.generate(str(scratch) + os.sep)
         for file, text in texts.items():
             (scratch / file).write_text(text, encoding="utf-8")
         for file, content in qp.files.items():
@@ -462,7 +488,7 @@ def _grid_values(data: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _makefile_values(route: Route, target: Target) -> dict[str, Any]:
+def _makefile_values(route: Route, target: Target, estimator: bool = False) -> dict[str, Any]:
     libs, flags = link_flags(route, "$(QP_LIB)", "$$ORIGIN")
     return {
         "LIBRARY": LIBRARY_NAME,
@@ -477,19 +503,20 @@ def _makefile_values(route: Route, target: Target) -> dict[str, Any]:
         "LDFLAGS": " ".join(f"'{f}'" if "$" in f else f for f in flags),
         "SHARED_FLAGS": " ".join(SHARED_FLAGS),
         "VERSION_SCRIPT": VERSION_SCRIPT,
-        "SOURCES": " ".join(sources(route)),
-        "HEADERS": " ".join(headers(route)),
+        "SOURCES": " ".join(sources(route, estimator)),
+        "HEADERS": " ".join(headers(route, estimator)),
     }
 
 
-def _cmake_values(route: Route) -> dict[str, Any]:
+def _cmake_values(route: Route, estimator: bool = False) -> dict[str, Any]:
     libs = [f"${{CMAKE_CURRENT_SOURCE_DIR}}/{route.folder_path(name)}" for name in route.static_libs]
     libs += [f"${{CMAKE_CURRENT_BINARY_DIR}}/{name}" for name in route.shared_libs]
     return {
         "VERSION": __version__,
         "QP_LIBRARY": route.library,
         "QP_INCLUDE": QP_INCLUDE,
-        "SOURCES": " ".join(sources(route)),
+        "SOURCES": " ".join(sources(route, estimator)),
+        "EST_HEADERS": " ".join((EST_CONFIG, "mmpc_est.h") if estimator else (EST_CONFIG,)),
         "QP_LINK": " ".join(f'"{lib}"' for lib in libs) + " m",
         "SHARED_QP_LIBS": " ".join(route.shared_libs),
         "VERSION_SCRIPT": VERSION_SCRIPT,

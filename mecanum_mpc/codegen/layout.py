@@ -179,6 +179,12 @@ VERSION_SCRIPT = "mmpc.map"
 RENDERED: tuple[str, ...] = ("mmpc_config.h", "Makefile", "CMakeLists.txt", "README.md", VERSION_SCRIPT)
 MODEL_FILES: tuple[str, ...] = ("mmpc_model.c", "mmpc_model.h")  # CasADi-generated
 CFLAGS: tuple[str, ...] = ("-std=c99", "-O3", "-Wall", "-fPIC")
+#: The generated EKF's files (``generate(..., estimator=)``): its C sources, its headers, the templates copied.
+#: ``mmpc_est_config.h`` is in every folder (without an estimator it says so: ``MMPC_EST_ENABLED 0``).
+EST_CONFIG = "mmpc_est_config.h"
+EST_SOURCES: tuple[str, ...] = ("mmpc_est.c", "mmpc_est_model.c")
+EST_HEADERS: tuple[str, ...] = ("mmpc_est.h", "mmpc_est_model.h")
+EST_COPIED: tuple[str, ...] = ("mmpc_est.h", "mmpc_est.c")
 
 #: Status codes of ``mmpc_step`` (``enum mmpc_status`` in ``mmpc_solver.h``) and their text.
 STATUS_TEXT: dict[int, str] = {
@@ -200,9 +206,11 @@ STATUS_TEXT: dict[int, str] = {
 }
 
 
-def sources(route: Route) -> tuple[str, ...]:
-    """The C sources of the solver library with this route (the example adds ``example_main.c``)."""
-    return ("mmpc_solver.c", route.source, *(h for h in route.helpers if h.endswith(".c")), "mmpc_model.c")
+def sources(route: Route, estimator: bool = False) -> tuple[str, ...]:
+    """The C sources of the solver library with this route (and the generated EKF's; the example adds
+    ``example_main.c``)."""
+    return ("mmpc_solver.c", route.source, *(h for h in route.helpers if h.endswith(".c")), "mmpc_model.c",
+            *(EST_SOURCES if estimator else ()))
 
 
 def copied_templates(route: Route) -> tuple[str, ...]:
@@ -210,16 +218,20 @@ def copied_templates(route: Route) -> tuple[str, ...]:
     return ("mmpc_solver.h", "mmpc_internal.h", "mmpc_solver.c", route.source, *route.helpers, EXAMPLE_SOURCE)
 
 
-def headers(route: Route) -> tuple[str, ...]:
-    """The headers the solver library of this route is built from (the API's, the shared ones, the route's)."""
-    return (*HEADERS, *(h for h in route.helpers if h.endswith(".h")))
+def headers(route: Route, estimator: bool = False) -> tuple[str, ...]:
+    """The headers the solver library of this route is built from (the API's, the shared ones, the route's, the
+    estimator's)."""
+    return (*HEADERS, *(h for h in route.helpers if h.endswith(".h")), EST_CONFIG,
+            *(EST_HEADERS if estimator else ()))
 
 
-def folder_files(route: Route) -> tuple[str, ...]:
-    """The files :func:`~mecanum_mpc.codegen.generate` writes for this route besides the QP library's headers
-    and licences under ``qp/``, sorted."""
+def folder_files(route: Route, estimator: bool = False) -> tuple[str, ...]:
+    """The files :func:`~mecanum_mpc.codegen.generate` writes for this route (with the generated EKF or
+    without) besides the QP library's headers and licences under ``qp/``, sorted."""
     libraries = (route.folder_path(name) for name in route.library_files)
-    return tuple(sorted({*copied_templates(route), *RENDERED, *MODEL_FILES, MANIFEST_NAME, *libraries}))
+    est = (*EST_SOURCES, *EST_HEADERS) if estimator else ()
+    return tuple(sorted({*copied_templates(route), *RENDERED, *MODEL_FILES, MANIFEST_NAME, *libraries, EST_CONFIG,
+                         *est}))
 
 
 def owned_files() -> tuple[str, ...]:
@@ -227,8 +239,8 @@ def owned_files() -> tuple[str, ...]:
     what ``overwrite`` replaces."""
     names: set[str] = {LIBRARY_NAME, EXAMPLE_NAME, QP_DIR, STATIC_OBJECT, static_library_name()}
     for route in ROUTES.values():
-        names.update(name for name in folder_files(route) if "/" not in name)
-        names.update(object_name(src) for src in (*sources(route), EXAMPLE_SOURCE))
+        names.update(name for name in folder_files(route, estimator=True) if "/" not in name)
+        names.update(object_name(src) for src in (*sources(route, estimator=True), EXAMPLE_SOURCE))
     return tuple(sorted(names))
 
 
@@ -259,10 +271,14 @@ SHARED_FLAGS: tuple[str, ...] = ("-shared", f"-Wl,--version-script={VERSION_SCRI
 _DECLARATION = re.compile(r"^[A-Za-z_][\w \t\*]*?\b(mmpc_\w+)\s*\(", re.MULTILINE)
 
 
-def api_functions(prefix: str = DEFAULT_PREFIX) -> tuple[str, ...]:
-    """The functions ``mmpc_solver.h`` declares (the C API: what the shared library exports), in order, under
-    the symbol prefix ``prefix`` (``mmpc_step`` becomes ``<prefix>_step``)."""
-    return tuple(prefixed(name, prefix) for name in _DECLARATION.findall(render("mmpc_solver.h")))
+def api_functions(prefix: str = DEFAULT_PREFIX, estimator: bool = False) -> tuple[str, ...]:
+    """The functions ``mmpc_solver.h`` (and with the generated EKF ``mmpc_est.h``) declares (the C API: what the
+    shared library exports), in order, under the symbol prefix ``prefix`` (``mmpc_step`` becomes
+    ``<prefix>_step``)."""
+    names = _DECLARATION.findall(render("mmpc_solver.h"))
+    if estimator:
+        names += _DECLARATION.findall(render("mmpc_est.h"))
+    return tuple(prefixed(name, prefix) for name in names)
 
 
 def prefixed(function: str, prefix: str) -> str:
@@ -283,10 +299,11 @@ def static_library_name(prefix: str = DEFAULT_PREFIX) -> str:
     return f"lib{prefix}.a"
 
 
-def prefix_values(prefix: str, route: Route, target: Target) -> dict[str, dict[str, str]]:
+def prefix_values(prefix: str, route: Route, target: Target, estimator: bool = False) -> dict[str, dict[str, str]]:
     """The template values of the symbol prefix and of the static library, by rendered file (merged into each
-    file's own values by :func:`~mecanum_mpc.codegen.generate`)."""
-    api = api_functions(prefix)
+    file's own values by :func:`~mecanum_mpc.codegen.generate`; ``mmpc_est_config.h``'s with the generated
+    EKF)."""
+    api = api_functions(prefix, estimator)
     defines = "\n".join(f"#define {name} {prefixed(name, prefix)}" for name in api_functions()
                         ) if prefix != DEFAULT_PREFIX else ""
     qp = [route.folder_path(name) for name in route.static_libs]
@@ -300,6 +317,9 @@ def prefix_values(prefix: str, route: Route, target: Target) -> dict[str, dict[s
         "CMakeLists.txt": {"PREFIX": prefix, "API": " ".join(api), "STATIC_OBJECT": STATIC_OBJECT,
                            "STATIC_QP": " ".join(f'"${{CMAKE_CURRENT_SOURCE_DIR}}/{path}"' for path in qp)},
         VERSION_SCRIPT: {"SYMBOLS": "\n".join(f"    {f};" for f in api)},
+        EST_CONFIG: {"PREFIX_DEFINES": "\n".join(
+            f"#define {name} {prefixed(name, prefix)}" for name in api_functions(DEFAULT_PREFIX, estimator)
+            if name.startswith("mmpc_est_")) if prefix != DEFAULT_PREFIX else ""},
     }
 
 

@@ -142,6 +142,7 @@ class EKF:
         self.slip_hold = nonnegative(slip_hold, "slip_hold", "s")
         self.max_gated = int(max_gated)
         gate = real(gate, "gate", low=0.0, low_open=True, allow_inf=True)
+        self.gate_probability = float(gate)
         self.gate = math.inf if gate >= 1.0 else float(chi2.ppf(gate, 3))
         init = np.asarray(initial_std, dtype=float)
         if init.shape != (6,) or not np.all(np.isfinite(init)) or np.any(init <= 0):
@@ -175,6 +176,24 @@ class EKF:
         self._gyro_var = s.gyro.sample_std ** 2 if s.gyro is not None else 1.0
         self._R_pose = np.diag(np.asarray(s.pose.noise, dtype=float) ** 2 + 1e-12) if s.pose is not None else np.eye(3)
         self._slip_n = slip_direction(self.model)
+
+    def constants(self) -> dict[str, Any]:
+        """The filter's numbers, as the generated C filter compiles them in: the noise matrices (``P0``, ``Qc``,
+        ``Qc_slip``, ``R_pose`` as arrays), the gate's chi-squared quantile (``gate``, inf: off), the slip
+        direction, the gyro's and the encoders' noise, and the time settings (s)."""
+        s = self.sensors
+        return {
+            "nz": self.layout.nz, "disturbance": self.layout.disturbance, "P0": self._P0.copy(),
+            "Qc": self._Qc.copy(), "Qc_slip": self._Qc_slip.copy(), "R_pose": self._R_pose.copy(),
+            "gate": self.gate, "slip_gate": self.slip_gate, "slip_n": self._slip_n.copy(),
+            "gyro_var": self._gyro_var, "quantum": s.encoders.quantum if s.encoders is not None else 1.0,
+            "history": self.history, "max_step": self.max_step, "fusion_period": self.fusion_period,
+            "gyro_gap": self.gyro_gap, "slip_hold": self.slip_hold, "max_gated": self.max_gated,
+            "latency_aware": self.latency_aware, "tolerance": _TOL,
+            "has": {name: getattr(s, name) is not None for name in ("encoders", "gyro", "pose")},
+            "rates": {name: getattr(s, name).rate for name in ("encoders", "gyro", "pose")
+                      if getattr(s, name) is not None},
+        }
 
     # -- protocol ---------------------------------------------------------------------------------------------
     def reset(self, x0: Any, t0: float = 0.0) -> None:
@@ -314,9 +333,12 @@ class EKF:
         return out
 
     def _gyro_event(self) -> tuple[float, str, Any]:
-        times, values = zip(*self._rates)
+        n, t_sum, v_sum = len(self._rates), 0.0, 0.0
+        for stamp, rate in self._rates:  # summed in order (the generated C filter sums the same way)
+            t_sum += stamp
+            v_sum += rate
         self._rates.clear()
-        return float(np.mean(times)), "gyro", (float(np.mean(values)), self._gyro_var / len(values))
+        return t_sum / n, "gyro", (v_sum / n, self._gyro_var / n)
 
     def _checked(self, stamp: float, kind: str, value: np.ndarray | None) -> tuple[float, str, Any] | None:
         if value is None:
