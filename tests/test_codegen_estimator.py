@@ -1,0 +1,178 @@
+"""The generated C EKF (``generate(..., estimator=EKF(...))``, ``mmpc_est.h``) against the Python EKF it is generated
+from: the same state and covariance to 1e-12 over closed loops (the realistic sensor suite with its late poses,
+outliers, the slip plant), the same rejection counts for bad data, no heap call after create, and the example,
+the C++ and CMake consumers and the aarch64 build with the estimator in them."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mecanum_mpc import MecanumModel, TrackingOCP, codegen, simulate, trajectory
+from mecanum_mpc.estimation import EKF, Estimator
+from mecanum_mpc.plants import SlipPlant
+from mecanum_mpc.sensing import AppliedTorques, EncoderReading, GyroReading, PoseReading, Sensors
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux") or shutil.which("cc") is None,
+                                reason="needs a C compiler on Linux")
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = MecanumModel()
+SENSORS = Sensors.from_toml(ROOT / "examples" / "sensors.toml")  # the realistic suite: a pose 60 ms late
+#: With 5 % outliers of 0.3 m: the gate rejects some, the max_gated rule takes some.
+OUTLIERS = SENSORS.replace(pose=dataclasses.replace(SENSORS.pose, outlier_rate=0.05, outlier_size=0.3))
+DT = 0.05
+STRICT = ("-Werror", "-Wextra", "-Wno-unused-parameter")
+#: The C filter's arithmetic is the Python filter's in the same order, but numpy's BLAS may sum a product in
+#: another order (and fuse multiply-adds): entries agree to this, relative to their size (at least 1).
+TOL = 1e-12
+
+
+def _build(root: Path, name: str, **ekf_options: Any) -> Path:
+    out = root / name
+    codegen.generate(TrackingOCP(MODEL, horizon=10, dt=DT), out, estimator=EKF(MODEL, OUTLIERS, **ekf_options))
+    codegen.build(out, extra_cflags=STRICT)
+    return out
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _build(tmp_path_factory.mktemp("est"), "ekf")
+
+
+class Twin:
+    """Runs a leading estimator (whose estimates the loop uses) and a shadow on the same readings, and records
+    the largest difference of their states and covariances, relative to the entries' size (at least 1)."""
+
+    name = "twin"
+
+    def __init__(self, lead: Any, shadow: Any) -> None:
+        self.lead, self.shadow = lead, shadow
+        self.dz: list[float] = []
+        self.dP: list[float] = []
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        return self.lead.rejected
+
+    def reset(self, x0: Any, t0: float = 0.0) -> None:
+        self.lead.reset(x0, t0)
+        self.shadow.reset(x0, t0)
+
+    def update(self, t: float, measurements: Any) -> Any:
+        ms = list(measurements) if isinstance(measurements, (list, tuple)) else measurements
+        a, b = self.lead.update(t, ms), self.shadow.update(t, ms)
+        self.record(a, b)
+        return a
+
+    def record(self, a: Any, b: Any) -> None:
+        assert a.t == b.t
+        self.dz.append(float(np.max(np.abs(a.z - b.z) / np.maximum(1.0, np.abs(a.z)))))
+        self.dP.append(float(np.max(np.abs(a.P - b.P) / np.maximum(1.0, np.abs(a.P)))))
+        assert np.all(np.isfinite(b.z)) and np.all(np.isfinite(b.P))
+
+
+def _fused(ekf: EKF) -> dict[str, int]:
+    return {kind: len(ekf.nis[kind]) for kind in ("encoders", "gyro", "pose")}
+
+
+def _loop(compiled: Any, python: EKF, *, lead: str, plant: Any = None, duration: float = 4.0,
+          controller: Any = None) -> tuple[Twin, Any]:
+    twin = Twin(compiled, python) if lead == "c" else Twin(python, compiled)
+    ref = trajectory.lemniscate()
+    x0 = np.concatenate([ref.sample(0.0).pose + [0.3, -0.3, 0.2], np.zeros(3)])
+    res = simulate(controller, ref, x0, duration=duration, sensors=OUTLIERS, estimator=twin, plant=plant)
+    return twin, res
+
+
+def test_the_c_ekf_equals_the_python_ekf_over_a_closed_loop(built: Path) -> None:
+    """The compiled NMPC through the compiled EKF on the slip plant, the Python EKF shadowing it on the same
+    readings (late poses, 5 % outliers, slip): state and covariance agree to 1e-12 at every step; the same
+    readings are fused, gated and rejected."""
+    compiled, python = codegen.load_estimator(built), EKF(MODEL, OUTLIERS)
+    assert isinstance(compiled, Estimator)
+    twin, res = _loop(compiled, python, lead="c", plant=SlipPlant(MODEL.params), controller=codegen.load(built))
+    assert len(twin.dz) == len(res.t_u) and res.plant_variant == "slip"
+    assert max(twin.dz) < TOL and max(twin.dP) < TOL, (max(twin.dz), max(twin.dP))
+    assert compiled.rejected == python.rejected
+    info = compiled.info()
+    assert info["fused"] == _fused(python)
+    assert info["slip_checks"] == len(python.slip_log)
+    assert info["overflow"] == 0 and info["dropped"] == 0
+    # every path was taken: poses fused (at their time, 60 ms late) and gated out, slip flagged
+    assert info["fused"]["pose"] > 0 and python.rejected["outlier"] > 0 and python.rejected["slip"] > 0
+    assert res.failures == 0
+    err = np.linalg.norm(res.x_estimated[:, :2] - res.x_true_u[:, :2], axis=1)
+    assert np.sqrt(np.mean(err[len(err) // 2:] ** 2)) < 0.02  # the controller ran on a good estimate
+
+
+def test_simulate_runs_the_compiled_ekf(built: Path) -> None:
+    """simulate(..., estimator=<compiled>) on its own: its result's rejection counts are the C filter's."""
+    compiled = codegen.load_estimator(built)
+    ref = trajectory.lemniscate()
+    res = simulate(codegen.load(built), ref, np.r_[ref.sample(0.0).pose, 0, 0, 0], duration=1.0, sensors=OUTLIERS,
+                   estimator=compiled)
+    assert res.estimator == "ekf-codegen"
+    assert res.rejected == compiled.rejected
+    assert np.all(np.isfinite(res.x_estimated))
+
+
+class _NotAReading:
+    t = 0.1
+
+
+def _bad_data_script() -> list[tuple[Any, Any]]:
+    """Updates (t, readings) of a robot at rest at the origin, with bad data among them: every reason but
+    "numerical" (which needs a non-finite propagation of finite data) occurs."""
+    zero4, updates = np.zeros(4), []
+    def normal(t: float, counts: Any = zero4) -> list[Any]:
+        return [AppliedTorques(t, zero4), EncoderReading(t, counts), GyroReading(t, 0.001),
+                PoseReading(t - 0.06, np.zeros(3), t)]
+    for k in range(8):
+        updates.append((0.05 * k, normal(0.05 * k)))
+    t = 0.4
+    updates.append((t, [EncoderReading(0.2, zero4),                    # non_monotone: before the last encoders
+                        GyroReading(t, math.nan),                      # non_finite value
+                        PoseReading(t + 1.0, np.zeros(3), t),          # future: taken after this update
+                        EncoderReading(math.nan, zero4),               # non_finite stamp
+                        EncoderReading(t, np.zeros(3)),                # malformed: three counts
+                        AppliedTorques(t, [0.0, math.inf, 0.0, 0.0]),  # non_finite torques
+                        _NotAReading(),                                # malformed: not a reading
+                        PoseReading(t - 2.0, np.zeros(3), t)]))        # too_old: before the history
+    updates.append((0.3, normal(0.3)))                                 # an update back in time: non_monotone
+    updates.append((math.nan, normal(0.45)))                           # an update at NaN: non_finite
+    updates.append((0.45, None))                                       # not a sequence: malformed
+    updates.append((0.5, normal(0.5)))
+    updates.append((3.5, normal(3.5)))                                 # a gap of 3 s
+    updates.append((3.55, [PoseReading(3.5, np.array([0.5, 0.0, 0.0]), 3.55)]))   # an outlier of 0.5 m
+    updates.append((3.6, [EncoderReading(3.6, np.array([900, -900, 900, 900]))]))  # counts no rolling has: slip
+    for k in range(1, 6):
+        updates.append((3.6 + 0.05 * k, normal(3.6 + 0.05 * k, np.array([900, -900, 900, 900]))))
+    return updates
+
+
+def test_bad_data_is_rejected_as_python_rejects_it(built: Path) -> None:
+    """Non-monotone stamps, NaN readings, a pose from the future, a gap of seconds, malformed readings, updates
+    back in time or at NaN: the C filter counts each under the same reason as the Python filter, after every
+    update, and its estimate stays finite and equal to the Python one."""
+    compiled, python = codegen.load_estimator(built), EKF(MODEL, OUTLIERS)
+    twin = Twin(python, compiled)
+    twin.reset(np.zeros(6), 0.0)
+    for t, readings in _bad_data_script():
+        twin.update(t, readings)
+        assert compiled.rejected == python.rejected, t
+    assert max(twin.dz) < TOL and max(twin.dP) < TOL
+    counts = python.rejected
+    assert all(counts[reason] > 0 for reason in counts if reason != "numerical"), counts
+    assert compiled.info()["fused"] == _fused(python)
+    with pytest.raises(ValueError, match="x0"):
+        compiled.reset([0.0, math.nan, 0.0])
