@@ -176,3 +176,92 @@ def test_bad_data_is_rejected_as_python_rejects_it(built: Path) -> None:
     assert compiled.info()["fused"] == _fused(python)
     with pytest.raises(ValueError, match="x0"):
         compiled.reset([0.0, math.nan, 0.0])
+
+
+# -- memory ------------------------------------------------------------------------------------------------------
+MALLOC_HARNESS = r"""
+#define _GNU_SOURCE
+#include <math.h>
+#include <stdio.h>
+#include "mmpc_est.h"
+extern void *__libc_malloc(size_t);
+extern void *__libc_calloc(size_t, size_t);
+extern void *__libc_realloc(void *, size_t);
+extern void __libc_free(void *);
+extern void *__libc_memalign(size_t, size_t);
+static int counting = 0;
+static long calls = 0, init_calls = 0;
+#define COUNT() do { if (counting) calls++; else init_calls++; } while (0)
+void *malloc(size_t n) { COUNT(); return __libc_malloc(n); }
+void *calloc(size_t a, size_t b) { COUNT(); return __libc_calloc(a, b); }
+void *realloc(void *p, size_t n) { COUNT(); return __libc_realloc(p, n); }
+void free(void *p) { if (p) COUNT(); __libc_free(p); }
+void *memalign(size_t a, size_t n) { COUNT(); return __libc_memalign(a, n); }
+void *aligned_alloc(size_t a, size_t n) { COUNT(); return __libc_memalign(a, n); }
+int posix_memalign(void **p, size_t a, size_t n) { COUNT(); *p = __libc_memalign(a, n); return *p ? 0 : 12; }
+int main(void) {
+    double x0[6] = {0, 0, 0, 0.2, 0, 0}, z[MMPC_EST_NZ], P[MMPC_EST_NZ * MMPC_EST_NZ], u[4] = {0.1, 0.1, 0.1, 0.1};
+    double counts[4], pose[3], bad[4] = {NAN, 0, 0, 0};
+    mmpc_est_info info;
+    int k, i, j, finite = 1;
+    mmpc_est *e = mmpc_est_create();
+    long created;
+    if (!e) return 3;
+    created = init_calls;
+    counting = 1;
+    mmpc_est_reset(e, x0, 0.0, NULL);
+    for (k = 0; k < 400; k++) {
+        double t = 0.05 * k + (k >= 300 ? 3.0 : 0.0);  /* a gap of 3 s at k = 300 */
+        mmpc_est_torques(e, t, u);
+        for (j = 0; j < 25; j++) {  /* encoders at 500 Hz, gyro at 200 Hz within the period */
+            double tj = t - 0.05 + 0.002 * (j + 1);
+            for (i = 0; i < 4; i++) counts[i] = floor(tj * 0.2 / 0.05 / 0.003068);
+            mmpc_est_encoders(e, tj, counts);
+            if (j % 5 == 0) mmpc_est_gyro(e, tj, 0.0);
+        }
+        pose[0] = 0.2 * (t - 0.06); pose[1] = 0.0; pose[2] = (k % 37 == 0) ? 2.0 : 0.0;  /* outliers */
+        mmpc_est_pose(e, t - 0.06, pose);
+        if (k % 50 == 7) { mmpc_est_encoders(e, t + 1.0, bad); mmpc_est_feed(e, 9, NAN, bad, 7); }
+        mmpc_est_predict(e, (k == 123) ? t - 1.0 : t, z, P);
+        for (i = 0; i < MMPC_EST_NZ; i++) finite = finite && isfinite(z[i]);
+        if (k == 200) mmpc_est_reset(e, x0, t, NULL);
+    }
+    mmpc_est_get_info(e, &info);
+    counting = 0;
+    mmpc_est_free(e);
+    printf("%ld %ld %d %d\n", created, calls, finite, info.fused[0]);
+    return 0;
+}
+"""
+
+
+def test_the_estimator_allocates_at_create_only(tmp_path: Path, built: Path) -> None:
+    """A harness that counts every heap call (interposing malloc & co.) runs 400 updates of readings at the
+    sensors' rates, with outliers, bad readings, an update back in time, a reset and a gap of 3 s: no heap call
+    after mmpc_est_create; and in the filter's object code only mmpc_est_create references the allocator."""
+    src = tmp_path / "count.c"
+    src.write_text(MALLOC_HARNESS)
+    sources = [str(built / name) for name in json.loads((built / "manifest.json").read_text())["build"]["sources"]
+               if name.startswith("mmpc_est")]
+    assert len(sources) == 2
+    objects = [tmp_path / (Path(source).stem + ".o") for source in sources]
+    for source, obj in zip(sources, objects):  # compiled once: linked into the harness and scanned
+        subprocess.run(["cc", "-std=c99", "-O3", "-c", f"-I{built}", source, "-o", str(obj)], check=True)
+    exe = tmp_path / "count"
+    subprocess.run(["cc", "-std=c99", "-O2", f"-I{built}", str(src), *map(str, objects), "-lm", "-o", str(exe)],
+                   check=True, capture_output=True)
+    created, calls, finite, fused = map(int, subprocess.run([str(exe)], capture_output=True, text=True,
+                                                            check=True).stdout.split())
+    assert created > 0  # the counter sees mmpc_est_create's allocation
+    assert calls == 0
+    assert finite == 1 and fused > 100  # the filter ran
+    callers: set[str] = set()
+    for obj in objects:
+        dump = subprocess.run(["objdump", "-dr", str(obj)], capture_output=True, text=True, check=True).stdout
+        current = ""
+        for line in dump.splitlines():
+            if line.endswith(">:"):
+                current = line.split("<")[1][:-2]
+            elif any(f"R_X86_64_PLT32\t{fn}" in line or f"<{fn}" in line for fn in ("malloc", "calloc", "realloc")):
+                callers.add(current)
+    assert callers == {"mmpc_est_create"}, callers
