@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from mecanum_mpc import MecanumModel, TrackingOCP, codegen, simulate, trajectory
+from mecanum_mpc.codegen import layout
 from mecanum_mpc.estimation import EKF, Estimator
 from mecanum_mpc.plants import SlipPlant
 from mecanum_mpc.sensing import AppliedTorques, EncoderReading, GyroReading, PoseReading, Sensors
@@ -265,3 +266,82 @@ def test_the_estimator_allocates_at_create_only(tmp_path: Path, built: Path) -> 
             elif any(f"R_X86_64_PLT32\t{fn}" in line or f"<{fn}" in line for fn in ("malloc", "calloc", "realloc")):
                 callers.add(current)
     assert callers == {"mmpc_est_create"}, callers
+
+
+# -- the example, the consumers, the cross build -------------------------------------------------------------
+def _results(stdout: str) -> dict[str, str]:
+    return {line.split()[1]: line.split()[2] for line in stdout.splitlines() if line.startswith("RESULT ")}
+
+
+EXAMPLE_LINES = ("horizon", "dt", "qp_solver", "steps", "create_us", "first_step_us", "median_us", "p95_us", "p99_us",
+                 "max_us", "failures", "memory_bytes", "rmse_position", "rmse_heading")
+
+
+def test_example_main_runs_estimator_and_controller(built: Path) -> None:
+    """The example's controller runs on the generated EKF's estimate (encoders, gyro, a pose one period late):
+    its summary keeps every line and adds the filter's; the estimate is within 1 mm of the plant, the tracking
+    as good as on the exact state (the reference problem's 0.0578 m RMSE over 20 s, within 1 %)."""
+    out = subprocess.run([str(built / "example_main"), "-q"], capture_output=True, text=True, check=True,
+                         timeout=120).stdout
+    res = _results(out)
+    assert set(EXAMPLE_LINES) <= set(res)
+    assert res["failures"] == "0" and res["est_rejected"] == "0"
+    assert float(res["est_rmse_position"]) < 1e-3
+    assert abs(float(res["rmse_position"]) - 0.0578) < 0.01 * 0.0578
+    assert float(res["est_median_us"]) > 0 and float(res["est_max_us"]) >= float(res["est_median_us"])
+    assert int(res["est_memory_bytes"]) == codegen.load_estimator(built).memory_bytes
+
+
+CPP_CONSUMER = r"""
+#include <cmath>
+#include <cstdio>
+#include "mmpc_solver.h"
+#include "mmpc_est.h"
+int main() {
+    mmpc_est *e = mmpc_est_create();
+    mmpc_solver *s = mmpc_create();
+    double x[MMPC_NX] = {0.1, 0.0, 0.0, 0.0, 0.0, 0.0}, z[MMPC_EST_NZ], r[(MMPC_N + 1) * MMPC_NX] = {0}, u[MMPC_NU] = {0};
+    double pose[3] = {0.1, 0.0, 0.0}, counts[4] = {0, 0, 0, 0};
+    mmpc_est_reset(e, x, 0.0, nullptr);
+    for (int k = 1; k <= 20; k++) {
+        double t = 0.05 * k;
+        mmpc_est_torques(e, t - 0.05, u);
+        mmpc_est_encoders(e, t, counts);
+        mmpc_est_gyro(e, t, 0.0);
+        mmpc_est_pose(e, t - 0.05, pose);
+        if (mmpc_est_predict(e, t, z, nullptr) != MMPC_EST_OK) return 2;
+        mmpc_step(s, z, r, u, nullptr);
+    }
+    mmpc_est_info info;
+    mmpc_est_get_info(e, &info);
+    std::printf("%d %d %.6f\n", info.fused[2], info.rejected[MMPC_EST_OUTLIER], z[0]);
+    mmpc_est_free(e);
+    mmpc_free(s);
+    return std::isfinite(z[0]) ? 0 : 1;
+}
+"""
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="needs g++")
+def test_cpp_consumer_links_solver_and_estimator(tmp_path: Path, built: Path) -> None:
+    """A C++17 program includes both headers, links libmmpc.so (which exports mmpc_est_*) and runs the
+    estimator feeding the controller."""
+    src = tmp_path / "use.cpp"
+    src.write_text(CPP_CONSUMER)
+    subprocess.run(["g++", "-std=c++17", "-Wall", "-Werror", f"-I{built}", str(src), str(built / "libmmpc.so"),
+                    "-o", str(tmp_path / "use"), f"-Wl,-rpath,{built}"], check=True, capture_output=True)
+    fused, outliers, x = subprocess.run([str(tmp_path / "use")], capture_output=True, text=True,
+                                        check=True).stdout.split()
+    assert int(fused) == 20 and int(outliers) == 0  # every pose fused (the first one late, at its time)
+    assert abs(float(x)) < 1.0
+
+
+@pytest.mark.skipif(shutil.which("nm") is None, reason="needs nm (binutils)")
+def test_the_library_exports_the_estimators_api_and_nothing_else(built: Path) -> None:
+    out = subprocess.run(["nm", "-D", "--defined-only", str(built / "libmmpc.so")], capture_output=True, text=True,
+                         check=True).stdout
+    exported = {line.split()[-1] for line in out.splitlines() if line.strip()}
+    api = set(layout.api_functions(estimator=True))
+    assert exported == api
+    assert {name for name in api if name.startswith("mmpc_est_")} == set(
+        json.loads((built / "manifest.json").read_text())["api"]) - set(layout.api_functions())

@@ -11,6 +11,11 @@
  *   -o  write the first run's trajectory: k, t, state (6), torques (4), step time (us), status
  *   -q  do not print one line per step
  * Prints per-step timing, then summary lines "RESULT <name> <value>" (times in microseconds).
+ *
+ * With the generated EKF (mmpc_est.h, MMPC_EST_ENABLED) the controller runs on its estimate: each period the
+ * filter gets the torques applied over the last period, the encoder counts (the wheel angles integrated from the
+ * plant's wheel speeds, floored to whole counts), the gyro's yaw rate and the pose taken one period before
+ * (a late pose); the summary adds the filter's update time (feeding and mmpc_est_predict) and its position error.
  */
 #define _POSIX_C_SOURCE 199309L
 
@@ -21,8 +26,12 @@
 #include <string.h>
 #include <time.h>
 
+#include "mmpc_est_config.h"
 #include "mmpc_model.h"
 #include "mmpc_solver.h"
+#if MMPC_EST_ENABLED
+#include "mmpc_est.h"
+#endif
 
 #define EX_PI 3.14159265358979323846
 
@@ -61,6 +70,44 @@ static void plant_step(const double *x, const double *u, const double *p, double
     mmpc_plant(arg, res, iw, w, 0);
 }
 
+#if MMPC_EST_ENABLED
+/* The wheel speeds (4, rad/s) of the state x with the parameters p. */
+static void wheel_speeds(const double *x, const double *p, double *w)
+{
+    const double *arg[mmpc_wheel_jac_SZ_ARG + 1];
+    double *res[mmpc_wheel_jac_SZ_RES + 1], J[12];
+    int i;
+    arg[0] = p;
+    res[0] = J;
+    mmpc_wheel_jac(arg, res, NULL, NULL, 0);
+    for (i = 0; i < 4; i++) /* J is column-major, 4 x 3 */
+        w[i] = J[i] * x[3] + J[4 + i] * x[4] + J[8 + i] * x[5];
+}
+
+/* The estimator's period: feed what the sensors read over it, predict to t; its wall time, s. */
+static double estimator_period(mmpc_est *est, int k, double t, const double *x, const double *u_prev,
+                               const double *pose_prev, const double *phi, double *x_est)
+{
+    double counts[4], z[MMPC_EST_NZ], start = now_s();
+    int i;
+    if (k > 0) {
+        mmpc_est_torques(est, t - MMPC_DT, u_prev);
+        if (MMPC_EST_HAS_POSE)
+            mmpc_est_pose(est, t - MMPC_DT, pose_prev);
+    }
+    if (MMPC_EST_HAS_ENCODERS) {
+        for (i = 0; i < 4; i++)
+            counts[i] = floor(phi[i] / MMPC_EST_QUANTUM);
+        mmpc_est_encoders(est, t, counts);
+    }
+    if (MMPC_EST_HAS_GYRO)
+        mmpc_est_gyro(est, t, x[5]);
+    mmpc_est_predict(est, t, z, NULL);
+    memcpy(x_est, z, sizeof(double) * MMPC_NX);
+    return now_s() - start;
+}
+#endif
+
 static int cmp_double(const void *a, const void *b)
 {
     double x = *(const double *)a, y = *(const double *)b;
@@ -95,6 +142,13 @@ int main(int argc, char **argv)
     mmpc_info info;
     mmpc_solver *s;
     const double x0[MMPC_NX] = {0.3, -0.3, 0.2, 0.0, 0.0, 0.0};
+    double *x_hat = x;
+#if MMPC_EST_ENABLED
+    mmpc_est *est = mmpc_est_create();
+    mmpc_est_info est_info;
+    double x_est[MMPC_NX], u_prev[MMPC_NU], pose_prev[3], phi[4], w0[4], w1[4], *est_times = NULL, se_est = 0.0;
+    int l, est_rejected;
+#endif
 
     for (i = 1; i < argc; i++) {
         if (strcmp(argv[i], "-n") == 0 && i + 1 < argc)
@@ -122,6 +176,14 @@ int main(int argc, char **argv)
         free(sorted);
         return 1;
     }
+#if MMPC_EST_ENABLED
+    est_times = (double *)malloc(sizeof(double) * (size_t)steps * (size_t)repeats);
+    x_hat = x_est;
+    if (est == NULL || est_times == NULL) {
+        fprintf(stderr, "error: mmpc_est_create failed\n");
+        return 1;
+    }
+#endif
     if (out_path != NULL) {
         out = fopen(out_path, "w");
         if (out == NULL) {
@@ -150,6 +212,10 @@ int main(int argc, char **argv)
     for (run = 0; run < repeats; run++) {
         memcpy(x, x0, sizeof(x));
         mmpc_reset(s, x0);
+#if MMPC_EST_ENABLED
+        mmpc_est_reset(est, x0, 0.0, NULL);
+        memset(phi, 0, sizeof(phi));
+#endif
         for (k = 0; k < steps; k++) {
             double t = (double)k * MMPC_DT;
             int j;
@@ -160,7 +226,13 @@ int main(int argc, char **argv)
             }
             for (j = 0; j <= MMPC_N; j++)
                 lemniscate(t + tau[j], ref + j * MMPC_NX);
-            mmpc_step(s, x, ref, u, &info);
+#if MMPC_EST_ENABLED
+            est_times[run * steps + k] = 1e6 * estimator_period(est, k, t, x, u_prev, pose_prev, phi, x_est);
+            if (run == 0)
+                se_est += (x_est[0] - x[0]) * (x_est[0] - x[0]) + (x_est[1] - x[1]) * (x_est[1] - x[1]);
+            memcpy(pose_prev, x, sizeof(pose_prev));
+#endif
+            mmpc_step(s, x_hat, ref, u, &info);
             times[run * steps + k] = info.solve_time_s * 1e6;
             if (run == 0 && k == 0)
                 first_step = info.solve_time_s * 1e6;
@@ -175,6 +247,13 @@ int main(int argc, char **argv)
                         x[0], x[1], x[2], x[3], x[4], x[5], u[0], u[1], u[2], u[3], info.solve_time_s * 1e6,
                         info.status);
             plant_step(x, u, p, xn);
+#if MMPC_EST_ENABLED
+            memcpy(u_prev, u, sizeof(u_prev));
+            wheel_speeds(x, p, w0);
+            wheel_speeds(xn, p, w1);
+            for (l = 0; l < 4; l++) /* the wheels' angles over the period, trapezoidal */
+                phi[l] += MMPC_DT * (w0[l] + w1[l]) / 2.0;
+#endif
             memcpy(x, xn, sizeof(x));
         }
         if (run == 0) {
@@ -208,8 +287,25 @@ int main(int argc, char **argv)
         printf("RESULT memory_bytes %lu\n", (unsigned long)mmpc_memory_bytes(s));
         printf("RESULT rmse_position %.9f\n", sqrt(se_pos / (double)(steps + 1)));
         printf("RESULT rmse_heading %.9f\n", sqrt(se_head / (double)(steps + 1)));
+#if MMPC_EST_ENABLED
+        memcpy(sorted, est_times, sizeof(double) * (size_t)n);
+        qsort(sorted, (size_t)n, sizeof(double), cmp_double);
+        mmpc_est_get_info(est, &est_info);
+        printf("RESULT est_median_us %.3f\n", percentile(sorted, n, 50.0));
+        printf("RESULT est_p99_us %.3f\n", percentile(sorted, n, 99.0));
+        printf("RESULT est_max_us %.3f\n", sorted[n - 1]);
+        printf("RESULT est_rmse_position %.9f\n", sqrt(se_est / (double)steps));
+        printf("RESULT est_memory_bytes %lu\n", (unsigned long)mmpc_est_memory_bytes(est));
+        for (l = 0, est_rejected = 0; l < MMPC_EST_REASONS; l++)
+            est_rejected += est_info.rejected[l];
+        printf("RESULT est_rejected %d\n", est_rejected);
+#endif
     }
     mmpc_free(s);
+#if MMPC_EST_ENABLED
+    mmpc_est_free(est);
+    free(est_times);
+#endif
     free(times);
     free(sorted);
     return 0;
