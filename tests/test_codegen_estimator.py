@@ -345,3 +345,72 @@ def test_the_library_exports_the_estimators_api_and_nothing_else(built: Path) ->
     assert exported == api
     assert {name for name in api if name.startswith("mmpc_est_")} == set(
         json.loads((built / "manifest.json").read_text())["api"]) - set(layout.api_functions())
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="needs cmake")
+def test_cmake_builds_and_installs_the_estimator(tmp_path: Path, built: Path) -> None:
+    """CMake builds the folder with the estimator (its example runs the filter) and installs its headers."""
+    src = tmp_path / "src"
+    shutil.copytree(built, src, ignore=shutil.ignore_patterns("libmmpc.so", "example_main"))
+    subprocess.run(["cmake", "-S", str(src), "-B", str(tmp_path / "b")], check=True, capture_output=True)
+    subprocess.run(["cmake", "--build", str(tmp_path / "b")], check=True, capture_output=True)
+    subprocess.run(["cmake", "--install", str(tmp_path / "b"), "--prefix", str(tmp_path / "inst")], check=True,
+                   capture_output=True)
+    res = _results(subprocess.run([str(tmp_path / "b" / "example_main"), "-q", "-n", "100"], capture_output=True,
+                                  text=True, check=True).stdout)
+    assert res["failures"] == "0" and float(res["est_rmse_position"]) < 1e-3
+    include = tmp_path / "inst" / "include" / "mmpc"
+    assert {"mmpc_est.h", "mmpc_est_config.h", "mmpc_solver.h"} <= {p.name for p in include.iterdir()}
+
+
+DRIVER = r"""
+#include <math.h>
+#include <stdio.h>
+#include "mmpc_est.h"
+/* a run of readings at the sensors' rates (a late pose, an outlier, a slip, a NaN): the final state */
+int main(void) {
+    double x0[6] = {0, 0, 0, 0.2, 0, 0}, z[MMPC_EST_NZ], u[4] = {0.1, 0.1, 0.1, 0.1}, counts[4], pose[3];
+    double bad[4] = {NAN, 0, 0, 0};
+    int k, i, j;
+    mmpc_est *e = mmpc_est_create();
+    mmpc_est_reset(e, x0, 0.0, NULL);
+    for (k = 0; k < 200; k++) {
+        double t = 0.05 * k;
+        mmpc_est_torques(e, t, u);
+        for (j = 0; j < 25; j++) {
+            double tj = t - 0.05 + 0.002 * (j + 1);
+            for (i = 0; i < 4; i++) counts[i] = floor(tj * 4.0 / 0.003068) + (k > 150 && i == 1 ? 400 : 0);
+            mmpc_est_encoders(e, tj, counts);
+            if (j % 5 == 0) mmpc_est_gyro(e, tj, 0.001);
+        }
+        pose[0] = 0.2 * (t - 0.06); pose[1] = 0.001 * sin(t); pose[2] = (k % 37 == 0) ? 2.0 : 0.0;
+        mmpc_est_pose(e, t - 0.06, pose);
+        if (k % 50 == 7) mmpc_est_gyro(e, t, bad[0]);
+        mmpc_est_predict(e, t, z, NULL);
+    }
+    for (i = 0; i < MMPC_EST_NZ; i++) printf("%.17g\n", z[i]);
+    mmpc_est_free(e);
+    return 0;
+}
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("aarch64-linux-gnu-gcc") is None or shutil.which("qemu-aarch64") is None,
+                    reason="needs aarch64-linux-gnu-gcc and qemu-aarch64")
+def test_the_estimator_cross_builds_and_runs_under_qemu_like_the_native_one(tmp_path: Path, built: Path) -> None:
+    """The filter's sources cross-compiled for aarch64 (with the folder's flags) run a stream of readings under
+    qemu to the native build's state within 1e-9 (relative; the cross compiler fuses multiply-adds)."""
+    (tmp_path / "drive.c").write_text(DRIVER)
+    sources = [str(built / name) for name in ("mmpc_est.c", "mmpc_est_model.c")]
+    states = []
+    for cc, run in (("cc", ()), ("aarch64-linux-gnu-gcc", ("qemu-aarch64", "-L", "/usr/aarch64-linux-gnu"))):
+        exe = tmp_path / f"drive_{cc}"
+        subprocess.run([cc, *codegen.CFLAGS, f"-I{built}", str(tmp_path / "drive.c"), *sources, "-lm", "-o", str(exe)],
+                       check=True, capture_output=True)
+        out = subprocess.run([*run, str(exe)], capture_output=True, text=True, check=True, timeout=120).stdout
+        states.append(np.array([float(v) for v in out.split()]))
+    native, arm = states
+    assert native.shape == (MODEL.nx + 5,) and np.all(np.isfinite(native))
+    assert np.max(np.abs(arm - native) / np.maximum(1.0, np.abs(native))) < 1e-9
