@@ -414,3 +414,29 @@ def test_the_estimator_cross_builds_and_runs_under_qemu_like_the_native_one(tmp_
     native, arm = states
     assert native.shape == (MODEL.nx + 5,) and np.all(np.isfinite(native))
     assert np.max(np.abs(arm - native) / np.maximum(1.0, np.abs(native))) < 1e-9
+
+
+# -- the command line ----------------------------------------------------------------------------------------
+def test_cli_codegen_estimator(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``codegen --estimator ekf --sensors FILE`` writes the estimator for those sensors; ``--sensors`` alone
+    is one line and exit status 2, nothing written."""
+    from mecanum_mpc.cli.main import main
+
+    sensors = ROOT / "examples" / "sensors.toml"
+    assert main(["codegen", "--out", str(tmp_path / "est"), "--horizon", "5", "--estimator", "ekf",
+                 "--sensors", str(sensors)]) == 0
+    record = json.loads((tmp_path / "est" / "manifest.json").read_text())["estimator"]
+    assert record["kind"] == "ekf" and record["nz"] == 11
+    assert Sensors.from_dict(_toml(record["sensors"])["sensors"]) == SENSORS
+    assert {"mmpc_est.c", "mmpc_est.h", "mmpc_est_model.c"} <= {p.name for p in (tmp_path / "est").iterdir()}
+    capsys.readouterr()
+    assert main(["codegen", "--out", str(tmp_path / "bad"), "--sensors", str(sensors)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--sensors needs --estimator ekf" in err
+    assert not (tmp_path / "bad").exists()
+
+
+def _toml(text: str) -> Any:
+    import tomllib
+
+    return tomllib.loads(text)

@@ -51,6 +51,12 @@ def add_parser(sub: Any) -> None:
     cg.add_argument("--prefix", default="mmpc",
                     help="the C API's symbol prefix (default mmpc: mmpc_step, ...); two solvers under two prefixes "
                          "link into one program (make static builds libPREFIX.a)")
+    cg.add_argument("--estimator", choices=("ekf",), default=None,
+                    help="add the generated EKF (mmpc_est.h) for --sensors; example_main then runs the controller on "
+                         "its estimate")
+    cg.add_argument("--sensors", type=Path, default=None,
+                    help="the sensors the generated EKF fuses, a TOML file with a [sensors] table (default with "
+                         "--estimator: the realistic suite, examples/sensors.toml)")
     cg.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
     cg.add_argument("--build", action="store_true", help="compile the library and the example")
     cg.add_argument("--target", default="native", help="native (default) or aarch64-linux-gnu (a cross build)")
@@ -89,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out.exists() and not args.overwrite:
         raise UsageError(f"--out {str(args.out)!r} already exists: add --overwrite to replace its generated files")
+    if args.sensors is not None and args.estimator is None:
+        raise UsageError("--sensors needs --estimator ekf (the generated filter that fuses them)")
     config = load(args.config) if args.config is not None else ControllerConfig()
     settings = config.codegen
     preview = args.preview if args.preview is not None else settings.get("preview")
@@ -123,6 +131,12 @@ def run(args: argparse.Namespace) -> int:
     warning = check_period(ocp.dt, ocp.model.params, "control period (--dt)")
     if warning is not None:
         sys.stderr.write(f"mecanum-mpc: warning: {warning}\n")
+    estimator = None
+    if args.estimator is not None:
+        from ..estimation import EKF
+        from ..sensing import Sensors, realistic
+
+        estimator = EKF(ocp.model, Sensors.from_toml(args.sensors) if args.sensors is not None else realistic())
     created = _missing_parents(args.out)
     for directory in created:
         directory.mkdir()
@@ -130,7 +144,8 @@ def run(args: argparse.Namespace) -> int:
         out = codegen.generate(ocp, args.out, overwrite=args.overwrite, target=args.target,
                                qp_lib=args.qp_lib, disturbance_observer=config.observer.get("gain"),
                                qp_solver=route, qp_options=qp_options or None,
-                               budget={k: v for k, v in budget.items() if v is not None}, prefix=args.prefix)
+                               budget={k: v for k, v in budget.items() if v is not None}, prefix=args.prefix,
+                               estimator=estimator)
     except BaseException:
         for directory in reversed(created):  # nothing half-made remains
             directory.rmdir()
