@@ -300,7 +300,8 @@ CPP_CONSUMER = r"""
 int main() {
     mmpc_est *e = mmpc_est_create();
     mmpc_solver *s = mmpc_create();
-    double x[MMPC_NX] = {0.1, 0.0, 0.0, 0.0, 0.0, 0.0}, z[MMPC_EST_NZ], r[(MMPC_N + 1) * MMPC_NX] = {0}, u[MMPC_NU] = {0};
+    double x[MMPC_NX] = {0.1, 0.0, 0.0, 0.0, 0.0, 0.0}, z[MMPC_EST_NZ], u[MMPC_NU] = {0};
+    static double r[(MMPC_N + 1) * MMPC_NX];
     double pose[3] = {0.1, 0.0, 0.0}, counts[4] = {0, 0, 0, 0};
     mmpc_est_reset(e, x, 0.0, nullptr);
     for (int k = 1; k <= 20; k++) {

@@ -4,9 +4,9 @@
 into a directory; :func:`build` compiles it (a shared library and a closed-loop example) with the system C
 compiler; :func:`load` returns a :class:`CompiledNMPC`, a :class:`~mecanum_mpc.control.base.Controller`
 backed by the library through ctypes, usable anywhere an ``NMPC`` is; with ``generate(..., estimator=EKF(...))``
-the folder holds the EKF in C as well, and :func:`load_estimator` returns it as a :class:`CompiledEKF`. The C step is one real-time iteration
-of the Python ``"rti"`` backend's QP, solved by one of two routes (:data:`QP_SOLVERS`). docs/codegen.md
-describes the C API, the files of a generated folder, the QP routes and how to rebuild for another target.
+the folder holds the EKF in C as well, and :func:`load_estimator` returns it as a :class:`CompiledEKF`. The C
+step is one real-time iteration of the Python ``"rti"`` backend's QP, solved by one of two routes
+(:data:`QP_SOLVERS`). docs/codegen.md describes the C API, the files of a generated folder, the QP routes and how to rebuild for another target.
 """
 
 from .build import BuildResult, build

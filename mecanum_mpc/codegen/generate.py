@@ -108,8 +108,8 @@ _EST_API = (
     "mmpc_est_pose", "mmpc_est_feed", "mmpc_est_predict", "mmpc_est_get_info", "mmpc_est_reason_string",
     "mmpc_est_nz", "mmpc_est_info_size", "mmpc_est_memory_bytes",
 )
-_CODEGEN_OPTIONS = {"with_header": True, "casadi_real": "double", "casadi_int": "int", "main": False, "mex": False,
-                    "with_mem": False, "verbose": False}
+_CODEGEN_OPTIONS: dict[str, Any] = {"with_header": True, "casadi_real": "double", "casadi_int": "int", "main": False,
+                                    "mex": False, "with_mem": False, "verbose": False}
 
 
 def generate(
