@@ -60,6 +60,7 @@ class Twin:
         self.lead, self.shadow = lead, shadow
         self.dz: list[float] = []
         self.dP: list[float] = []
+        self.dx: list[float] = []  # the entries before the wrench
 
     @property
     def rejected(self) -> dict[str, int]:
@@ -77,7 +78,9 @@ class Twin:
 
     def record(self, a: Any, b: Any) -> None:
         assert a.t == b.t
-        self.dz.append(float(np.max(np.abs(a.z - b.z) / np.maximum(1.0, np.abs(a.z)))))
+        dz = np.abs(a.z - b.z) / np.maximum(1.0, np.abs(a.z))
+        self.dz.append(float(np.max(dz)))
+        self.dx.append(float(np.max(dz[:11])))
         self.dP.append(float(np.max(np.abs(a.P - b.P) / np.maximum(1.0, np.abs(a.P)))))
         assert np.all(np.isfinite(b.z)) and np.all(np.isfinite(b.P))
 
@@ -441,3 +444,32 @@ def _toml(text: str) -> Any:
     import tomllib
 
     return tomllib.loads(text)
+
+
+@pytest.mark.slow
+def test_the_disturbance_estimating_filter_equals_python_too(tmp_path: Path) -> None:
+    """The EKF with the wrench in its state (14 entries), its sources alone built into a library: a closed loop
+    of the PI on the slip plant and the bad-data script give the Python filter's states and counts. The wrench
+    (N, a slow random walk the readings see only through the accelerations) amplifies the rounding differences
+    of the two filters' sums: it agrees to 1e-11 (measured: 2.3e-12 N), every other entry to 1e-12 in the loop."""
+    from mecanum_mpc import CascadedPI
+
+    out = codegen.generate(TrackingOCP(MODEL, horizon=5, dt=DT), tmp_path / "dist",
+                           estimator=EKF(MODEL, OUTLIERS, disturbance=True))
+    subprocess.run(["cc", *codegen.CFLAGS, "-shared", f"-I{out}", str(out / "mmpc_est.c"), str(out / "mmpc_est_model.c"),
+                    "-lm", "-o", str(out / "libmmpc.so")], check=True, capture_output=True)
+    compiled, python = codegen.load_estimator(out), EKF(MODEL, OUTLIERS, disturbance=True)
+    assert compiled.nz == 14
+    twin, _ = _loop(compiled, python, lead="python", plant=SlipPlant(MODEL.params), duration=2.0,
+                    controller=CascadedPI(MODEL))
+    assert compiled.rejected == python.rejected and compiled.info()["fused"] == _fused(python)
+    bad = Twin(python, compiled)
+    bad.reset(np.zeros(6), 0.0)
+    for t, readings in _bad_data_script():
+        bad.update(t, readings)
+    assert compiled.rejected == python.rejected
+    assert max(twin.dz) < 10 * TOL and max(twin.dx) < TOL and max(twin.dP) < TOL, (max(twin.dz), max(twin.dP))
+    # after the script's gap of 3 s the wrench's random walk has grown the covariance by orders of magnitude, and
+    # the next pose cancels most of it: the difference of the sums' rounding, relative to what is left, is larger
+    assert max(bad.dz) < 10 * TOL and max(bad.dP) < 1e-9, (max(bad.dz), max(bad.dP))
+    assert python.update(4.0, []).disturbance is not None
