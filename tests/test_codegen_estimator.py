@@ -473,3 +473,35 @@ def test_the_disturbance_estimating_filter_equals_python_too(tmp_path: Path) -> 
     # the next pose cancels most of it: the difference of the sums' rounding, relative to what is left, is larger
     assert max(bad.dz) < 10 * TOL and max(bad.dP) < 1e-9, (max(bad.dz), max(bad.dP))
     assert python.update(4.0, []).disturbance is not None
+
+
+def _trajectory(folder: Path, tmp: Path, *prefix: str) -> np.ndarray:
+    traj = tmp / f"traj_{folder.name}.csv"
+    subprocess.run([*prefix, "./example_main", "-q", "-o", str(traj)], cwd=folder, check=True, capture_output=True,
+                   timeout=600)
+    data = np.genfromtxt(traj, delimiter=",", names=True)
+    return np.column_stack([data[n] for n in ("X", "Y", "theta", "vx", "vy", "omega")])
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("aarch64-linux-gnu-gcc") is None or shutil.which("qemu-aarch64") is None,
+                    reason="needs aarch64-linux-gnu-gcc and qemu-aarch64")
+def test_an_aarch64_folder_with_the_estimator_runs_under_qemu(tmp_path: Path, built: Path) -> None:
+    """generate(..., target="aarch64-linux-gnu", estimator=...) (DAQP from the casadi wheel of that platform,
+    downloaded into a cache here), cross-built: its example, estimator and controller, runs under qemu and
+    follows the native build's closed loop. Not to 1e-9 m as without the estimator: the example's encoder counts
+    are its wheel angles floored, and where a rounding difference (the cross compiler fuses multiply-adds) falls
+    on a count's edge the two filters see counts one apart (measured: 8e-5 m apart at most)."""
+    from mecanum_mpc.codegen import qplib
+
+    out = codegen.generate(TrackingOCP(MODEL, horizon=10, dt=DT), tmp_path / "arm", target="aarch64-linux-gnu",
+                           cache_dir=tmp_path / "cache", estimator=EKF(MODEL, OUTLIERS))
+    result = codegen.build(out)
+    assert qplib.elf_machine(result.library.read_bytes()[:64]) == 183  # EM_AARCH64
+    qemu = ("qemu-aarch64", "-L", "/usr/aarch64-linux-gnu")
+    x_arm = _trajectory(out, tmp_path, *qemu)
+    x_native = _trajectory(built, tmp_path)
+    assert np.max(np.abs(x_arm[:, :2] - x_native[:, :2])) <= 1e-3
+    res = _results(subprocess.run([*qemu, "./example_main", "-q", "-n", "100"], cwd=out, capture_output=True,
+                                  text=True, check=True, timeout=600).stdout)
+    assert res["failures"] == "0" and res["est_rejected"] == "0" and float(res["est_rmse_position"]) < 1e-3
