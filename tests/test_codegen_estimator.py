@@ -32,7 +32,8 @@ SENSORS = Sensors.from_toml(ROOT / "examples" / "sensors.toml")  # the realistic
 #: With 5 % outliers of 0.3 m: the gate rejects some, the max_gated rule takes some.
 OUTLIERS = SENSORS.replace(pose=dataclasses.replace(SENSORS.pose, outlier_rate=0.05, outlier_size=0.3))
 DT = 0.05
-STRICT = ("-Werror", "-Wextra", "-Wno-unused-parameter")
+#: Warnings are errors; -O1 compiles faster than the default -O3 (and computes the same: no contraction on x86-64).
+STRICT = ("-Werror", "-Wextra", "-Wno-unused-parameter", "-O1")
 #: The C filter's arithmetic is the Python filter's in the same order, but numpy's BLAS may sum a product in
 #: another order (and fuse multiply-adds): entries agree to this, relative to their size (at least 1).
 TOL = 1e-12
@@ -250,7 +251,7 @@ def test_the_estimator_allocates_at_create_only(tmp_path: Path, built: Path) -> 
     assert len(sources) == 2
     objects = [tmp_path / (Path(source).stem + ".o") for source in sources]
     for source, obj in zip(sources, objects):  # compiled once: linked into the harness and scanned
-        subprocess.run(["cc", "-std=c99", "-O3", "-c", f"-I{built}", source, "-o", str(obj)], check=True)
+        subprocess.run(["cc", "-std=c99", "-O1", "-c", f"-I{built}", source, "-o", str(obj)], check=True)
     exe = tmp_path / "count"
     subprocess.run(["cc", "-std=c99", "-O2", f"-I{built}", str(src), *map(str, objects), "-lm", "-o", str(exe)],
                    check=True, capture_output=True)
