@@ -84,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     from .. import codegen
     from ..config import ControllerConfig, load
     from ..control.base import check_period
-    from ..control.nmpc import TrackingOCP, preview_grid
+    from ..codegen.preview import preview_budget, preview_problem
+    from ..control.nmpc import TrackingOCP
     from ..model import MecanumModel
 
     if args.out.exists() and not args.overwrite:
@@ -99,14 +100,13 @@ def run(args: argparse.Namespace) -> int:
     if preview is not None:
         dt = args.dt if args.dt is not None else config.ocp.get("dt", TrackingOCP.dt)
         try:
-            grid = preview_grid(dt, preview)
+            flags.update({k: v for k, v in preview_problem(dt, preview).items() if k != "dt"})
         except ValueError as exc:
             raise UsageError(f"--preview {preview!r}: {exc}") from None
-        flags.update(horizon=len(grid), intervals=grid)
     ocp = config.tracking_ocp(MecanumModel(load_params(args.params)), **{k: v for k, v in flags.items() if v is not None})
     budget = dict(settings.get("budget", {}))
     if preview is not None and "deadline" not in budget:
-        budget["deadline"] = 0.4 * ocp.dt
+        budget["deadline"] = preview_budget(ocp.dt).deadline
     if args.budget_iterations is not None:
         budget["iterations"] = args.budget_iterations or None
     if args.budget_time is not None:

@@ -12,6 +12,7 @@ from .build import BuildResult, build
 from .generate import DEFAULT_QP_OPTIONS, HPIPM_MODES, PLANT_SUBSTEPS, generate
 from .layout import CFLAGS, EXAMPLE_NAME, LIBRARY_NAME, MANIFEST_NAME, QP_SOLVERS, STATUS_TEXT, casadi_paths
 from .loader import CompiledNMPC, load
+from .preview import DEADLINE_FRACTION, preview_budget, preview_problem
 
 __all__ = [
     "QP_SOLVERS",
@@ -29,4 +30,7 @@ __all__ = [
     "MANIFEST_NAME",
     "PLANT_SUBSTEPS",
     "CFLAGS",
+    "DEADLINE_FRACTION",
+    "preview_problem",
+    "preview_budget",
 ]
