@@ -169,6 +169,14 @@ class MecanumModel:
         interval = h_sym if h_sym is not None else positive(dt, "dt", "s")
         steps = integer(steps, "steps", 1)
         m = _Method.parse(method)
+        key = (None if dt is None else float(dt), m, steps, bool(parametric), bool(disturbance))
+        cache = self.__dict__.setdefault("_discretized", {})  # build once, call many: a Function is immutable
+        if key not in cache:
+            cache[key] = self._discretize(interval, h_sym, m, steps, parametric, disturbance)
+        return cache[key]
+
+    def _discretize(self, interval: Any, h_sym: Any, m: "_Method", steps: int, parametric: bool,
+                    disturbance: bool) -> ca.Function:
         x, u, p, d = self._x, self._u, self._p, self._d
 
         def f(xx: Any) -> Any:

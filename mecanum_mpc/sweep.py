@@ -342,6 +342,22 @@ def build_controller(case: Case) -> Controller:
     )
 
 
+@functools.lru_cache(maxsize=16)
+def _model_plant(variant: str, params: RobotParams) -> MecanumModel:
+    """A model plant (no state of its own): built once per process, with its discretization."""
+    return MecanumModel(params, variant)
+
+
+def _plant(variant: str, params: RobotParams) -> Any:
+    """The case's plant: the model plants ("seed", "rigid_body") from the cache, any other made anew (it may keep
+    state: the slip plant's wheels, MuJoCo's data)."""
+    if variant in ("seed", "rigid_body"):
+        return _model_plant(variant, params)
+    from .sim import make_plant
+
+    return make_plant(variant, params)
+
+
 def _initial_state(case: Case, reference: Any) -> np.ndarray:
     if case.x0 is not None:
         pose = np.asarray(case.x0, dtype=float)
@@ -375,7 +391,7 @@ def simulate_case(
     case: Case, keep_predictions: bool = False, progress: Callable[[int, int], None] | None = None
 ) -> Any:
     """Run one case and return its :class:`~mecanum_mpc.sim.SimResult` (``progress``: see :func:`~.sim.simulate`)."""
-    from .sim import force_pulse, make_plant, simulate
+    from .sim import force_pulse, simulate
 
     reference = build_reference(case.trajectory)
     controller = build_controller(case)
@@ -383,7 +399,7 @@ def simulate_case(
         from .control.base import DelayCompensation
 
         controller = DelayCompensation(controller, case.delay)
-    plant: Any = make_plant(case.plant_variant, case.plant_params)
+    plant = _plant(case.plant_variant, case.plant_params)
     estimator = None
     if case.state_estimator is not None:
         assert case.sensors is not None
