@@ -3,8 +3,9 @@ where the plant differs from the model) on the same plant with the same limits.
 
 - ``mpc``: the NMPC at 20 Hz (N = 20, dt = 0.05 s, a 1 s preview) with the input reference (the default problem);
 - ``mpc+obs``: the same with its disturbance observer (offset-free, gain ``DEFAULT_OBSERVER_GAIN``);
-- ``mpc-fast``: the generated solver at 100 Hz (``FAST_N``, ``FAST_DT``), offset-free (gain ``FAST_GAIN``, the same
-  time constant as the 20 Hz observer's);
+- ``mpc-fast``: the generated solver at 100 Hz with a 1 s preview on the default non-uniform grid and the default
+  step budget (``FAST_PROBLEM``, ``FAST_BUDGET``: what ``mecanum-mpc codegen --dt 0.01 --preview 1.0`` generates),
+  offset-free (gain ``FAST_GAIN``, the same time constant as the 20 Hz observer's);
 - ``pi``: the cascaded PI+Sat baseline at 200 Hz;
 - ``mpc+rls`` and ``mpc-fast+rls``: ``mpc+obs`` and ``mpc-fast`` adapting the model's parameters online
   (``estimator="rls"``), where the plant differs from the model (``ADAPTIVE_CONDITIONS``).
@@ -20,8 +21,8 @@ seeds, the counts compare the means and the report states the spread. The counts
 once (``DUPLICATES``: a condition that reproduces another is reported, not counted again) and call a practical tie
 a tie (``TIE_FLOOR``, ``TIE_RATIO``).
 
-Writes benchmarks/results/mpc_vs_pi.md (every metric of the JSON contract, where each controller wins, the
-matrix's own wall time), benchmarks/results/mpc_vs_pi.json, and figures of a few scenarios. ``--report-only``
+Writes benchmarks/results/mpc_vs_pi.md (every metric of the JSON contract, where each controller wins, the bounded
+row's budget-exhausted steps, the matrix's own wall time and where it goes: each run's CPU time), benchmarks/results/mpc_vs_pi.json, and figures of a few scenarios. ``--report-only``
 writes the report again from the JSON, without running anything.
 
     python benchmarks/compare_mpc_pi.py [--workers 2] [--duration 23] [--solver codegen|rti] [--noise-seeds 5]
@@ -34,6 +35,7 @@ import argparse
 import dataclasses
 import datetime
 import json
+import math
 import os
 import tempfile
 import time
@@ -47,9 +49,13 @@ from mecanum_mpc._util import cpu_model
 from mecanum_mpc.control.nmpc import DEFAULT_OBSERVER_GAIN, TrackingOCP
 
 RESULTS = Path(__file__).resolve().parent / "results"
-# 100 Hz with a 0.5 s preview: a 1 s one tracks the fast lemniscate closer (1.9e-2 against 2.5e-2 m), but a loop
-# that diverges (an observer under an uncompensated delay) then costs minutes of solver time a run
-FAST_N, FAST_DT = 50, 0.01
+# 100 Hz with a 1 s preview on the default non-uniform grid and the default step budget: the solver
+# `mecanum-mpc codegen --dt 0.01 --preview 1.0` generates (a deadline of DEADLINE_FRACTION of the period)
+FAST_DT, FAST_PREVIEW = 0.01, 1.0
+FAST_PROBLEM = codegen.preview_problem(FAST_DT, FAST_PREVIEW)
+FAST_N = FAST_PROBLEM["horizon"]
+FAST_BUDGET = codegen.preview_budget(FAST_DT)
+SLOW_PROBLEM = {"horizon": 20, "dt": 0.05}
 # the observer's gain is per step: its time constant is -dt / ln(1 - g) and its noise gain grows as g / dt. The
 # fast MPC keeps the 20 Hz default's time constant (72 ms): 0.13 at 100 Hz (0.5 there loses stability under
 # measurement noise on the fast lemniscate and under any uncompensated delay)
@@ -79,7 +85,20 @@ COLUMNS = (
     ("solve_time_ms.median", "solve median [ms]", "{:.3f}"),
     ("solve_time_ms.max", "solve max [ms]", "{:.2f}"),
     ("failures", "failures", "{:d}"),
+    ("steps_over_budget", "over budget", "{:d}"),
+    ("steps_over_period", "over period", "{:d}"),
 )
+
+
+def _runs(intervals) -> list[tuple[float, int]]:
+    """The grid as (interval length, how many in a row)."""
+    out: list[tuple[float, int]] = []
+    for h in intervals:
+        if out and math.isclose(out[-1][0], h):
+            out[-1] = (h, out[-1][1] + 1)
+        else:
+            out.append((h, 1))
+    return out
 
 
 def get(row: dict, key: str):
@@ -92,19 +111,26 @@ def fmt(value, spec: str) -> str:
     return "n/a" if value is None else spec.format(value)
 
 
-def generated(folder: Path, horizon: int, dt: float, gain: float | None) -> str:
-    """A generated solver of the default problem at (horizon, dt) with an observer of ``gain``: its solver name."""
-    out = folder / f"N{horizon}_dt{dt:g}_g{gain}"
-    codegen.generate(TrackingOCP(MecanumModel(), horizon=horizon, dt=dt), out, disturbance_observer=gain)
+def generated(folder: Path, problem: dict, gain: float | None, budget=None) -> str:
+    """A generated solver of the default problem on ``problem``'s grid (TrackingOCP keywords) with an observer of
+    ``gain`` and a step ``budget``: its solver name. Built once here; each worker loads it once (sweep's cache)."""
+    out = folder / f"N{problem['horizon']}_dt{problem['dt']:g}_g{gain}"
+    codegen.generate(TrackingOCP(MecanumModel(), **problem), out, disturbance_observer=gain, budget=budget)
     codegen.build(out)
     return f"codegen:{out}"
+
+
+def fast_case(case: sweep.Case, solver: str) -> sweep.Case:
+    """``case`` with the 100 Hz controller: the bounded preview solver ``solver`` and its observer."""
+    return dataclasses.replace(case, solver=solver, horizon=FAST_N, mpc_dt=FAST_DT, disturbance_observer=FAST_GAIN)
 
 
 def matrix(folder: Path, solver: str, duration: float, noise_seeds: int = 1) -> list[sweep.Case]:
     """Every trajectory x condition for the four controllers, labelled by ``name``; the noise condition once per
     seed 0 .. noise_seeds - 1."""
-    slow = {g: generated(folder, 20, 0.05, g) if solver == "codegen" else solver for g in (None, DEFAULT_OBSERVER_GAIN)}
-    fast = generated(folder, FAST_N, FAST_DT, FAST_GAIN)
+    slow = {g: generated(folder, SLOW_PROBLEM, g) if solver == "codegen" else solver
+            for g in (None, DEFAULT_OBSERVER_GAIN)}
+    fast = generated(folder, FAST_PROBLEM, FAST_GAIN, FAST_BUDGET)
     cases = sweep.matrix(duration=duration, controllers=("mpc", "pi"))
     out = []
     for c in cases:
@@ -113,11 +139,33 @@ def matrix(folder: Path, solver: str, duration: float, noise_seeds: int = 1) -> 
             continue
         out.append(dataclasses.replace(c, solver=slow[None]))
         obs = dataclasses.replace(c, solver=slow[DEFAULT_OBSERVER_GAIN], disturbance_observer=DEFAULT_OBSERVER_GAIN)
-        quick = dataclasses.replace(c, solver=fast, horizon=FAST_N, mpc_dt=FAST_DT, disturbance_observer=FAST_GAIN)
+        quick = fast_case(c, fast)
         out += [obs, quick]
         if c.label in ADAPTIVE_CONDITIONS:
             out += [dataclasses.replace(obs, estimator="rls"), dataclasses.replace(quick, estimator="rls")]
     return [dataclasses.replace(c, seed=k) for c in out for k in range(noise_seeds if c.label == SEEDED_CONDITION else 1)]
+
+
+def timed_case(case: sweep.Case) -> dict:
+    """``sweep.run_case`` with the case's own wall and CPU time (s, the worker process's), for the profile."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    row = sweep.run_case(case)
+    row["case_wall_s"], row["case_cpu_s"] = time.perf_counter() - wall, time.process_time() - cpu
+    return row
+
+
+def run_cases(cases: list[sweep.Case], workers: int) -> tuple[list[dict], float, tuple[float, ...]]:
+    """Run ``cases`` on ``workers`` processes: the rows (each with its ``name``), the wall time (s) and the load
+    average at the start."""
+    load = os.getloadavg()
+    print(f"{len(cases)} runs on {workers} workers; CPU: {cpu_model()}; load {load[0]:.2f}", flush=True)
+    start = time.perf_counter()
+    with ProcessPoolExecutor(workers) as pool:
+        rows = sweep.run(cases, executor=pool, fn=timed_case)
+    wall = time.perf_counter() - start
+    for case, row in zip(cases, rows):
+        row["name"] = name(case)
+    return rows, wall, load
 
 
 def name(case: sweep.Case) -> str:
@@ -150,16 +198,9 @@ def main() -> None:
         (RESULTS / "mpc_vs_pi.md").write_text(text)
         print(text[: text.index("## lemniscate")], flush=True)
         return
-    load = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
         cases = matrix(Path(tmp), args.solver, args.duration, args.noise_seeds)
-        print(f"{len(cases)} runs on {args.workers} workers; CPU: {cpu_model()}; load {load[0]:.2f}", flush=True)
-        start = time.perf_counter()
-        with ProcessPoolExecutor(args.workers) as pool:
-            rows = sweep.run(cases, executor=pool)
-        wall = time.perf_counter() - start
-        for case, row in zip(cases, rows):
-            row["name"] = name(case)
+        rows, wall, load = run_cases(cases, args.workers)
         data = {"wall_time_s": wall, "workers": args.workers, "load_average": load, "date": str(datetime.date.today()),
                 "cpu": cpu_model(), "version": __version__, "casadi": casadi.__version__, "solver": args.solver,
                 "duration": args.duration, "noise_seeds": args.noise_seeds, "runs": len(rows)}
@@ -180,16 +221,9 @@ def rerun(args: argparse.Namespace) -> None:
     in the stored JSON; the report then says which rows come from which run."""
     path = RESULTS / "mpc_vs_pi.json"
     data = json.loads(path.read_text())
-    load = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
         cases = [c for c in matrix(Path(tmp), args.solver, args.duration, args.noise_seeds) if c.label == args.only]
-        print(f"{len(cases)} runs of {args.only!r} on {args.workers} workers; CPU: {cpu_model()}", flush=True)
-        start = time.perf_counter()
-        with ProcessPoolExecutor(args.workers) as pool:
-            rows = sweep.run(cases, executor=pool)
-        wall = time.perf_counter() - start
-    for case, row in zip(cases, rows):
-        row["name"] = name(case)
+        rows, wall, load = run_cases(cases, args.workers)
     data["rows"] = [r for r in data["rows"] if r["label"] != args.only] + rows
     data.setdefault("reruns", []).append({"condition": args.only, "date": str(datetime.date.today()),
                                           "cpu": cpu_model(), "wall_time_s": wall, "load_average": load,
@@ -236,10 +270,15 @@ def report(rows: list[dict], run: dict, wall: float, load: tuple[float, ...]) ->
         f"`mpc+obs`: the same with its disturbance observer (gain {DEFAULT_OBSERVER_GAIN}). Both on "
         + ("the generated solver (the rti backend's algorithm in C, equal to the Python rti backend with DAQP to "
            "rounding)." if solver == "codegen" else f"the Python `{solver}` backend."),
-        f"- `mpc-fast`: the generated solver at {1 / FAST_DT:.0f} Hz, N = {FAST_N}, dt = {FAST_DT} s (a "
-        f"{FAST_N * FAST_DT:g} s preview), with the input reference and the disturbance observer (gain {FAST_GAIN}: "
-        "the gain is per step, the observer's time constant -dt / ln(1 - g); this one keeps the 20 Hz default's, "
-        "72 ms, and with it the same noise gain, which grows as g / dt).",
+        f"- `mpc-fast`: the generated solver at {1 / FAST_DT:.0f} Hz, dt = {FAST_DT} s, with a {FAST_PREVIEW:g} s "
+        f"preview on the default non-uniform grid ({FAST_N} intervals: "
+        + ", ".join(f"{n} x {h:g}" for h, n in _runs(FAST_PROBLEM["intervals"])) + " s) and the default step budget "
+        f"(a deadline of {FAST_BUDGET.deadline * 1e3:g} ms on the step's own clock): the solver "
+        f"`mecanum-mpc codegen --dt {FAST_DT:g} --preview {FAST_PREVIEW:g}` generates. With the input reference and "
+        f"the disturbance observer (gain {FAST_GAIN}: the gain is per step, the observer's time constant "
+        "-dt / ln(1 - g); this one keeps the 20 Hz default's, 72 ms, and with it the same noise gain, which grows "
+        "as g / dt). A step whose budget runs out returns its best input (status `budget_exhausted`): the column "
+        "`over budget` counts them, `over period` the steps whose solve took longer than the period.",
         "- `pi`: CascadedPI with default gains at 200 Hz.",
         "- `mpc+rls`, `mpc-fast+rls`: `mpc+obs` and `mpc-fast` with the online parameter estimate (recursive least "
         "squares on 1/M, b/M, 1/I, beta/I, `estimator=\"rls\"`), under " + ", ".join(f"`{c}`" for c in
@@ -308,12 +347,14 @@ def report(rows: list[dict], run: dict, wall: float, load: tuple[float, ...]) ->
             if r["wheel_speed_violation"] and r["wheel_speed_violation"] > 1e-3:
                 notes.append(f"{ctrl} exceeds the wheel-speed limit by {r['wheel_speed_violation']:.2f} rad/s on "
                              f"{t} / {c}")
-            if r["failures"]:
-                notes.append(f"{ctrl}: {r['failures']} failed steps on {t} / {c}")
+            failed = r["failures"] - (r.get("steps_over_budget") or 0)
+            if failed:
+                notes.append(f"{ctrl}: {failed} failed steps (not counting budget-exhausted ones) on {t} / {c}")
     lines += ["", "Wheel-speed limit and failures (the MPC's limit is soft; a plant mismatch or a disturbance can "
-              "push it over; the PI only saturates torques):", ""]
+              "push it over; the PI only saturates torques; a budget-exhausted step is not a failure here, see "
+              "below):", ""]
     lines += [f"- {n}" for n in notes] if notes else ["- No failures and no wheel-speed violations above 1e-3 rad/s."]
-    lines.append("")
+    lines += ["", *budget_section(rows), "", *time_section(rows, wall, run.get("workers", 2)), ""]
     for traj in sweep.TRAJECTORIES:
         lines += [f"## {traj}", "", f"(`{SEEDED_CONDITION}`: seed 0)", "", "| condition | ctrl | " + " | ".join(c[1] for c in COLUMNS) + " |",
                   "|---|---|" + "---|" * len(COLUMNS)]
@@ -323,6 +364,52 @@ def report(rows: list[dict], run: dict, wall: float, load: tuple[float, ...]) ->
                 lines.append(f"| {cond} | {ctrl} | " + " | ".join(fmt(get(r, k), s) for k, _, s in COLUMNS) + " |")
         lines.append("")
     return "\n".join(lines)
+
+
+def budget_section(rows: list[dict]) -> list[str]:
+    """The bounded rows' budget: steps whose budget ran out and steps over the period, per run."""
+    bounded = [r for r in rows if r["name"].startswith("mpc-fast") and r.get("steps_over_budget") is not None]
+    if not bounded:
+        return []
+    total = sum(r["steps"] for r in bounded)
+    out = sum(r["steps_over_budget"] for r in bounded)
+    late = sum(r["steps_over_period"] for r in bounded)
+    lines = ["## The bounded 100 Hz row", "",
+             f"Over its {len(bounded)} runs ({total} steps) the 100 Hz solver ran out of its budget on {out} steps "
+             f"({100 * out / total:.2f} %) and took longer than its period on {late} ({100 * late / total:.2f} %; "
+             "the clock is the wall clock through Python, so a preempted step counts). The deadline is on the wall "
+             "clock too: on a loaded machine more steps reach it, so these counts, and the rows of the runs where "
+             "they are many, depend on the load. Runs with any budget-exhausted step, most first:", "",
+             "| trajectory | condition | ctrl | seed | over budget | over period | steps | settled RMSE [m] |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in sorted(bounded, key=lambda r: -r["steps_over_budget"]):
+        if r["steps_over_budget"]:
+            lines.append(f"| {r['trajectory']} | {r['label']} | {r['name']} | {r['seed']} | {r['steps_over_budget']} "
+                         f"| {r['steps_over_period']} | {r['steps']} | {r['rmse_position_settled']:.2e} |")
+    return lines
+
+
+def time_section(rows: list[dict], wall: float, workers: int) -> list[str]:
+    """Where the matrix's time goes: each controller's runs, and the slowest runs (each run's own clocks)."""
+    if not all("case_cpu_s" in r for r in rows):
+        return []
+    cpu = sum(r["case_cpu_s"] for r in rows)
+    lines = ["## Where the time goes", "",
+             f"Wall time {wall:.1f} s on {workers} workers; the runs' CPU time adds up to {cpu:.1f} s "
+             f"({cpu / workers:.1f} s per worker: the wall time the matrix would take on {workers} idle cores). "
+             "By controller:", "", "| ctrl | runs | CPU [s] | share | CPU per run [s] | slowest run, CPU [s] |",
+             "|---|---|---|---|---|---|"]
+    for ctrl in COLUMN_ORDER:
+        mine = [r["case_cpu_s"] for r in rows if r["name"] == ctrl]
+        if mine:
+            lines.append(f"| {ctrl} | {len(mine)} | {sum(mine):.1f} | {100 * sum(mine) / cpu:.0f} % | "
+                         f"{sum(mine) / len(mine):.2f} | {max(mine):.2f} |")
+    lines += ["", "The ten slowest runs:", "", "| trajectory | condition | ctrl | seed | CPU [s] | wall [s] |",
+              "|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: -r["case_cpu_s"])[:10]:
+        lines.append(f"| {r['trajectory']} | {r['label']} | {r['name']} | {r['seed']} | {r['case_cpu_s']:.2f} | "
+                     f"{r['case_wall_s']:.2f} |")
+    return lines
 
 
 if __name__ == "__main__":

@@ -188,7 +188,8 @@ def test_the_win_counts_are_the_results_file():
     # and the counts follow from the results file's own table with that rule (an independent recount)
     header = [c.strip() for c in _results_row("mpc_vs_pi.md", "| trajectory | condition |")]
     tally = {"mpc": [0, 0, 0], "mpc-fast": [0, 0, 0]}
-    for line in MATRIX.splitlines():
+    table = MATRIX.split("| trajectory | condition | mpc |", 1)[1].split("\n\n", 1)[0]  # the settled table alone
+    for line in table.splitlines():
         cells = [c.strip().strip("*") for c in line.strip().strip("|").split("|")]
         if len(cells) != len(header) or cells[0] not in sweep.TRAJECTORIES or cells[1] == "delay_0.05s_compensated":
             continue
@@ -212,22 +213,53 @@ def test_the_observer_figures_are_the_results_file():
     assert "cuts the offset about twentyfold" in MATRIX_SECTION
     factor = _settled("lemniscate", "rigid_body_plant", "mpc") / _settled("lemniscate", "rigid_body_plant", "mpc+obs")
     assert abs(factor / 20 - 1) <= 0.1, factor
-    assert "`mpc-fast`: the generated solver at 100 Hz, N = 50, with the observer at the same 72 ms time constant " \
-           "(gain 0.13)" in MATRIX_SECTION.replace("\n", " ")
+    assert "`mpc-fast`: the generated solver at 100 Hz with a 1 s preview on the default grid (27 intervals) and the " \
+           "default step budget, a 4 ms deadline (what `codegen --dt 0.01 --preview 1.0` generates), with the " \
+           "observer at the same 72 ms time constant (gain 0.13)" in re.sub(r"\n\s*", " ", MATRIX_SECTION)
     assert round(1 - 0.5 ** (0.01 / 0.05), 2) == 0.13 and round(-0.05 / math.log(1 - 0.5) * 1e3) == 72
     assert "gain 0.13" in MATRIX and "(gain 0.5)" in MATRIX
+
+
+def test_the_where_each_wins_bullets_are_the_results_file():
+    text = re.sub(r"\s+", " ", MATRIX_SECTION)
+    # "Nominal plant, smooth paths: both settle to nanometres or below a micrometre, a tie"
+    assert "**Nominal plant, smooth paths**: both settle to nanometres or below a micrometre, a tie." in text
+    for t in ("lemniscate", "circle", "s_curve"):
+        assert all(_settled(t, "nominal", k) < 1e-6 for k in ("mpc", "mpc-fast", "pi")), t
+    # "Measurement noise: the fast MPC (on the fast lemniscate tied with the 20 Hz one)"
+    assert "**Measurement noise**: the fast MPC (on the fast lemniscate tied with the 20 Hz one)" in text
+    for t in sweep.TRAJECTORIES:
+        fast, slow = _settled(t, "noise", "mpc-fast"), _settled(t, "noise", "mpc")
+        others = [_settled(t, "noise", k) for k in ("mpc", "mpc+obs", "pi")]
+        assert (max(fast, slow) <= 1.1 * min(fast, slow)) if t == "fast_lemniscate" else fast < min(others), t
+    # "The fast MPC ... settles lowest of all on the circle and the s-curve, about twice as high as the PI on the
+    # lemniscate and the square, and loses the fast lemniscate: there ... the step budget runs out at almost every
+    # step"
+    assert ("settles lowest of all on the circle and the s-curve, about twice as high as the PI on the lemniscate "
+            "and the square, and loses the fast lemniscate") in text
+    assert "the step budget runs out at almost every step" in text
+    delay = "delay_0.05s"
+    for t in ("circle", "s_curve"):
+        assert _settled(t, delay, "mpc-fast") < min(_settled(t, delay, k) for k in ("mpc", "mpc+obs", "pi")), t
+    for t in ("lemniscate", "square"):
+        assert 1.5 <= _settled(t, delay, "mpc-fast") / _settled(t, delay, "pi") <= 2.5, t
+    assert _settled("fast_lemniscate", delay, "mpc-fast") > 0.1  # lost: tenths of a metre and more
+    row = _results_row("mpc_vs_pi.md", f"| fast_lemniscate | {delay} | mpc-fast | 0 |")
+    assert int(row[4]) >= 0.95 * int(row[6]), row  # over budget, of the run's steps
 
 
 def test_every_figure_of_the_matrix_prose_is_pinned():
     # the numbers of the MPC-vs-PI section outside its table, each pinned above or a setting of the matrix that
     # benchmarks/compare_mpc_pi.py states in the results file
-    settings = {"5", "7", "30", "20", "0.05", "23", "1", "100", "50", "72", "0.13", "0.5", "200", "03"}
-    pinned = {"30", "12", "5", "13", "14", "11", "6", "1", "3", "10"}
+    settings = {"5", "7", "30", "20", "0.05", "23", "1", "100", "27", "4", "72", "0.13", "0.5", "200", "03"}
+    pinned = {"30", "12", "6", "15", "4", "11", "1", "3", "10",  # the win counts
+              "1.11", "1.00", "0.99"}  # the sensing bullet's: tests/test_matrix_sensing.py
     prose = "\n".join(line for line in MATRIX_SECTION.splitlines() if not line.startswith("|"))
     prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)", "", prose)
     numbers = set(re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e-?\d+)?", prose))
     assert numbers <= settings | pinned, numbers - settings - pinned
-    for setting in ("N = 20, dt = 0.05 s", "100 Hz, N = 50", "23 s", "end at 20 s", "t >= 5 s", "at 200 Hz",
+    for setting in ("N = 20, dt = 0.05 s", "100 Hz, dt = 0.01 s, with a 1 s preview", "(27 intervals:",
+                    "(a deadline of 4 ms", "`mecanum-mpc codegen --dt 0.01 --preview 1`", "23 s", "end at 20 s", "t >= 5 s", "at 200 Hz",
                     "'mass', 1.3), ('inertia', 0.8)", "'delay': 0.05"):
         assert setting in MATRIX, setting
 
@@ -269,7 +301,7 @@ TIME_SOURCES = {
 RUNS = {
     "A": ("solve_time.md", "2026-12-12, AMD EPYC", ("date: 2026-12-12", "CPU: AMD EPYC")),
     "B": ("codegen.md", "2026-12-15, Intel Xeon", ("Intel(R) Xeon(R) Processor",)),
-    "C": ("mpc_vs_pi.md", "2026-12-15, Intel Xeon", ("2026-12-15", "CPU: Intel(R) Xeon(R) Processor")),
+    "C": ("mpc_vs_pi.md", "2026-12-21, AMD EPYC", ("2026-12-21", "CPU: AMD EPYC")),
 }
 
 
@@ -333,7 +365,7 @@ def test_every_figure_of_the_results_prose_is_pinned():
     # the numbers of the results section outside its table, each pinned by a test above or named in ELSEWHERE;
     # a new figure fails here until it has a test
     pinned = {"0.3", "0.2", "20", "0.05", "400", "1e-13", "5", "200", "3e-7", "3e-8", "8e-6",
-              "2026-12-12", "2026-12-15", "2026", "12", "15",  # the runs' dates (test_the_table_names_each_run...)
+              "2026-12-12", "2026-12-15", "2026-12-21", "2026", "12", "15", "21",  # the runs' dates (test_the_table_names_each_run...)
               "2", "03"}  # "2 vCPU" (the machine), "notebook 03" (a name)
     prose = "\n".join(line for line in RESULTS_SECTION.splitlines() if not line.startswith("|"))
     prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)", "", prose)  # code spans and links name files, not figures
