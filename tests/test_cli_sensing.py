@@ -69,7 +69,8 @@ def test_the_matrix_has_a_sensing_axis():
 
 
 def test_the_readme_sensing_words_are_the_results_file():
-    """README's "The robot as it is sensed" and its MPC-vs-PI bullet state benchmarks/results/estimation.md."""
+    """README's "The robot as it is sensed" states benchmarks/results/estimation.md (its MPC-vs-PI bullet states
+    the matrix's sensing axis: tests/test_matrix_sensing.py)."""
     import re
 
     root = Path(__file__).resolve().parent.parent
@@ -85,10 +86,7 @@ def test_the_readme_sensing_words_are_the_results_file():
     assert 1.3 <= ratio("slip plant / nominal")[0] <= 1.7                                    # "grows by half"
     mpc, pi = ratio("tracking over the EKF's own error")
     assert mpc <= 1.2 and pi <= 1.2                                                          # "within about it"
-    through = ratio("through the EKF / on the full state")
-    assert min(through[:2]) >= 1000 and 0.8 <= through[2] <= 1.25                            # "a thousand", "neither"
-    assert 4 <= 1 / through[3] <= 7                                                          # "about fivefold"
     readme = (root / "README.md").read_text(encoding="utf-8")
     for words in ("about a tenth of the pose sensor's", "two orders of magnitude worse", "the MHE\nmatches the EKF",
-                  "its error grows by half", "grows about fivefold", "a thousand times and more"):
+                  "its error grows by half", "the MPC and the PI both settle within about it"):
         assert words in readme, words
