@@ -397,13 +397,25 @@ def time_section(rows: list[dict], wall: float, workers: int) -> list[str]:
     lines = ["## Where the time goes", "",
              f"Wall time {wall:.1f} s on {workers} workers; the runs' CPU time adds up to {cpu:.1f} s "
              f"({cpu / workers:.1f} s per worker: the wall time the matrix would take on {workers} idle cores). "
-             "By controller:", "", "| ctrl | runs | CPU [s] | share | CPU per run [s] | slowest run, CPU [s] |",
-             "|---|---|---|---|---|---|"]
+             "By controller (CPU per control step: the whole run's CPU time over its steps, simulation included; "
+             "solver median: the controller's own median step):", "",
+             "| ctrl | runs | CPU [s] | share | CPU per run [s] | slowest run, CPU [s] | CPU per step [ms] | "
+             "solver median [ms] |", "|---|---|---|---|---|---|---|---|"]
     for ctrl in COLUMN_ORDER:
-        mine = [r["case_cpu_s"] for r in rows if r["name"] == ctrl]
+        mine = [r for r in rows if r["name"] == ctrl]
         if mine:
-            lines.append(f"| {ctrl} | {len(mine)} | {sum(mine):.1f} | {100 * sum(mine) / cpu:.0f} % | "
-                         f"{sum(mine) / len(mine):.2f} | {max(mine):.2f} |")
+            times = [r["case_cpu_s"] for r in mine]
+            per_step = 1e3 * sum(times) / sum(r["steps"] for r in mine)
+            median = sorted(r["solve_time_ms"]["median"] for r in mine)[len(mine) // 2]
+            lines.append(f"| {ctrl} | {len(mine)} | {sum(times):.1f} | {100 * sum(times) / cpu:.0f} % | "
+                         f"{sum(times) / len(mine):.2f} | {max(times):.2f} | {per_step:.2f} | {median:.3f} |")
+    steps = {c: 1e3 * sum(r["case_cpu_s"] for r in rows if r["name"] == c) / sum(r["steps"] for r in rows
+                                                                              if r["name"] == c)
+             for c in COLUMN_ORDER if any(r["name"] == c for r in rows)}
+    lines += ["", f"Each control step costs {min(steps.values()):.2f}–{max(steps.values()):.2f} ms of CPU, of which "
+              "the controller's own step is a fraction (its median above): the rest is the simulation around it in "
+              "Python (the plant's RK4 substeps, the record), paid once per control step, so the runs at 100 and "
+              "200 Hz cost the most whatever their solver."]
     lines += ["", "The ten slowest runs:", "", "| trajectory | condition | ctrl | seed | CPU [s] | wall [s] |",
               "|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: -r["case_cpu_s"])[:10]:
