@@ -226,6 +226,14 @@ def test_the_where_each_wins_bullets_are_the_results_file():
     assert "**Nominal plant, smooth paths**: both settle to nanometres or below a micrometre, a tie." in text
     for t in ("lemniscate", "circle", "s_curve"):
         assert all(_settled(t, "nominal", k) < 1e-6 for k in ("mpc", "mpc-fast", "pi")), t
+    # "A heavier, less inert robot: the adaptive MPC, which ... tracks as on a nominal plant, below the PI (far below
+    # at 20 Hz); without adaptation the PI's integrators win" (on the smooth paths that turn: lemniscate, s-curve)
+    assert "tracks as on a nominal plant, below the PI (far below at 20 Hz); without adaptation the PI's" in text
+    heavy = "mass+30%_inertia-20%"
+    for t in ("lemniscate", "s_curve"):
+        pi = _settled(t, heavy, "pi")
+        assert _settled(t, heavy, "mpc+rls") <= pi / 3 and _settled(t, heavy, "mpc-fast+rls") < pi, t
+        assert min(_settled(t, heavy, k) for k in ("mpc", "mpc+obs", "mpc-fast")) > pi, t
     # "Measurement noise: the fast MPC (on the fast lemniscate tied with the 20 Hz one)"
     assert "**Measurement noise**: the fast MPC (on the fast lemniscate tied with the 20 Hz one)" in text
     for t in sweep.TRAJECTORIES:
