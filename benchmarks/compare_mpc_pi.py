@@ -23,7 +23,8 @@ a tie (``TIE_FLOOR``, ``TIE_RATIO``).
 
 Writes benchmarks/results/mpc_vs_pi.md (every metric of the JSON contract, where each controller wins, the bounded
 row's budget-exhausted steps, the matrix's own wall time and where it goes: each run's CPU time), benchmarks/results/mpc_vs_pi.json, and figures of a few scenarios. ``--report-only``
-writes the report again from the JSON, without running anything.
+writes the report again from the JSON, without running anything. The matrix's sensing axis (the controllers through
+the EKF under realistic sensors) is benchmarks/mpc_vs_pi_sensing.py, with its own results file.
 
     python benchmarks/compare_mpc_pi.py [--workers 2] [--duration 23] [--solver codegen|rti] [--noise-seeds 5]
     python benchmarks/compare_mpc_pi.py --report-only
