@@ -72,6 +72,10 @@ struct mmpc_route {
     /* what a round's set-up (assembly, the warm working set's factorization) costs on this machine, s: the
      * largest seen, decaying across steps; with a deadline, a new round starts only when it fits */
     double est_setup[2]; /* [hard, soft]: the soft LDP has more variables and rows */
+    /* what factoring a warm working set costs per w^2 (n + w) (w its rows, n the LDP's variables), s: the
+     * largest seen, decaying; with a deadline, the warm rows a round starts with are capped to what fits */
+    double est_factor;
+    double est_iter; /* what one DAQP iteration costs, s: the largest seen, decaying */
     DAQPProblem dq;
     DAQPWorkspace dw;
     DAQPResult dr;
@@ -264,6 +268,53 @@ static void ldp_assemble(mmpc_route *q, int soft, int *n_out, int *m_out)
     *m_out = r;
 }
 
+/* With a deadline, the DAQP iterations to run before the clock is read again: DEADLINE_CHUNK, fewer when that
+ * many (at the largest cost per iteration seen) would not fit in what is left, at least one. */
+static int deadline_chunk(const mmpc_route *q, const mmpc_solver *s)
+{
+    double left = s->budget_time - (mmpc_clock_s() - s->t_start);
+    if (q->est_iter <= 0.0 || left >= DEADLINE_CHUNK * q->est_iter)
+        return DEADLINE_CHUNK;
+    return left > q->est_iter ? (int)(left / q->est_iter) : 1;
+}
+
+/* With a deadline: keep at most the warm rows whose factorization (est_factor w^2 (n + w)) fits in half of the
+ * time left, the earliest stages' first (they shape the input applied now); the others start inactive, and
+ * DAQP adds back those it needs one iteration at a time, with the clock read between chunks. The slack bounds
+ * (soft: the first nwheel rows) always stay. Returns the active rows kept. */
+static int cap_warm_rows(mmpc_route *q, const mmpc_solver *s, int soft, int n, int m, int nact)
+{
+    double left = 0.5 * (s->budget_time - (mmpc_clock_s() - s->t_start));
+    int keep = 0, j, stage, fixed = soft ? q->nwheel : 0;
+    (void)m;
+    if (q->est_factor <= 0.0)
+        return nact;
+    while (keep < nact && q->est_factor * (keep + 1.0) * (keep + 1.0) * (n + keep + 1.0) <= left)
+        keep++;
+    if (keep < fixed)
+        keep = fixed;
+    if (keep >= nact)
+        return nact;
+    /* drop the latest stages' rows until keep are left */
+    for (stage = NH; stage >= 0 && nact > keep; stage--)
+        for (j = q->ncand - 1; j >= 0 && nact > keep; j--) {
+            int r = q->row_of_cand[j];
+            if (q->cand_stage[j] != stage)
+                continue;
+            if (soft && q->cand_type[j] == ROW_W) {
+                if (q->dw.sense[r] & ACTIVE || q->dw.sense[r + 1] & ACTIVE) {
+                    q->dw.sense[r] &= ~(ACTIVE | LOWER);
+                    q->dw.sense[r + 1] &= ~(ACTIVE | LOWER);
+                    nact--;
+                }
+            } else if (q->dw.sense[r] & ACTIVE) {
+                q->dw.sense[r] &= ~(ACTIVE | LOWER);
+                nact--;
+            }
+        }
+    return nact;
+}
+
 /* One DAQP solve of the candidate rows, warm-started from q->act (and, soft, the slack bounds at their
  * minimum). Reads the active sides back into q->act. Returns DAQP's exit flag. */
 static int daqp_round(mmpc_route *q, const mmpc_solver *s, int soft, int left, int *iters, int *cut)
@@ -291,10 +342,17 @@ static int daqp_round(mmpc_route *q, const mmpc_solver *s, int soft, int left, i
             q->dw.sense[r] |= ACTIVE | (q->act[c] > 0 ? 0 : LOWER);
         nact++;
     }
-    if (nact > 0 && activate_constraints(&q->dw) < 0) {
-        for (j = 0; j < m; j++)
-            q->dw.sense[j] &= ~(ACTIVE | LOWER);
-        reset_daqp_workspace(&q->dw);
+    if (nact > 0 && s->budget_time > 0.0)
+        nact = cap_warm_rows(q, s, soft, n, m, nact);
+    if (nact > 0) {
+        double t_f = mmpc_cpu_clock_s(), work = (double)nact * nact * (n + nact);
+        if (activate_constraints(&q->dw) < 0) {
+            for (j = 0; j < m; j++)
+                q->dw.sense[j] &= ~(ACTIVE | LOWER);
+            reset_daqp_workspace(&q->dw);
+        }
+        if ((mmpc_cpu_clock_s() - t_f) / work > q->est_factor)
+            q->est_factor = (mmpc_cpu_clock_s() - t_f) / work;
     }
     if (mmpc_cpu_clock_s() - t_a > q->est_setup[soft])
         q->est_setup[soft] = mmpc_cpu_clock_s() - t_a;
@@ -302,9 +360,12 @@ static int daqp_round(mmpc_route *q, const mmpc_solver *s, int soft, int left, i
      * factorization between calls, so the solve resumes where it stopped, and the clock is read between chunks */
     *cut = 0;
     for (;;) {
-        int chunk = s->budget_time > 0.0 ? DEADLINE_CHUNK : left;
+        int chunk = s->budget_time > 0.0 ? deadline_chunk(q, s) : left;
+        double t_c = mmpc_cpu_clock_s();
         q->dw.settings->iter_limit = chunk < left - used ? chunk : left - used;
         daqp_solve(&q->dr, &q->dw);
+        if (q->dr.iter > 0 && (mmpc_cpu_clock_s() - t_c) / q->dr.iter > q->est_iter)
+            q->est_iter = (mmpc_cpu_clock_s() - t_c) / q->dr.iter;
         used += q->dr.iter;
         flag = q->dr.exitflag;
         if (flag != DAQP_ITER_LIMIT_FLAG)
@@ -414,6 +475,8 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     q->rounds = 0;
     q->est_setup[0] *= 0.95; /* costs seen long ago count less: the estimate follows the machine */
     q->est_setup[1] *= 0.95;
+    q->est_factor *= 0.95;
+    q->est_iter *= 0.95;
     if (!mmpc_riccati_solve(&q->ric, s))
         return MMPC_QP_NAN;
     /* candidates: the previous active rows (shifted one stage), then what the unconstrained optimum violates */
