@@ -8,8 +8,9 @@ Controllers (all generated "daqp" route, default problem with the input referenc
 - ``200Hz``: dt = 0.005 s, 1 s preview (``preview_grid(0.005, 1.0)``);
 - ``100Hz-uniform``: N = 100, dt = 0.01 s (the uniform 1 s horizon, for comparison; ``--uniform``).
 
-Each runs with no budget and with the budget ``--budget-fraction`` of its period as a deadline (and an
-iteration budget of ``--budget-iterations``). The stress set, on the lemniscate: offset starts of 0.5, 1 and
+Each runs with no budget, with the budget ``--budget-fraction`` of its period as a deadline (and an
+iteration budget of ``--budget-iterations``), and with a tight deadline of ``--tight-deadline`` seconds (a few
+times the median step: the quasi-fixed step time's cost in tracking). The stress set, on the lemniscate: offset starts of 0.5, 1 and
 2 m (and 0.2 rad) at rest; a start moving at 2.4 m/s (above the wheel-speed limit's 2 m/s) from the 0.3 m
 offset; a 1 m jump of the reference at t = 10 s; the plant applying the torques 0.05 s late (uncompensated).
 
@@ -21,6 +22,7 @@ preview sees it) and the largest wheel-speed excess over the limit (%).
 Writes ``benchmarks/results/worst_case.md`` and ``worst_case.json`` next to this script. Usage::
 
     python benchmarks/worst_case.py [--duration 20] [--budget-fraction 0.4] [--budget-iterations 400]
+                                    [--tight-deadline 0.0003] [--route daqp|hpipm] [--conditions A,B]
                                     [--uniform] [--only 100Hz,200Hz]
 """
 
@@ -137,6 +139,7 @@ def run_one(cg: Any, ref: Trajectory, cond: dict[str, Any], duration: float) -> 
     return {
         "wall_ms": ms(wall),
         "cpu_ms": ms(cpu),
+        "cpu_all_ms": cpu * 1e3,
         "cpu_over_period": int(np.count_nonzero(cpu > period)),
         "cpu_over_half_period": int(np.count_nonzero(cpu > 0.5 * period)),
         "wall_over_period": int(np.count_nonzero(wall > period)),
@@ -158,9 +161,14 @@ def main() -> None:
     ap.add_argument("--only", default="", help="comma-separated controller names")
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--budget-only", action="store_true")
+    ap.add_argument("--tight-deadline", type=float, default=3e-4, help="the tight budget's deadline, s (0: none)")
+    ap.add_argument("--route", default="daqp", choices=("daqp", "hpipm"), help="the generated QP route")
+    ap.add_argument("--conditions", default="", help="comma-separated condition names (default: all)")
     args = ap.parse_args()
     ref = trajectory.lemniscate()
     conds = conditions(ref)
+    if args.conditions:
+        conds = {k: v for k, v in conds.items() if k in args.conditions.split(",")}
     ocps = controllers(args.uniform)
     if args.only:
         ocps = {k: v for k, v in ocps.items() if k in args.only.split(",")}
@@ -168,11 +176,13 @@ def main() -> None:
     rows: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, ocp in ocps.items():
-            out = codegen.generate(ocp, Path(tmp) / name)
+            out = codegen.generate(ocp, Path(tmp) / name, qp_solver=args.route)
             codegen.build(out)
             cg = codegen.load(out)
             budgets = {"none": StepBudget(),
                        "budget": StepBudget(args.budget_iterations, args.budget_fraction * ocp.dt)}
+            if args.tight_deadline > 0:
+                budgets["tight"] = StepBudget(None, args.tight_deadline)
             if args.budget_only:
                 del budgets["none"]
             for bname, budget in budgets.items():
@@ -192,10 +202,11 @@ def main() -> None:
         return
     meta = {"cpu": cpu_model(), "machine": platform.machine(), "load": LOAD[0], "date": time.strftime("%Y-%m-%d"),
             "duration": args.duration, "budget_fraction": args.budget_fraction,
-            "budget_iterations": args.budget_iterations,
+            "budget_iterations": args.budget_iterations, "tight_deadline": args.tight_deadline, "route": args.route,
             "grids": {k: {"horizon": v.horizon, "dt": v.dt, "preview": v.preview} for k, v in ocps.items()}}
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "worst_case.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
+    stripped = {k: {f: v for f, v in r.items() if f != "cpu_all_ms"} for k, r in rows.items()}  # per-step times: md only
+    (RESULTS / "worst_case.json").write_text(json.dumps({"meta": meta, "rows": stripped}, indent=1) + "\n")
     (RESULTS / "worst_case.md").write_text(report(meta, rows))
     print(f"wrote {RESULTS / 'worst_case.md'}")
 
@@ -207,7 +218,8 @@ def report(meta: dict[str, Any], rows: dict[str, Any]) -> str:
         f"`benchmarks/worst_case.py`, {meta['date']}, {meta['cpu']} ({meta['machine']}), load {meta['load']:.2f} "
         f"when it started; {meta['duration']:g} s runs. Times in ms: the step's own clock (wall) and its thread "
         "CPU time (cpu). Budget: a deadline of "
-        f"{meta['budget_fraction']:g} x the period and {meta['budget_iterations']} QP iterations per step.",
+        f"{meta['budget_fraction']:g} x the period and {meta['budget_iterations']} QP iterations per step; tight: a "
+        f"deadline of {meta.get('tight_deadline', 0) * 1e3:g} ms. QP route: {meta.get('route', 'daqp')}.",
         "",
         "Grids: " + "; ".join(f"{k} N = {v['horizon']}, dt = {v['dt']:g} s, preview {v['preview']:g} s"
                                for k, v in meta["grids"].items()) + ".",
@@ -224,7 +236,27 @@ def report(meta: dict[str, Any], rows: dict[str, Any]) -> str:
             f"{r['cpu_ms']['max']:.3f} | {r['cpu_ms']['first']:.3f} | {r['wall_ms']['max']:.3f} | "
             f"{r['cpu_over_half_period']} | {r['wall_over_period']} | {r['over_budget']} | "
             f"{r['rmse_settled'] or float('nan'):.2e} | {rec} | {r['wheel_excess_pct']:.2f} |")
+    lines += ["", "Pooled over the stress set (every step of every condition; thread CPU time, ms; recovery: within 1 mm "
+              "from the 1 m / 2 m offsets, s):", "",
+              "| controller | budget | median | p99 | max | p99 / median | steps > T/2 | steps | recovery 1 m / 2 m |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for (name, budget), group in pooled(rows).items():
+        cpu = np.concatenate([g["cpu_all_ms"] for g in group.values()])
+        rec = [group.get(c, {}).get("within_1mm_s") for c in ("offset 1 m", "offset 2 m")]
+        rec_s = " / ".join("never" if v is None else f"{v:.2f}" for v in rec)
+        med, p99 = float(np.median(cpu)), float(np.percentile(cpu, 99))
+        lines.append(f"| {name} | {budget} | {med:.3f} | {p99:.3f} | {cpu.max():.3f} | {p99 / med:.1f} | "
+                     f"{sum(g['cpu_over_half_period'] for g in group.values())} | {cpu.size} | {rec_s} |")
     return "\n".join(lines) + "\n"
+
+
+def pooled(rows: dict[str, Any]) -> dict[tuple[str, str], dict[str, Any]]:
+    """The rows grouped by (controller, budget), each group by condition."""
+    out: dict[tuple[str, str], dict[str, Any]] = {}
+    for key, r in rows.items():
+        name, budget, cond = key.split("|")
+        out.setdefault((name, budget), {})[cond] = r
+    return out
 
 
 if __name__ == "__main__":

@@ -98,6 +98,29 @@ def test_rti_on_the_grid_converges_to_ipopts_optimum(ocp: TrackingOCP) -> None:
     assert np.max(np.abs(u[0] - u[1])) < 1e-5
 
 
+def test_the_grid_correction_plans_as_the_uniform_grid_does(ocp: TrackingOCP) -> None:
+    """The oracle is the uniform grid of the same period and preview (20 intervals of 0.02 s). On the reference
+    (where a settled loop runs) the first input of the 15-interval grid with the correction is within 1e-6 N m of
+    the uniform grid's (measured 2.5e-7 to 5.1e-7), and at least 5x closer than without it (measured 10x to 30x:
+    the held input's drift over the long intervals, which the closed loop pays in settled error: 5.8e-7 m against
+    3.8e-8 m corrected and 4.1e-8 m uniform, 8 s runs in C)."""
+    uniform = TrackingOCP(ocp.model, horizon=20, dt=DT)
+    plain = TrackingOCP(ocp.model, horizon=len(GRID), dt=DT, intervals=GRID, grid_correction=False)
+    assert ocp.corrected_stages == tuple(range(10, 15)) and plain.corrected_stages == uniform.corrected_stages == ()
+    ctrls = {name: NMPC(problem, solver="rti", qp_solver="daqp", rti_iterations=20)  # converged
+             for name, problem in (("corrected", ocp), ("uniform", uniform), ("plain", plain))}
+    for t in (2.0, 5.0, 7.3):
+        x = REF.window(t, DT, 1).state[0]
+        u = {}
+        for name, ctrl in ctrls.items():
+            ctrl.reset(x)
+            out = ctrl.step(t, x, REF)
+            assert out.info.success, out.info.status
+            u[name] = out.u
+        corrected, plain_gap = np.max(np.abs(u["corrected"] - u["uniform"])), np.max(np.abs(u["plain"] - u["uniform"]))
+        assert corrected < 1e-6 and plain_gap >= 5.0 * corrected, (t, corrected, plain_gap)
+
+
 # -- the generated C on the grid ---------------------------------------------------------------------------------
 @needs_cc
 def test_generated_grid_solver_equals_python_rti(built: Path, ocp: TrackingOCP) -> None:

@@ -244,6 +244,8 @@ def _ocp_data(ocp: "TrackingOCP") -> dict[str, Any]:
         "slack_l2": positive(ocp.slack_l2, "ocp.slack_l2"),
         "input_reference": bool(getattr(ocp, "has_input_reference", False)),
     }
+    data["corrected"] = [int(k) for k in getattr(ocp, "corrected_stages", ())]
+    data["grid_correction"] = bool(getattr(ocp, "grid_correction", True))
     data["uniform"] = bool(getattr(ocp, "uniform", True))
     data["stage_times"] = np.asarray(ocp.stage_times, dtype=float)
     data["intervals"] = np.asarray(ocp.stage_dt, dtype=float)  # k dt exactly, as the Python backends use
@@ -315,6 +317,8 @@ def _casadi_functions(ocp: "TrackingOCP", data: dict[str, Any]) -> list[ca.Funct
     if data["input_reference"]:
         stage, _ = interval_inverse_dynamics(model, None, data["substeps"], observer)
         functions.append(_renamed(stage, "mmpc_uff"))
+    if data["corrected"]:  # the grid correction's model gaps: the prediction alone, without its Jacobians
+        functions.append(ca.Function("mmpc_pred", ins, [xn], names, ["x_next"]))
     if observer:
         functions.append(_renamed(observer_correction(F), "mmpc_observer"))
     return functions
@@ -450,6 +454,8 @@ def _grid_values(data: dict[str, Any]) -> dict[str, Any]:
 
     return {
         "UNIFORM": int(data["uniform"]),
+        "CORRECTION": int(bool(data["corrected"])),
+        "CORRECTION_DRIFT": max((k for k, m in enumerate(np.diff(steps)) if m == 1), default=0),
         "PERIODS": int(steps[-1]),
         "STAGE_DT": _c_array(data["intervals"]),
         "STAGE_WEIGHT": _c_array(np.ones(data["horizon"]) if data["uniform"] else np.diff(steps).astype(float)),
@@ -523,6 +529,8 @@ def _manifest(
         formulation += "; state augmented with u_{k-1} for the torque-rate weight"
     if data["input_reference"]:
         formulation += "; torque cost (u_k - u_ff,k)' R (u_k - u_ff,k), u_ff from the window by mmpc_uff"
+    if data["corrected"]:
+        formulation += "; the grid correction c_k in the prediction of the intervals longer than dt"
     if data["observer_gain"] is not None:
         formulation += ("; disturbance observer: linearized at the previous wrench estimate, affine terms moved by "
                         "E_k (d_new - d_old)")
@@ -532,6 +540,7 @@ def _manifest(
         "horizon": data["horizon"],
         "dt": data["dt"],
         "intervals": None if data["uniform"] else data["intervals"].tolist(),
+        "grid_correction": data["grid_correction"],
         "preview": float(data["stage_times"][-1]),
         "budget": {"iterations": data["budget"].iterations, "deadline": data["budget"].deadline},
         "substeps": data["substeps"],

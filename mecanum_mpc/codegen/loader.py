@@ -318,6 +318,7 @@ class CompiledNMPC:
             substeps=self.manifest["substeps"],
             input_reference=self.manifest.get("input_reference", "zero"),
             intervals=self.manifest.get("intervals"),
+            grid_correction=self.manifest.get("grid_correction", True),
         )
 
     @property

@@ -337,6 +337,10 @@ static void turn_guess(mmpc_solver *s, double theta_hat)
             s->xbar[k * NX + 2] += turns;
 }
 
+#if MMPC_CORRECTION
+static void grid_correction(mmpc_solver *s, const double *d);
+#endif
+
 #if MMPC_INPUT_REFERENCE
 /* The input reference of the (anchored) window, u_ff,k = mmpc_uff(r_k, v(r_{k+1}), p[, d]) (CasADi-generated:
  * the least-norm torques that take the model from r_k to the velocity of r_{k+1}), and its gradients
@@ -368,6 +372,52 @@ static void input_reference(mmpc_solver *s, const double *d)
                 v += s->R[i + NU * j] * s->u_ff[k * NU + j];
             s->rz[k * NU + i] = mmpc_stage_weight[k] == 1.0 ? -2.0 * v : -2.0 * mmpc_stage_weight[k] * v;
         }
+#if MMPC_CORRECTION
+    grid_correction(s, d);
+#endif
+}
+#endif
+
+#if MMPC_CORRECTION
+/* r_{k+1} - F_k(r_k, u_ff,k) of stage k into g (6): where the model under the input reference leaves the
+ * reference over the interval (mmpc_pred, CasADi-generated). */
+static void model_gap(const mmpc_solver *s, const double *d, int k, double *g)
+{
+    const double *arg[mmpc_pred_SZ_ARG + 1];
+    double *res[mmpc_pred_SZ_RES + 1];
+    casadi_int iw[mmpc_pred_SZ_IW + 1];
+    double w[mmpc_pred_SZ_W + 1], xn[NX];
+    int i;
+    arg[0] = s->ref + k * NX;
+    arg[1] = s->u_ff + k * NU;
+    arg[2] = s->p;
+#if MMPC_OBSERVER
+    arg[3] = d;
+#else
+    (void)d;
+#endif
+    arg[MMPC_OBSERVER ? 4 : 3] = mmpc_stage_dt + k;
+    res[0] = xn;
+    mmpc_pred(arg, res, iw, w, 0);
+    for (i = 0; i < NX; i++)
+        g[i] = s->ref[(k + 1) * NX + i] - xn[i];
+}
+
+/* The grid correction (mmpc_config.h): c_k = r_{k+1} - F_k(r_k, u_ff,k) - m_k e on the intervals of m_k > 1
+ * periods, added to their affine terms bz (after the input reference u_ff of the window). */
+static void grid_correction(mmpc_solver *s, const double *d)
+{
+    double e[NX], g[NX];
+    int k, i;
+    model_gap(s, d, MMPC_CORRECTION_DRIFT, e);
+    for (k = 0; k < NH; k++) {
+        double m = floor(mmpc_stage_dt[k] / MMPC_DT + 0.5);
+        if (m < 2.0)
+            continue;
+        model_gap(s, d, k, g);
+        for (i = 0; i < NX; i++)
+            s->bz[k * NZ + i] += g[i] - m * e[i];
+    }
 }
 #endif
 

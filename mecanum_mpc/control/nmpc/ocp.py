@@ -113,6 +113,15 @@ class TrackingOCP:
         equal to dt (the control period; the plan shifts by it). None (default): every interval is dt. The stage
         costs are weighted by h_k / dt (a Riemann sum of the same integral), so a grid of a few dozen intervals
         previews as far as a uniform one of hundreds (:func:`preview_grid`).
+    grid_correction : bool, default True
+        On a non-uniform grid with the input reference: an interval of h_k > dt predicts what h_k / dt control
+        periods that follow the input reference would do, not what holding one input over it would do. The
+        loop re-plans every period, so the held input is an artefact of the coarse grid; it moves the prediction
+        off the reference even when the plan follows it, and the closed loop pays for that in settled error.
+        The correction adds ``c_k = r_{k+1} - F_k(r_k, uff_k) - (h_k / dt) e`` to the interval's prediction,
+        e = r_{j+1} - F_j(r_j, uff_j) the drift of the last dt interval j (what following the reference one
+        period at a time really does: the input held over a period). It is a constant of the window and p.
+        No effect on a uniform grid or with ``input_reference="zero"``.
     input_reference : {"feedforward", "zero"}
         uff_k of the torque cost ``(u_k - uff_k)' R (u_k - uff_k)``: the model's interval feed-forward of the
         reference window (default; least-norm, unclipped, with the current parameters and, with a disturbance
@@ -138,6 +147,7 @@ class TrackingOCP:
     substeps: int = 1
     input_reference: InputReference | str = InputReference.FEEDFORWARD
     intervals: Any = None
+    grid_correction: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, MecanumModel):
@@ -162,6 +172,9 @@ class TrackingOCP:
         object.__setattr__(self, "slack_l2", positive(self.slack_l2, "slack_l2"))
         object.__setattr__(self, "input_reference", InputReference.parse(self.input_reference))
         object.__setattr__(self, "intervals", _intervals(self.intervals, self.horizon, self.dt))
+        if not isinstance(self.grid_correction, (bool, np.bool_)):
+            raise ValueError(f"grid_correction={self.grid_correction!r} must be a bool")
+        object.__setattr__(self, "grid_correction", bool(self.grid_correction))
 
     @property
     def uniform(self) -> bool:
@@ -191,6 +204,14 @@ class TrackingOCP:
         if self.intervals is None:
             return self.dt * np.arange(self.horizon + 1, dtype=float)
         return self.dt * np.concatenate([[0], np.cumsum(self.stage_steps)]).astype(float)
+
+    @property
+    def corrected_stages(self) -> tuple[int, ...]:
+        """The stages whose prediction carries the grid correction (``grid_correction``): those longer than dt,
+        on a non-uniform grid with the input reference; () otherwise."""
+        if not (self.grid_correction and self.has_input_reference) or self.intervals is None:
+            return ()
+        return tuple(k for k, m in enumerate(self.stage_steps.tolist()) if m > 1)
 
     @property
     def preview(self) -> float:
@@ -244,6 +265,8 @@ class TrackingOCP:
                   f"input_reference={InputReference.parse(self.input_reference).value!r}"]
         if self.intervals is not None:
             parts.append(f"intervals={list(self.intervals)}")
+            if not self.grid_correction:
+                parts.append("grid_correction=False")
         return f"TrackingOCP({', '.join(parts)})"
 
 

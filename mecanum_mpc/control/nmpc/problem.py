@@ -98,6 +98,8 @@ class Expressions:
     feedforward : Function or None
         The input reference's value: ``(ref, p[, d]) -> u_ff`` (4 N), the interval inverse dynamics of every
         stage (:func:`input_reference`).
+    correction : Function or None
+        The grid correction ``(ref, p[, d]) -> c`` (6 N) in ``rows`` (:func:`grid_correction`); None without one.
     """
 
     z: ca.SX
@@ -112,6 +114,7 @@ class Expressions:
     u_ff: ca.SX | None = None
     feedforward: ca.Function | None = None
     Fs: list[ca.Function] = dataclasses.field(default_factory=list)
+    correction: ca.Function | None = None
 
     def cost(self) -> ca.SX:
         """The cost with the input reference's value in place of its placeholder (the problem's own cost)."""
@@ -148,6 +151,36 @@ def input_reference(ocp: TrackingOCP, disturbance: bool = False) -> ca.Function:
         u = ca.vertcat(*parts)
     names = ["ref", "p"] + (["d"] if disturbance else [])
     return ca.Function("input_reference", [ref, *extra], [u], names, ["u_ff"])
+
+
+def grid_correction(ocp: TrackingOCP, disturbance: bool = False) -> ca.Function | None:
+    """``(ref (6 (N+1)), p (8)[, d (3)]) -> c (6 N)``: the grid correction of every stage's prediction,
+    stage-major (zeros on the stages without one; :attr:`TrackingOCP.grid_correction`), or None when no stage
+    has one.
+
+    ``c_k = r_{k+1} - F_k(r_k, uff_k) - m_k e`` on a stage of m_k = h_k / dt > 1 periods, with
+    ``e = r_{j+1} - F_j(r_j, uff_j)`` the drift of the last stage j of one period. With it the prediction
+    ``F_k(x_k, u_k) + c_k`` takes r_k with uff_k where m_k periods of the input reference take it.
+    """
+    stages = ocp.corrected_stages
+    if not stages:
+        return None
+    N = ocp.horizon
+    ref, p = ca.SX.sym("ref", NX * (N + 1)), ca.SX.sym("p", NP)
+    extra = [p] + ([ca.SX.sym("d", 3)] if disturbance else [])
+    R = ca.reshape(ref, NX, N + 1)
+    u_ff = input_reference(ocp, disturbance)(ref, *extra)
+    Fs = ocp.stage_discretizations(disturbance)
+    steps = ocp.stage_steps.tolist()
+
+    def model_gap(k: int) -> Any:  # r_{k+1} - F_k(r_k, uff_k)
+        return R[:, k + 1] - Fs[k](R[:, k], u_ff[NU * k : NU * (k + 1)], *extra)
+
+    j = max(k for k in range(N) if steps[k] == 1)
+    drift = model_gap(j)
+    parts = [model_gap(k) - steps[k] * drift if k in stages else ca.SX.zeros(NX) for k in range(N)]
+    names = ["ref", "p"] + (["d"] if disturbance else [])
+    return ca.Function("grid_correction", [ref, *extra], [ca.vertcat(*parts)], names, ["c"])
 
 
 def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> Expressions:
@@ -200,8 +233,12 @@ def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> 
 
     J = kinematics.inverse_kinematics_matrix(ocp.model.symbolic_params(p))
     g: list[Any] = [None] * layout.ng
+    correction = grid_correction(ocp, disturbance)
+    c = None if correction is None else correction(ref, p) if d is None else correction(ref, p, d)
     for k in range(N):
         pred = Fs[k](X(k), U(k), p) if d is None else Fs[k](X(k), U(k), p, d)
+        if c is not None and k in ocp.corrected_stages:
+            pred = pred + c[NX * k : NX * (k + 1)]
         gap = X(k + 1) - pred  # written x_{k+1} - F(x_k, u_k) so that fatrop detects the gaps
         for i in range(NX):
             g[layout.gap[k, i]] = gap[i]
@@ -213,7 +250,7 @@ def expressions(ocp: TrackingOCP, layout: Layout, disturbance: bool = False) -> 
     feedforward = input_reference(ocp, disturbance) if u_ff is not None else None
     return Expressions(
         z=z, ref=ref, p=p, u_prev=u_prev, x_hat=x_hat, f=f, rows=ca.vertcat(*g), F=F, d=d, u_ff=u_ff,
-        feedforward=feedforward, Fs=Fs,
+        feedforward=feedforward, Fs=Fs, correction=correction,
     )
 
 

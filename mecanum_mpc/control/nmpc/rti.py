@@ -169,6 +169,11 @@ class RTIBackend:
         if ex.feedforward is not None:
             args = [self.window, self.p] + ([self.d] if self.has_disturbance else [])
             self._feedforward = bind(ex.feedforward, args, [self.u_ff])
+        self.c = np.zeros(NX * self.N)  # the grid correction of the window, in the gaps
+        self._correction = None
+        if ex.correction is not None:
+            args = [self.window, self.p] + ([self.d] if self.has_disturbance else [])
+            self._correction = bind(ex.correction, args, [self.c])
         theta_ones = np.zeros(ref.shape[0])
         theta_ones[THETA::NX] = 1.0
         self.dq_theta = self.G_ref @ theta_ones  # q changes by 2 pi m dq_theta when the reference turns by 2 pi m
@@ -214,7 +219,7 @@ class RTIBackend:
         self.d[:] = d
         E = self.E.reshape(self.N, 3, NX)  # stage k: E_k column-major
         self.a += np.einsum("kji,j->ki", E, delta).ravel()
-        self.qp.set_gap(self.a)
+        self._set_gap()
         if self._feedforward is not None:  # the input reference at the new wrench, exactly
             self._set_input_reference()
 
@@ -223,6 +228,13 @@ class RTIBackend:
         assert self._feedforward is not None and self.G_ff is not None
         self._feedforward[1]()
         self.q_prep = self.q_window + self.G_ff @ self.u_ff
+        if self._correction is not None:
+            self._correction[1]()
+            self._set_gap()
+
+    def _set_gap(self) -> None:
+        """The QP's gaps: the linearization's affine terms, with the grid correction when the problem has one."""
+        self.qp.set_gap(self.a if self._correction is None else self.a + self.c)
 
     def _linearize(self) -> None:
         lay = self.layout
@@ -232,7 +244,7 @@ class RTIBackend:
         Ax = self.qp.Ax
         Ax[:] = self.Ax_template
         Ax[self._positions] = self._coefficients * np.concatenate([self.A_nz, self.B_nz])
-        self.qp.set_gap(self.a)
+        self._set_gap()
         self.qp.set_matrix()
 
     def prepare(self, z_guess: np.ndarray, warm: bool, window: np.ndarray, u_prev: np.ndarray) -> None:
