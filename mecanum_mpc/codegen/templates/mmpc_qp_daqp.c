@@ -40,6 +40,9 @@
 #define OUT_OF_BUDGET (-200)         /* ldp_solve: the step's budget ran out (usol, zsol: the best so far) */
 #define DAQP_ITER_LIMIT_FLAG (-4)    /* DAQP's exit flag when it hits its iteration limit */
 #define DEADLINE_CHUNK 10            /* with a deadline, DAQP runs this many iterations between clock readings */
+#ifndef MMPC_WARM_FRACTION
+#define MMPC_WARM_FRACTION 0.8 /* the share of the time left that factoring the warm rows may take */
+#endif
 
 /* the new stage of an old stage's active rows after the shift by one period (-1: none; k - 1 when uniform) */
 static const int warm_stage_map[NH + 1] = MMPC_WARM_STAGE_INIT;
@@ -278,13 +281,13 @@ static int deadline_chunk(const mmpc_route *q, const mmpc_solver *s)
     return left > q->est_iter ? (int)(left / q->est_iter) : 1;
 }
 
-/* With a deadline: keep at most the warm rows whose factorization (est_factor w^2 (n + w)) fits in half of the
+/* With a deadline: keep at most the warm rows whose factorization (est_factor w^2 (n + w)) fits in MMPC_WARM_FRACTION of the
  * time left, the earliest stages' first (they shape the input applied now); the others start inactive, and
  * DAQP adds back those it needs one iteration at a time, with the clock read between chunks. The slack bounds
  * (soft: the first nwheel rows) always stay. Returns the active rows kept. */
 static int cap_warm_rows(mmpc_route *q, const mmpc_solver *s, int soft, int n, int m, int nact)
 {
-    double left = 0.5 * (s->budget_time - (mmpc_clock_s() - s->t_start));
+    double left = MMPC_WARM_FRACTION * (s->budget_time - (mmpc_clock_s() - s->t_start));
     int keep = 0, j, stage, fixed = soft ? q->nwheel : 0;
     (void)m;
     if (q->est_factor <= 0.0)
