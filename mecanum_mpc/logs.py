@@ -14,6 +14,12 @@ Note that ``vx, vy, omega`` here are the state's robot-frame velocities; a traje
 without all three (a robot that logs its poses only) is read with them differentiated from the poses, and its
 ``meta["velocities"]`` says so.
 
+A *sensor log* (NPZ) holds what a robot records instead of its state: the torques ``T1..T4`` applied from each
+time ``t`` on, and the raw sensor streams at their own times (``encoders_t``, ``encoders_counts`` (k, 4) cumulative
+counts; ``gyro_t``, ``gyro_rate``; ``pose_t`` (the time each pose was taken), ``pose`` (k, 3), ``pose_arrival``),
+with the sensors' settings in ``meta["sensors"]`` (what :meth:`mecanum_mpc.sensing.Sensors.to_toml` holds). A run
+with sensors written as NPZ holds both its states and its streams. :func:`load_log` reads either kind.
+
 A log can also be a ROS 2 bag (``.mcap``, ``.db3``, or a bag folder to read) on standard topics and types, with the
 optional ``rosbags`` package (:mod:`mecanum_mpc.bags`, docs/logs.md).
 """
@@ -38,7 +44,8 @@ if TYPE_CHECKING:
     from .params import RobotParams
     from .sim import SimResult
 
-__all__ = ["LOG_COLUMNS", "REFERENCE_COLUMNS", "RunLog", "from_result", "write_log", "read_log"]
+__all__ = ["LOG_COLUMNS", "REFERENCE_COLUMNS", "STREAM_KEYS", "RunLog", "SensorLog", "from_result", "write_log",
+           "read_log", "read_sensor_log", "load_log"]
 
 #: The required columns, in the order they are written.
 STATE_COLUMNS: tuple[str, ...] = ("x", "y", "theta", "vx", "vy", "omega")
@@ -56,6 +63,11 @@ RECORD_FIELDS: tuple[str, ...] = (
     "status", "success", "iterations", "solve_time_s", "fallback", "clamped", "u_commanded", "x_pred",
 )
 SUFFIXES = (".csv", ".npz")
+#: The raw sensor streams' arrays (NPZ), by sensor: times first.
+STREAMS: dict[str, tuple[str, ...]] = {"encoders": ("encoders_t", "encoders_counts"), "gyro": ("gyro_t", "gyro_rate"),
+                                        "pose": ("pose_t", "pose", "pose_arrival")}
+STREAM_KEYS: tuple[str, ...] = tuple(k for keys in STREAMS.values() for k in keys)
+_STREAM_WIDTH = {"encoders_counts": 4, "pose": 3}
 #: A CSV line that starts so holds (part of) the log's ``meta`` as a JSON object.
 META_PREFIX = "# meta: "
 
@@ -97,6 +109,86 @@ class RunLog:
         return int(self.t.shape[0])
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class SensorLog:
+    """A sensor log (see the module docstring): the applied torques and the raw sensor streams, no state.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,)
+        The control times, s, strictly increasing.
+    u : ndarray, shape (n, 4)
+        The torques applied from ``t[k]`` until ``t[k + 1]``, N m.
+    streams : dict of ndarray
+        The streams present (:data:`STREAM_KEYS`): each sensor's times strictly increasing, its values finite;
+        encoder counts integers.
+    meta : dict
+        What the run was; ``meta["sensors"]`` the sensors' settings (the encoders' ``counts_per_rev``).
+    source : str
+    """
+
+    t: np.ndarray
+    u: np.ndarray
+    streams: dict[str, np.ndarray]
+    meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        source = self.source or "sensor log"
+        n = self.t.shape[0] if self.t.ndim == 1 else -1
+        if n < 2 or self.u.shape != (n, 4):
+            raise ValueError(f"{source}: t (n,) and u (n, 4) with n >= 2 expected, got {self.t.shape}, {self.u.shape}")
+        if not (np.all(np.isfinite(self.t)) and np.all(np.isfinite(self.u))):
+            raise ValueError(f"{source}: a time or torque entry is not finite")
+        if np.any(np.diff(self.t) <= 0):
+            k = int(np.argmax(np.diff(self.t) <= 0)) + 1
+            raise ValueError(f"{source}: t = {float(self.t[k])!r} (data row {k + 1}) does not increase")
+        _check_streams(self.streams, source)
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def has(self, sensor: str) -> bool:
+        """Whether the log holds the stream of ``sensor`` ("encoders", "gyro", "pose")."""
+        return all(k in self.streams for k in STREAMS[sensor][:2])
+
+
+def _check_streams(streams: dict[str, np.ndarray], source: str) -> None:
+    """Each sensor's arrays complete, of matching lengths, finite, its times strictly increasing."""
+    present = [name for name, keys in STREAMS.items() if any(k in streams for k in keys[:2])]
+    if not present:
+        raise ValueError(f"{source}: no sensor streams (expected {', '.join(STREAM_KEYS[:-1])})")
+    for name in present:
+        times, values = STREAMS[name][:2]
+        if times not in streams or values not in streams:
+            missing = times if times not in streams else values
+            raise ValueError(f"{source}: the {name} stream lacks its {missing!r} array")
+        t, v = np.asarray(streams[times]), np.asarray(streams[values])
+        width = _STREAM_WIDTH.get(values)
+        shape = (t.shape[0],) if width is None else (t.shape[0], width)
+        if t.ndim != 1 or v.shape != shape or t.shape[0] < 2:
+            raise ValueError(f"{source}: {times} (k,) and {values} {shape} with k >= 2 expected, got {t.shape}, "
+                             f"{v.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+            raise ValueError(f"{source}: a {name} entry is not finite")
+        if np.any(np.diff(t) <= 0):
+            k = int(np.argmax(np.diff(t) <= 0)) + 1
+            raise ValueError(f"{source}: {times}[{k}] = {float(t[k])!r} does not increase")
+        if name == "encoders" and not np.issubdtype(v.dtype, np.integer) and not np.all(v == np.round(v)):
+            raise ValueError(f"{source}: encoders_counts must be whole counts")
+
+
+def sensor_log(log: "RunLog | SimResult", meta: dict[str, Any] | None = None) -> SensorLog:
+    """The sensor log within a run log (or a run): its torques and the streams its record holds; ValueError
+    when it holds none."""
+    if not isinstance(log, RunLog):
+        log = from_result(log, meta)
+    streams = {k: v for k, v in log.record.items() if k in STREAM_KEYS}
+    if not streams:
+        raise ValueError(f"{log.source or 'the log'}: no sensor streams (a run with sensors records them)")
+    return SensorLog(log.t.copy(), log.u.copy(), streams, dict(log.meta), log.source)
+
+
 def from_result(result: "SimResult", meta: dict[str, Any] | None = None) -> RunLog:
     """The log of a simulated run: the measured states, the applied torques, the reference, the solver record."""
     if result.x_measured is None:
@@ -125,7 +217,7 @@ def from_result(result: "SimResult", meta: dict[str, Any] | None = None) -> RunL
 
 
 def write_log(
-    log: "RunLog | SimResult",
+    log: "RunLog | SensorLog | SimResult",
     path: str | Path,
     *,
     params: "RobotParams | None" = None,
@@ -138,10 +230,15 @@ def write_log(
     (:func:`mecanum_mpc.bags.write_bag`) takes the wheels' geometry from ``params`` (default: the robot the log's
     metadata records) and its names from ``topics``; it keeps no solver record.
     """
-    if not isinstance(log, RunLog):
-        log = from_result(log)
     path = Path(path)
     suffix = path.suffix.lower()
+    if isinstance(log, SensorLog):
+        if suffix != ".npz":
+            raise ValueError(f"log file {str(path)!r}: a sensor log is written as .npz (its streams have rates "
+                             "of their own)")
+        return atomic_write(path, lambda tmp: _write_sensor_npz(log, tmp))
+    if not isinstance(log, RunLog):
+        log = from_result(log)
     if suffix in bags.BAG_SUFFIXES or suffix == "":
         return bags.write_bag(path, log.t, log.x, log.u, log.reference, log.meta, params=params, topics=topics)
     if suffix not in SUFFIXES:
@@ -174,6 +271,84 @@ def _write_npz(log: RunLog, tmp: str) -> None:
     arrays["meta"] = np.array(json.dumps(log.meta, default=str))
     with open(tmp, "wb") as fh:  # an open file: np.savez would otherwise append ".npz" to the name
         np.savez_compressed(fh, allow_pickle=False, **arrays)
+
+
+def _write_sensor_npz(log: SensorLog, tmp: str) -> None:
+    arrays: dict[str, np.ndarray] = {"t": log.t}
+    arrays.update({name: log.u[:, i] for i, name in enumerate(TORQUE_COLUMNS)})
+    arrays.update(log.streams)
+    arrays["meta"] = np.array(json.dumps(log.meta, default=str))
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, allow_pickle=False, **arrays)
+
+
+def load_log(
+    path: str | Path, *, topics: bags.BagTopics | None = None, params: "RobotParams | None" = None
+) -> "RunLog | SensorLog":
+    """A log of either kind: a :class:`SensorLog` when the file holds sensor streams (an NPZ; its state
+    columns, when it has them too, are then not read), else :func:`read_log`'s run log.
+
+    Raises
+    ------
+    ValueError
+        Those of :func:`read_log` and :func:`read_sensor_log`; an NPZ with neither the state columns nor sensor
+        streams names both.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".npz" and path.is_file():
+        keys = _npz_keys(path)
+        if any(k in keys for k in STREAM_KEYS):
+            return read_sensor_log(path)
+        if not any(c in keys for c in STATE_COLUMNS[:3]):
+            raise ValueError(f"log {str(path)!r} holds neither the state columns (x, y, theta; vx, vy, omega "
+                             f"optional) nor sensor streams ({', '.join(STREAM_KEYS[:-1])}): nothing to fit")
+    return read_log(path, topics=topics, params=params)
+
+
+def _npz_keys(path: Path) -> list[str]:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return list(data.files)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"log {str(path)!r} is not a readable NPZ file: {exc}") from None
+
+
+def read_sensor_log(path: str | Path) -> SensorLog:
+    """Read a sensor log (NPZ): ``t``, ``T1..T4``, the streams present and ``meta``.
+
+    Raises
+    ------
+    ValueError
+        Naming the file: not an NPZ, no torques, no streams, a stream that is incomplete, not finite or not
+        increasing in time.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"log {str(path)!r}: no such file")
+    if path.suffix.lower() != ".npz":
+        raise ValueError(f"log {str(path)!r}: a sensor log is an .npz file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"log {str(path)!r} is not a readable NPZ file: {exc}") from None
+    missing = [c for c in ("t", *TORQUE_COLUMNS) if c not in arrays]
+    if missing:
+        raise ValueError(f"log {str(path)!r}: missing array(s) {', '.join(map(repr, missing))} (a sensor log needs "
+                         f"t and {', '.join(TORQUE_COLUMNS)} next to its streams)")
+    meta: dict[str, Any] = {}
+    if "meta" in arrays:
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except json.JSONDecodeError:
+            raise ValueError(f"log {str(path)!r}: its 'meta' entry is not JSON") from None
+    try:
+        t = np.asarray(arrays["t"], dtype=float)
+        u = np.column_stack([np.asarray(arrays[c], dtype=float) for c in TORQUE_COLUMNS])
+        streams = {k: np.asarray(arrays[k]) for k in STREAM_KEYS if k in arrays}
+    except ValueError as exc:
+        raise ValueError(f"log {str(path)!r}: the arrays do not form a table: {exc}") from None
+    return SensorLog(t, u, streams, meta if isinstance(meta, dict) else {}, str(path))
 
 
 def read_log(

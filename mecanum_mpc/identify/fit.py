@@ -15,7 +15,7 @@ from scipy.stats import norm
 from scipy.stats import t as student_t
 
 from .._util import positive, real
-from ..logs import DIFFERENTIATED, VELOCITIES_KEY, RunLog, read_log
+from ..logs import DIFFERENTIATED, VELOCITIES_KEY, RunLog, SensorLog, load_log
 from ..model import STATE_NAMES, MecanumModel, ModelVariant
 from ..params import RobotParams
 from .checks import (FITTABLE, check_fit, check_intervals, check_motion, check_rank, check_rows, check_sampling,
@@ -24,6 +24,7 @@ from .problem import Data, Problem, prepare, reduced_sensitivity
 from .misfit import NEGLIGIBLE, lag1_correlation, segment_robust_covariance, widen
 from .record import recorded_robot
 from .result import IdentificationResult
+from .sensed_fit import identify_sensed
 from .start import starting_point
 
 __all__ = ["identify"]
@@ -38,13 +39,14 @@ MAX_EVALUATIONS = 200
 
 
 def identify(
-    log: RunLog | str | Path,
+    log: RunLog | SensorLog | str | Path,
     *,
     variant: ModelVariant | str = "seed",
     fit: Sequence[str] = FITTABLE,
     known: RobotParams | None = None,
     segment: float = 2.0,
     level: float = 0.95,
+    counts_per_rev: int | None = None,
 ) -> IdentificationResult:
     """Fit mass, inertia and frictions (or some of them) to a run log.
 
@@ -56,7 +58,10 @@ def identify(
 
     Parameters
     ----------
-    log : RunLog, or the path of a CSV or NPZ log (:func:`mecanum_mpc.logs.read_log`)
+    log : RunLog, SensorLog, or the path of a CSV or NPZ log (:func:`mecanum_mpc.logs.load_log`)
+        A :class:`~mecanum_mpc.logs.SensorLog` (or a file holding sensor streams) is fitted from its streams:
+        encoder counts, gyro rates and poses against the sensors' measurement models, the slip cut out, the gyro
+        bias a nuisance parameter (docs/identification.md, "From sensor logs"); a run log from its states.
     variant : {"seed", "rigid_body"}
         The model to fit.
     fit : sequence of str, default all of ``FITTABLE``
@@ -71,6 +76,8 @@ def identify(
         disturbances the model lacks.
     level : float in (0, 1), default 0.95
         Confidence level of the intervals.
+    counts_per_rev : int, optional
+        A sensor log's encoder counts per revolution (default: the one its ``meta["sensors"]`` records).
 
     Returns
     -------
@@ -84,9 +91,9 @@ def identify(
         log does not separate), naming the parameters and why.
     """
     if isinstance(log, (str, Path)):
-        log = read_log(log)
-    if not isinstance(log, RunLog):
-        raise ValueError(f"log={log!r} must be a RunLog or the path of a .csv or .npz log")
+        log = load_log(log)
+    if not isinstance(log, (RunLog, SensorLog)):
+        raise ValueError(f"log={log!r} must be a RunLog, a SensorLog or the path of a .csv or .npz log")
     source = log.source or "the log"
     model_variant = ModelVariant.parse(variant)
     names = check_fit(fit)
@@ -101,6 +108,12 @@ def identify(
         raise ValueError(f"known={known!r} must be a RobotParams")
     segment = positive(segment, "segment", "s")
     level = real(level, "level", low=0.0, high=1.0, low_open=True, high_open=True)
+    if isinstance(log, SensorLog):
+        check_rows(len(log), source)
+        check_intervals(log.t, source)
+        check_sampling(log.t, known, source)
+        return identify_sensed(log, variant=model_variant, fit=names, known=known, known_from=known_from,
+                               segment=segment, level=level, counts=counts_per_rev)
     check_rows(len(log), source)
     check_intervals(log.t, source)
     check_sampling(log.t, known, source)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..logs import RunLog
+from ..logs import RunLog, SensorLog
 from ..params import RobotParams
 
 __all__ = ["recorded_robot", "GEOMETRY"]
@@ -14,7 +14,7 @@ __all__ = ["recorded_robot", "GEOMETRY"]
 GEOMETRY: tuple[str, ...] = ("wheel_radius", "half_length", "torque_mapping")
 
 
-def recorded_robot(log: RunLog) -> RobotParams | None:
+def recorded_robot(log: RunLog | SensorLog) -> RobotParams | None:
     """The robot of the log's ``meta``, or None when it records none.
 
     ``meta["params"]["values"]`` (what ``mecanum-mpc track --log`` writes), or ``meta["params"]`` /

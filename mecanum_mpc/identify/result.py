@@ -65,6 +65,12 @@ class IdentificationResult:
         alone (``rms_fit`` of the velocities is then against the differentiated ones).
     warnings : tuple of str
         What a reader of the numbers should know (widened intervals, the reason).
+    sensed : dict
+        Empty for a fit on states. For a fit on a sensor log: ``sensors`` (those it held), ``slip_fraction`` (of the
+        intervals, left out as slip), ``samples`` per sensor, ``rms`` per residual channel (encoders rad, gyro
+        rad/s, pose_x, pose_y m, pose_theta rad: the noise the second pass weighed), ``gyro_bias`` (rad/s) and its
+        standard error. ``measured`` then holds the states as the sensors show them (the pose interpolated, the
+        velocities of encoder odometry) and ``rms_one_step`` is NaN (there is no measured state to step from).
     """
 
     params: RobotParams
@@ -88,6 +94,7 @@ class IdentificationResult:
     residual_correlation: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6))
     poses_only: bool = False
     warnings: tuple[str, ...] = ()
+    sensed: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def relative_error(self, truth: RobotParams) -> dict[str, float]:
         """``(fitted - true) / true`` per fitted field."""
@@ -114,7 +121,18 @@ class IdentificationResult:
         lines += ["", f"RMS of the fit ({self.variant} model):  {fit}", f"RMS of one-step predictions: {step}"]
         if self.poses_only:
             lines.append("the log holds poses only: its velocities were differentiated, and the fit weighs the poses")
+        if self.sensed:
+            lines = lines[:-1] + [self._sensed_line()]
         return "\n".join(lines)
+
+    def _sensed_line(self) -> str:
+        s = self.sensed
+        rms = ", ".join(f"{k} {v:.3g}" for k, v in s.get("rms", {}).items())
+        text = (f"from the sensor streams ({', '.join(s.get('sensors', []))}), slip left out in "
+                f"{s.get('slip_fraction', 0.0):.0%} of the log; RMS of the residuals: {rms}")
+        if "gyro_bias" in s:
+            text += f"; gyro bias {s['gyro_bias']:.3g} +- {s['gyro_bias_standard_error']:.2g} rad/s"
+        return text
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values for JSON: the parameters, the uncertainty, the residuals."""
@@ -129,7 +147,7 @@ class IdentificationResult:
             "level": self.level,
             "covariance_log": self.covariance.tolist(),
             "rms_fit": dict(zip(STATE_NAMES, self.rms_fit.tolist())),
-            "rms_one_step": dict(zip(STATE_NAMES, self.rms_one_step.tolist())),
+            "rms_one_step": dict(zip(STATE_NAMES, [v if np.isfinite(v) else None for v in self.rms_one_step.tolist()])),
             "singular_values": self.singular_values.tolist(),
             "known_from": self.known_from,
             "widened": dict(self.widened),
@@ -138,6 +156,7 @@ class IdentificationResult:
             "warnings": list(self.warnings),
             "samples": int(self.t.shape[0]),
             "segments": int(self.segment_starts.shape[0]),
+            "sensed": dict(self.sensed),
         }
 
     def figure(self, states: tuple[int, ...] = (3, 4, 5)) -> Figure:

@@ -1,0 +1,194 @@
+"""Robot parameters from a sensor log (encoder counts, gyro, pose; no velocities): output-error multiple shooting
+on the model with the sensors' measurement models, slip cut out, the gyro bias a nuisance parameter, with the
+same uncertainty as the fit on states (docs/identification.md, "From sensor logs")."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.stats import norm
+from scipy.stats import t as student_t
+
+from ..logs import SensorLog
+from ..model import MecanumModel, ModelVariant
+from ..params import RobotParams
+from .checks import check_motion, noise_std, weak_directions
+from .misfit import NEGLIGIBLE, segment_robust_covariance, widen
+from .problem import reduced_sensitivity
+from .result import IdentificationResult
+from .sensed import CHANNELS, SensedData, counts_per_rev, prepare_sensed, sensed_states
+from .sensed_problem import SensedProblem
+
+__all__ = ["identify_sensed"]
+
+logger = logging.getLogger(__name__)
+
+#: Fits with re-estimated noise weights (the first from the streams' own noise estimates).
+PASSES = 2
+#: Residual evaluations a pass may take.
+MAX_EVALUATIONS = 200
+
+
+class _Cache:
+    """Residuals and Jacobian blocks at the last point asked for."""
+
+    def __init__(self, problem: SensedProblem) -> None:
+        self.problem = problem
+        self._key: tuple[bytes, bytes] | None = None
+        self._value: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def __call__(self, z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        key = (np.asarray(z, dtype=float).tobytes(), np.asarray(w, dtype=float).tobytes())
+        if key != self._key or self._value is None:
+            self._key, self._value = key, self.problem.evaluate(z, w)
+        return self._value
+
+    def jacobian(self, z: np.ndarray, w: np.ndarray) -> object:
+        _, Js, Jg, _ = self(z, w)
+        return self.problem.jacobian(Js, Jg)
+
+
+def _first_noise(data: SensedData) -> np.ndarray:
+    """The channels' noise to start with: the encoders' quantization ``q / sqrt(12)``, the gyro's and the pose's
+    from their second differences (robust: medians)."""
+    sigma = np.full(len(CHANNELS), 1.0)
+    sigma[0] = data.quantum / math.sqrt(12.0)
+    for name, cols in (("gyro", [1]), ("pose", [2, 3, 4])):
+        if name in data.sensors:
+            M, Y = data.arrays[f"M_{name}"], data.arrays[f"Y_{name}"]
+            width = len(cols)
+            values = np.array([Y[e * width:(e + 1) * width, c] for c in range(M.shape[1]) for e in range(M.shape[0])
+                               if M[e, c] > 0])
+            values[:, -1] = np.unwrap(values[:, -1]) if name == "pose" else values[:, -1]
+            est = noise_std(values) if values.shape[0] > 3 else np.ones(width)
+            sigma[cols] = np.maximum(est, 1e-6)
+    return sigma
+
+
+def identify_sensed(
+    log: SensorLog,
+    *,
+    variant: ModelVariant,
+    fit: tuple[str, ...],
+    known: RobotParams,
+    known_from: str,
+    segment: float,
+    level: float,
+    counts: int | None = None,
+) -> IdentificationResult:
+    """Fit ``fit`` to a sensor log (see :func:`~mecanum_mpc.identify.identify`, which checks the options).
+
+    The wheels' slip is found from the encoders alone (:func:`~.sensed.slip_intervals`) and those intervals are
+    cut out: while a wheel slips the body gets less than the logged torque, so no sensor's record of them fits
+    the model. Each remaining stretch is cut into segments from free states; the residuals are every encoder
+    angle, gyro rate and pose (at the time it was taken) against the model's prediction, each channel weighted
+    by its noise (re-estimated from the first pass's residuals).
+    """
+    source = log.source or "the sensor log"
+    quantum = 2.0 * math.pi / counts_per_rev(log, counts)
+    model = MecanumModel(known, variant)
+    data = prepare_sensed(log, model, segment, quantum)
+    used = data.used
+    y = sensed_states(log, data.t[used], quantum, known)[:, :6]
+    check_motion(y, noise_std(y), fit, source)
+    problem = SensedProblem(model, data, fit, known.to_vector())
+    cache = _Cache(problem)
+    z = problem.initial()
+    sigma = _first_noise(data)
+    if not problem.has_pose:
+        sigma[2:] = 1.0
+    nq = len(fit)
+    evaluations, stopped = 0, False
+    valid = problem.valid
+    channel = np.tile(problem.channel, data.segments)
+    for _ in range(PASSES):
+        w = 1.0 / sigma
+        sol = least_squares(lambda zz, w=w: cache(zz, w)[0], z, jac=lambda zz, w=w: cache.jacobian(zz, w),
+                            method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=MAX_EVALUATIONS)
+        z, evaluations, stopped = sol.x, evaluations + int(sol.nfev), sol.status == 0
+        raw = cache(z, w)[0] / w[channel]
+        for c in range(len(CHANNELS)):
+            rows = valid & (channel == c)
+            if np.any(rows):
+                sigma[c] = max(float(np.sqrt(np.mean(raw[rows] ** 2))), 1e-9)
+        logger.info("sensor identification pass: %d evaluations, %s", sol.nfev, sol.message)
+    w = 1.0 / sigma
+    r, Js, Jg, X = cache(z, w)
+    sensitivity = reduced_sensitivity(Js, Jg)
+    names = list(fit) + (["gyro_bias"] if problem.has_gyro else [])
+    weak = weak_directions(sensitivity)
+    if weak:
+        involved = sorted({names[int(i)] for _, d in weak for i in np.flatnonzero(np.abs(d) > 0.3)},
+                          key=names.index)
+        raise ValueError(f"{', '.join(involved)} cannot be identified from {source}: the sensor log does not separate "
+                         f"their effects (the scaled sensitivity's smallest singular value is "
+                         f"{min(v for v, _ in weak):.2g}); excite the robot more, or fit fewer parameters")
+    dof = max(int(np.count_nonzero(valid)) - problem.n_variables, 1)
+    s2 = float(r @ r) / dof
+    gauss_newton = s2 * np.linalg.inv(sensitivity.T @ sensitivity)
+    robust = segment_robust_covariance(sensitivity, r, data.segments)
+    covariance, factor = widen(gauss_newton, robust, data.segments)
+    _, g = problem.split(z)
+    p = problem.params(g)
+    values = {name: float(p[j]) for name, j in zip(fit, problem.index)}
+    se_all = np.sqrt(np.diag(covariance))
+    se_log = se_all[:nq]
+    zq = np.where(factor[:nq] > 1.0, student_t.ppf(0.5 + level / 2.0, max(data.segments - 1, 1)),
+                  norm.ppf(0.5 + level / 2.0))
+    warnings = []
+    slip = float(np.mean(data.slipping))
+    if slip > 0:
+        warnings.append(f"the wheels slip in {slip:.0%} of the log (the encoders' slip residual): those intervals "
+                        "are left out of the fit")
+    if np.any(factor[:nq] > 1.0) and float(np.max(se_log)) > NEGLIGIBLE:
+        worst = int(np.argmax(factor[:nq]))
+        warnings.append(f"the segments disagree more than the sensors' noise explains, so the intervals are widened "
+                        f"(up to {factor[worst]:.3g} times, {fit[worst]}): the model lacks something (missed slip?)")
+    if stopped:
+        warnings.append(f"the least-squares solver stopped at its limit of {MAX_EVALUATIONS} evaluations before "
+                        "converging: the values may not be the best fit")
+    predicted = np.concatenate([X[j, : n + 1, :6] for j, n in enumerate(data.lengths)])
+    residual_rms = {CHANNELS[c]: float(sigma[c]) for c in range(len(CHANNELS))
+                    if np.any(valid & (channel == c))}
+    sensed = {
+        "sensors": list(data.sensors),
+        "slip_fraction": slip,
+        "samples": {name: int(np.count_nonzero(data.arrays[f"M_{name}"])) for name in data.sensors},
+        "rms": residual_rms,
+        "counts_per_rev": int(round(2.0 * math.pi / quantum)),
+    }
+    if problem.has_gyro:
+        sensed["gyro_bias"] = float(g[nq])
+        sensed["gyro_bias_standard_error"] = float(se_all[nq])
+    params = known.replace(**values)
+    result = IdentificationResult(
+        params=params,
+        fitted=fit,
+        variant=variant.value,
+        standard_error={n: values[n] * float(e) for n, e in zip(fit, se_log)},
+        interval={n: (values[n] * float(np.exp(-q * e)), values[n] * float(np.exp(q * e)))
+                  for n, e, q in zip(fit, se_log, zq)},
+        level=level,
+        covariance=covariance[:nq, :nq],
+        rms_one_step=np.full(6, np.nan),
+        rms_fit=np.sqrt(np.mean((predicted - y) ** 2, axis=0)),
+        singular_values=np.linalg.svd(sensitivity, compute_uv=False),
+        t=data.t[used],
+        measured=y,
+        predicted=predicted,
+        segment_starts=np.concatenate([[0], np.cumsum(data.lengths + 1)[:-1]]).astype(int),
+        source=source,
+        iterations=evaluations,
+        known_from=known_from,
+        widened={n: float(f) for n, f in zip(fit, factor[:nq])},
+        residual_correlation=np.zeros(6),
+        warnings=tuple(warnings),
+        sensed=sensed,
+    )
+    for text in result.warnings:
+        logger.info("%s: %s", source, text)
+    return result
+
