@@ -23,7 +23,8 @@ def add_parser(sub: Any) -> None:
     """The ``identify`` subcommand."""
     p = sub.add_parser("identify", help="fit mass, inertia and frictions to a run log")
     p.add_argument("log", type=Path, metavar="LOG",
-                   help="run log, .csv or .npz (t,x,y,theta,vx,vy,omega,T1..T4), or a ROS 2 bag (.mcap, .db3, folder)")
+                   help="run log, .csv or .npz (t,x,y,theta,vx,vy,omega,T1..T4), a sensor log (.npz: T1..T4 and the "
+                        "encoder, gyro and pose streams; fitted from the streams), or a ROS 2 bag (.mcap, .db3, folder)")
     p.add_argument("--variant", choices=("seed", "rigid_body"), default="seed", help="model to fit (default seed)")
     p.add_argument("--known", type=Path, default=None,
                    help="robot TOML: the values of the parameters not fitted (default: the robot the log records; "
@@ -88,7 +89,7 @@ def _toml_keys(path: Path) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     """Identify, write the TOML (and the figure and JSON when asked), then print the table."""
     from ..identify import identify
-    from ..logs import read_log
+    from ..logs import SensorLog, load_log
 
     for path, what in ((args.out, "out"), (args.plot, "plot"), (args.json, "json")):
         check_output(path, what)
@@ -96,8 +97,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {str(args.out)!r} must end in .toml")
     fit = [name.strip() for name in args.fit.split(",") if name.strip()]
     log = read_run(args, args.log, None if args.known is None else load_params(args.known))
-    if isinstance(log, Path):  # a CSV or NPZ log (a bag is read by read_run with its topic and joint names)
-        log = read_log(log)
+    if isinstance(log, Path):  # a CSV or NPZ log, or a sensor log (a bag is read by read_run with its topic names)
+        log = load_log(log)
     known, known_text, notes = known_robot(args, log)
     plant = log.meta.get("plant")
     if plant in ("seed", "rigid_body") and plant != args.variant:
@@ -124,8 +125,12 @@ def run(args: argparse.Namespace) -> int:
     for note in notes + list(result.warnings):
         sys.stderr.write(f"mecanum-mpc: warning: {note}\n")
     # printed last: a reader that stops early (``| head``) cannot cost a file
-    print(f"{result.source}: {result.t.shape[0]} rows, {result.t[-1] - result.t[0]:.3g} s, "
-          f"{result.variant} model, {result.segment_starts.shape[0]} segments")
+    if isinstance(log, SensorLog):
+        print(f"{result.source}: sensor streams ({', '.join(result.sensed['sensors'])}) over "
+              f"{log.t[-1] - log.t[0]:.3g} s, {result.variant} model, {result.segment_starts.shape[0]} segments")
+    else:
+        print(f"{result.source}: {result.t.shape[0]} rows, {result.t[-1] - result.t[0]:.3g} s, "
+              f"{result.variant} model, {result.segment_starts.shape[0]} segments")
     print(f"parameters not fitted from {known_text}")
     print(result.summary())
     print(f"wrote {args.out}")

@@ -57,75 +57,66 @@ class SensedProblem:
         nq = len(self.fit)
         self.ng = nq + (1 if self.has_gyro else 0)
         L, slots = data.length, data.slots
-        s, g = ca.SX.sym("s", len(self.free)), ca.SX.sym("g", self.ng)
-        w = ca.SX.sym("w", len(CHANNELS))
-        U, H = ca.SX.sym("U", 4, L), ca.SX.sym("H", 1, L)
-        inputs: dict[str, Any] = {}
-        for name, width in (("encoders", 4), ("gyro", 1), ("pose", 3)):
-            if name in data.sensors:
-                k = slots[name]
-                inputs[name] = (ca.SX.sym(f"D_{name}", k, L), ca.SX.sym(f"Y_{name}", k * width, L),
-                                ca.SX.sym(f"M_{name}", k, L))
+        g, w = ca.SX.sym("g", self.ng), ca.SX.sym("w", len(CHANNELS))
+        zk, uk, hk = ca.SX.sym("z", NZ), ca.SX.sym("u", 4), ca.SX.sym("h")
+        widths = {"encoders": 4, "gyro": 1, "pose": 3}
+        sensors = [name for name in ("encoders", "gyro", "pose") if name in data.sensors]
+        columns = {name: (ca.SX.sym(f"D_{name}", slots[name]), ca.SX.sym(f"Y_{name}", slots[name] * widths[name]),
+                          ca.SX.sym(f"M_{name}", slots[name])) for name in sensors}
         p = ca.SX(ca.DM(self.p_ref))
         for i, j in enumerate(self.index):
             p[j] = self.p_ref[j] * ca.exp(g[i])
         bias = g[nq] if self.has_gyro else 0
         J = ca.DM(inverse_kinematics_matrix(model.params))
-        uk, hk = ca.SX.sym("u", 4), ca.SX.sym("h")
-        zk = ca.SX.sym("z", NZ)
 
-        def f(z: Any) -> Any:
-            return ca.vertcat(model.symbolic_dynamics(z[0:6], uk, p), ca.mtimes(J, z[3:6]))
+        def rk4(z: Any, h: Any) -> Any:
+            def f(zz: Any) -> Any:
+                return ca.vertcat(model.symbolic_dynamics(zz[0:6], uk, p), ca.mtimes(J, zz[3:6]))
 
-        k1 = f(zk)
-        k2 = f(zk + hk / 2 * k1)
-        k3 = f(zk + hk / 2 * k2)
-        k4 = f(zk + hk * k3)
-        rk4 = ca.Function("rk4", [zk, uk, hk, g], [zk + hk / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-        z0 = ca.SX.zeros(NZ)
-        for i, k in enumerate(self.free):
-            z0[k] = s[i]
-        z, states, residuals, channel = z0, [z0], [], []
-        for k in range(L):
-            u, h = U[:, k], H[0, k]
-            if "encoders" in inputs:
-                D, Y, M = inputs["encoders"]
-                for e in range(slots["encoders"]):
-                    pred = encoder_model(_augment(rk4(z, u, D[e, k], g)))
-                    residuals.append((pred - Y[4 * e:4 * e + 4, k]) * w[0] * M[e, k])
+            k1 = f(z)
+            k2 = f(z + h / 2 * k1)
+            k3 = f(z + h / 2 * k2)
+            k4 = f(z + h * k3)
+            return z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+        residuals, channel = [], []
+        for name in sensors:
+            D, Y, M = columns[name]
+            for e in range(slots[name]):
+                zm = _augment(rk4(zk, D[e]))
+                if name == "encoders":
+                    residuals.append((encoder_model(zm) - Y[4 * e:4 * e + 4]) * w[0] * M[e])
                     channel += [0] * 4
-            if "gyro" in inputs:
-                D, Y, M = inputs["gyro"]
-                for e in range(slots["gyro"]):
-                    pred = gyro_model(_augment(rk4(z, u, D[e, k], g))) + bias
-                    residuals.append((pred - Y[e, k]) * w[1] * M[e, k])
+                elif name == "gyro":
+                    residuals.append((gyro_model(zm) + bias - Y[e]) * w[1] * M[e])
                     channel.append(1)
-            if "pose" in inputs:
-                D, Y, M = inputs["pose"]
-                for e in range(slots["pose"]):
-                    pred = pose_model(_augment(rk4(z, u, D[e, k], g)))
-                    d = pred - Y[3 * e:3 * e + 3, k]
+                else:
+                    d = pose_model(zm) - Y[3 * e:3 * e + 3]
                     d[2] = ca.atan2(ca.sin(d[2]), ca.cos(d[2]))  # a heading error, wrapped
-                    residuals.append(d * w[2:5] * M[e, k])
+                    residuals.append(d * w[2:5] * M[e])
                     channel += [2, 3, 4]
-            z = rk4(z, u, h, g)
-            states.append(z)
-        r = ca.vertcat(*residuals)
-        X = ca.horzcat(*states)
-        args = [s, g, w, U, H] + [a for name in ("encoders", "gyro", "pose") if name in inputs for a in inputs[name]]
-        segment = ca.Function("segment", args, [r, ca.densify(ca.jacobian(r, s)), ca.densify(ca.jacobian(r, g)), X])
-        self._map = segment.map(data.segments)
-        self._inputs = [data.arrays["U"], data.arrays["H"]] + [
-            data.arrays[f"{kind}_{name}"] for name in ("encoders", "gyro", "pose") if name in inputs
-            for kind in ("D", "Y", "M")]
-        self.channel = np.array(channel, dtype=int)
+        per_interval = [a for name in sensors for a in columns[name]]
+        z_next, r = rk4(zk, hk), ca.vertcat(*residuals)
+        # one interval with its sensitivities; the segment chains them (forward sensitivities, in evaluate)
+        interval = ca.Function("interval", [zk, g, w, uk, hk] + per_interval,
+                               [z_next, r] + [ca.densify(ca.jacobian(out, var)) for out in (z_next, r) for var in (zk, g)])
+        self._interval = interval.map(data.segments)
+        S = data.segments
+        self._columns = [[a[:, k::L] for a in [data.arrays["U"], data.arrays["H"]]
+                          + [data.arrays[f"{kind}_{name}"] for name in sensors for kind in ("D", "Y", "M")]]
+                         for k in range(L)]
+        self._pick = np.zeros((NZ, len(self.free)))
+        self._pick[self.free, np.arange(len(self.free))] = 1.0
+        self._rows_interval = len(channel)
+        assert S >= 1
+        self.channel = np.tile(np.array(channel, dtype=int), L)
         self.rows = int(self.channel.shape[0])
         self.n_residuals = self.rows * data.segments
         self.n_variables = len(self.free) * data.segments + self.ng
-        self.valid = self._valid(data, inputs)
+        self.valid = self._valid(data, columns)
 
     @staticmethod
-    def _valid(data: SensedData, inputs: dict[str, Any]) -> np.ndarray:
+    def _valid(data: SensedData, inputs: dict[str, Any]) -> np.ndarray:  # noqa: D401
         """Which residual rows (m,) hold a measurement (the others are empty slots or padding), in the order the
         segment function makes them: interval by interval, the encoders' slots (4 rows each), the gyro's, the
         pose's (3 rows each)."""
@@ -150,14 +141,31 @@ class SensedProblem:
         return np.concatenate([self.data.initial[:, self.free].ravel(), np.zeros(self.ng)])
 
     def evaluate(self, z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(r (m,), dr/ds (S, rows, free), dr/dg (S, rows, ng), states (S, L + 1, 10)) for the weights w (5,)."""
+        """(r (m,), dr/ds (S, rows, free), dr/dg (S, rows, ng), states (S, L + 1, 10)) for the weights w (5,).
+
+        Interval by interval, all segments at once: ``z_{k+1} = F(z_k)`` with the forward sensitivities
+        ``dz_{k+1} = A_k dz_k (+ B_k for g)`` and ``dr_k = C_k dz_k (+ E_k)``."""
         states, g = self.split(z)
-        S, nf = self.data.segments, len(self.free)
-        r, Js, Jg, X = self._map(states, g, w, *self._inputs)
-        Js = np.asarray(Js).reshape(self.rows, nf, S, order="F").transpose(2, 0, 1)
-        Jg = np.asarray(Jg).reshape(self.rows, self.ng, S, order="F").transpose(2, 0, 1)
-        X = np.asarray(X).reshape(NZ, self.data.length + 1, S, order="F").transpose(2, 1, 0)
-        return np.asarray(r).ravel(order="F"), Js, Jg, X
+        S, L, nf, ng, ri = self.data.segments, self.data.length, len(self.free), self.ng, self._rows_interval
+        zk = self._pick @ states  # (10, S)
+        Sz = np.repeat(self._pick[None], S, axis=0)
+        Sg = np.zeros((S, NZ, ng))
+        G, W = np.repeat(g[:, None], S, axis=1), np.repeat(np.asarray(w, float)[:, None], S, axis=1)
+        r = np.empty((S, L, ri))
+        Js, Jg = np.empty((S, L, ri, nf)), np.empty((S, L, ri, ng))
+        X = np.empty((S, L + 1, NZ))
+        X[:, 0] = zk.T
+        for k in range(L):
+            out = self._interval(zk, G, W, *self._columns[k])
+            zn, rk = np.asarray(out[0]), np.asarray(out[1])
+            A, B, C, E = (np.asarray(o).reshape(o.size1(), S, -1).transpose(1, 0, 2) for o in out[2:])
+            r[:, k] = rk.T
+            Js[:, k] = C @ Sz
+            Jg[:, k] = C @ Sg + E
+            Sz, Sg = A @ Sz, A @ Sg + B
+            zk = zn
+            X[:, k + 1] = zn.T
+        return (r.reshape(S, L * ri).ravel(), Js.reshape(S, L * ri, nf), Jg.reshape(S, L * ri, ng), X)
 
     def jacobian(self, Js: np.ndarray, Jg: np.ndarray) -> sp.csr_matrix:
         """The full Jacobian (m, free S + ng), sparse: block diagonal in the segment states, dense in g."""
