@@ -16,7 +16,7 @@ from ..logs import SensorLog
 from ..model import MecanumModel
 from ..params import RobotParams
 
-__all__ = ["SensedData", "prepare_sensed", "counts_per_rev", "slip_intervals", "sensed_states", "CHANNELS"]
+__all__ = ["SensedData", "prepare_sensed", "dilate", "counts_per_rev", "slip_intervals", "sensed_states", "CHANNELS"]
 
 #: The residual channels, in the order of the weights: wheel angles (rad), gyro rate (rad/s), pose X, Y (m), theta.
 CHANNELS: tuple[str, ...] = ("encoders", "gyro", "pose_x", "pose_y", "pose_theta")
@@ -206,8 +206,20 @@ def sensed_states(log: SensorLog, times: np.ndarray, quantum: float, params: Rob
     return out
 
 
-def prepare_sensed(log: SensorLog, model: MecanumModel, segment: float, quantum: float) -> SensedData:
-    """The log's measurements placed for the fit: slip cut out, the rest in segments of about ``segment`` s.
+def dilate(flags: np.ndarray, t: np.ndarray, margin: float) -> np.ndarray:
+    """Interval flags (n - 1,) widened by ``margin`` s on both sides."""
+    out = flags.copy()
+    for k in np.flatnonzero(flags):
+        lo = int(np.searchsorted(t, t[k] - margin, side="right")) - 1
+        hi = int(np.searchsorted(t, t[k + 1] + margin, side="left"))
+        out[max(lo, 0):max(hi, 0)] = True
+    return out
+
+
+def prepare_sensed(log: SensorLog, model: MecanumModel, segment: float, quantum: float,
+                   also: np.ndarray | None = None) -> SensedData:
+    """The log's measurements placed for the fit: slip cut out (and the intervals ``also`` flags, (n - 1,)
+    bool), the rest in segments of about ``segment`` s.
 
     Raises
     ------
@@ -220,6 +232,8 @@ def prepare_sensed(log: SensorLog, model: MecanumModel, segment: float, quantum:
                          "check); this log has only " + ", ".join(s for s in ("gyro", "pose") if log.has(s)))
     t = log.t
     slipping, _ = slip_intervals(log, model, quantum)
+    if also is not None:
+        slipping = slipping | also
     segs = _stretches(slipping, t, segment)
     if not segs:
         raise ValueError(f"{source}: the wheels slip in {slipping.mean():.0%} of the log and no stretch of "

@@ -19,7 +19,7 @@ from .checks import check_motion, noise_std, weak_directions
 from .misfit import NEGLIGIBLE, segment_robust_covariance, widen
 from .problem import reduced_sensitivity
 from .result import IdentificationResult
-from .sensed import CHANNELS, SensedData, counts_per_rev, prepare_sensed, sensed_states
+from .sensed import SLIP_MARGIN, CHANNELS, SensedData, counts_per_rev, dilate, prepare_sensed, sensed_states
 from .sensed_problem import SensedProblem
 
 __all__ = ["identify_sensed"]
@@ -30,6 +30,9 @@ logger = logging.getLogger(__name__)
 PASSES = 2
 #: Residual evaluations a pass may take.
 MAX_EVALUATIONS = 200
+#: After the first pass, an interval with an encoder residual beyond this many quantization standard deviations
+#: is slip the slip residual did not show (slip along a body motion: all four wheels at once) and is cut too.
+RESIDUAL_SIGMAS = 6.0
 
 
 class _Cache:
@@ -49,6 +52,18 @@ class _Cache:
     def jacobian(self, z: np.ndarray, w: np.ndarray) -> object:
         _, Js, Jg, _ = self(z, w)
         return self.problem.jacobian(Js, Jg)
+
+
+def _encoder_outliers(problem: SensedProblem, r: np.ndarray, w: np.ndarray, limit: float) -> np.ndarray:
+    """The control intervals (n - 1,) bool whose encoder residuals (unweighted, rad) exceed ``limit``."""
+    data = problem.data
+    ri = problem.rows // data.length
+    raw = np.abs(r.reshape(data.segments, data.length, ri) / w[problem.channel[:ri]])
+    bad = np.any((raw > limit) & (problem.channel[:ri] == 0), axis=2)
+    out = np.zeros(data.t.shape[0] - 1, dtype=bool)
+    for j, (a, n) in enumerate(zip(data.starts, data.lengths)):
+        out[a:a + n] |= bad[j, :n]
+    return out
 
 
 def _first_noise(data: SensedData) -> np.ndarray:
@@ -95,28 +110,41 @@ def identify_sensed(
     y = sensed_states(log, data.t[used], quantum, known)[:, :6]
     check_motion(y, noise_std(y), fit, source)
     problem = SensedProblem(model, data, fit, known.to_vector())
-    cache = _Cache(problem)
     z = problem.initial()
     sigma = _first_noise(data)
     if not problem.has_pose:
         sigma[2:] = 1.0
     nq = len(fit)
     evaluations, stopped = 0, False
-    valid = problem.valid
-    channel = np.tile(problem.channel, data.segments)
-    for _ in range(PASSES):
+    for rescreen in range(PASSES):
+        cache = _Cache(problem)
+        valid = problem.valid
+        channel = np.tile(problem.channel, data.segments)
         w = 1.0 / sigma
         sol = least_squares(lambda zz, w=w: cache(zz, w)[0], z, jac=lambda zz, w=w: cache.jacobian(zz, w),
                             method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=MAX_EVALUATIONS)
         z, evaluations, stopped = sol.x, evaluations + int(sol.nfev), sol.status == 0
-        raw = cache(z, w)[0] / w[channel]
+        r = cache(z, w)[0]
+        raw = r / w[channel]
         for c in range(len(CHANNELS)):
             rows = valid & (channel == c)
             if np.any(rows):
                 sigma[c] = max(float(np.sqrt(np.mean(raw[rows] ** 2))), 1e-9)
         logger.info("sensor identification pass: %d evaluations, %s", sol.nfev, sol.message)
+        if rescreen == 0:
+            flagged = _encoder_outliers(problem, r, w, RESIDUAL_SIGMAS * data.quantum / math.sqrt(12.0))
+            if np.any(flagged):
+                _, g = problem.split(z)
+                data = prepare_sensed(log, model, segment, quantum, also=dilate(flagged, data.t, SLIP_MARGIN))
+                problem = SensedProblem(model, data, fit, known.to_vector())
+                z = np.concatenate([problem.initial()[:-problem.ng], g])
+                sigma[0] = data.quantum / math.sqrt(12.0)
+    used = data.used
+    y = sensed_states(log, data.t[used], quantum, known)[:, :6]
+    valid = problem.valid
+    channel = np.tile(problem.channel, data.segments)
     w = 1.0 / sigma
-    r, Js, Jg, X = cache(z, w)
+    r, Js, Jg, X = _Cache(problem)(z, w)
     sensitivity = reduced_sensitivity(Js, Jg)
     names = list(fit) + (["gyro_bias"] if problem.has_gyro else [])
     weak = weak_directions(sensitivity)
