@@ -236,7 +236,8 @@ def write_log(
         if suffix != ".npz":
             raise ValueError(f"log file {str(path)!r}: a sensor log is written as .npz (its streams have rates "
                              "of their own)")
-        return atomic_write(path, lambda tmp: _write_sensor_npz(log, tmp))
+        sensed = log
+        return atomic_write(path, lambda tmp: _write_sensor_npz(sensed, tmp))
     if not isinstance(log, RunLog):
         log = from_result(log)
     if suffix in bags.BAG_SUFFIXES or suffix == "":

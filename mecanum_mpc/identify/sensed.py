@@ -176,12 +176,12 @@ def _place(times: np.ndarray, values: np.ndarray, interval: np.ndarray, segs: li
     D, M = np.zeros((slots, S * L)), np.zeros((slots, S * L))
     Y = np.zeros((slots * width, S * L))
     fill = np.zeros(S * L, dtype=int)
-    for i in keep:
-        c = cols[i]
-        e = fill[c]
+    for m in keep:
+        c = int(cols[m])
+        e = int(fill[c])
         fill[c] += 1
-        D[e, c] = times[i] - t[interval[i]]
-        Y[e * width:(e + 1) * width, c] = values[i]
+        D[e, c] = times[m] - t[interval[m]]
+        Y[e * width:(e + 1) * width, c] = values[m]
         M[e, c] = 1.0
     return slots, D, Y, M
 

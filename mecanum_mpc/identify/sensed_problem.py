@@ -60,7 +60,7 @@ class SensedProblem:
         g, w = ca.SX.sym("g", self.ng), ca.SX.sym("w", len(CHANNELS))
         zk, uk, hk = ca.SX.sym("z", NZ), ca.SX.sym("u", 4), ca.SX.sym("h")
         widths = {"encoders": 4, "gyro": 1, "pose": 3}
-        sensors = [name for name in ("encoders", "gyro", "pose") if name in data.sensors]
+        sensors: list[str] = [name for name in ("encoders", "gyro", "pose") if name in data.sensors]
         columns = {name: (ca.SX.sym(f"D_{name}", slots[name]), ca.SX.sym(f"Y_{name}", slots[name] * widths[name]),
                           ca.SX.sym(f"M_{name}", slots[name])) for name in sensors}
         p = ca.SX(ca.DM(self.p_ref))
