@@ -104,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
     if plant in ("seed", "rigid_body") and plant != args.variant:
         notes.append(f"{log.source} records a {plant} plant; fitting the {args.variant} model (--variant {plant} "
                      "fits the other)")
+    if not isinstance(log, SensorLog) and log.meta.get("state_estimator"):
+        notes.append(f"the states of {log.source} are the {log.meta['state_estimator']} estimate, made with the "
+                     "model's parameters, so the fit leans toward them; write the log as .npz to keep the raw "
+                     "sensor streams, which identify then fits instead")
     start = time.perf_counter()
     result = identify(log, variant=args.variant, fit=fit, known=known, segment=args.segment)
     logger.info("identified in %.2f s", time.perf_counter() - start)
