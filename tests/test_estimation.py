@@ -23,6 +23,35 @@ SENSORS = realistic(seed=0)
 NEES_BAND = (chi2.ppf(0.025, 6), chi2.ppf(0.975, 6))  # one 6-dof NEES sample's 95 % interval
 
 
+def nees_series(res, t_min=5.0):
+    """The NEES e' C^-1 e of every control step with t >= t_min (the metric's samples), heading error wrapped."""
+    k = res.t_u >= t_min - 1e-12
+    e = res.x_true_u[k] - res.x_estimated[k]
+    e[:, 2] = np.arctan2(np.sin(e[:, 2]), np.cos(e[:, 2]))
+    return np.array([ej @ np.linalg.solve(cj, ej) for ej, cj in zip(e, res.estimate_covariance[k])])
+
+
+def independent_samples(series):
+    """How many independent samples a correlated series is worth: n / tau, tau = 1 + 2 sum rho_k, its integrated
+    autocorrelation time (the autocorrelations summed up to the first that is not positive)."""
+    x = np.asarray(series, float) - np.mean(series)
+    n = x.shape[0]
+    rho = np.correlate(x, x, "full")[n - 1:] / float(x @ x)
+    tau = 1.0
+    for r in rho[1:]:
+        if r <= 0:
+            break
+        tau += 2.0 * r
+    return n / tau
+
+
+def honest_band(series, dim, level=0.95):
+    """The ``level`` band of the mean of NEES samples of dimension ``dim`` for a consistent estimator: that of
+    chi2(n dim) / n with n the independent samples (:func:`independent_samples`)."""
+    n = independent_samples(series)
+    return chi2.ppf((1 - level) / 2, n * dim) / n, chi2.ppf((1 + level) / 2, n * dim) / n, n
+
+
 @functools.cache
 def _run(controller: str, **kind):
     """One closed loop on the nominal lemniscate through an EKF: (metrics, result, estimator)."""
@@ -66,11 +95,36 @@ def test_the_ekf_fuses_better_than_the_pose_sensor_and_is_consistent():
     assert m["estimation_rmse_position_settled"] < SENSORS.pose.noise[0]
     assert m["nees_dim"] == 6
     assert NEES_BAND[0] <= m["nees_mean"] <= NEES_BAND[1]
+    lo, hi, n = honest_band(nees_series(res), 6)
+    assert n >= 3 and m["nees_mean"] == pytest.approx(float(np.mean(nees_series(res))), rel=1e-9)
+    assert m["nees_mean"] <= hi  # never overconfident
     assert est.rejected["outlier"] == 0 and sum(res.rejected.values()) == 0
     # the pose's normalized innovations: chi-squared(3), mean 3
     assert 2.5 < np.mean(est.nis["pose"]) < 3.5
     # the estimate's own x equals what the controller was given
     np.testing.assert_array_equal(res.x_estimated, res.x_measured)
+
+
+def test_the_honest_band_counts_independent_samples():
+    """Independent chi2(6) draws count about once each; each draw held for 5 samples counts once in 5; the band
+    of the mean of n independent draws holds their mean about 95 % of the time (500 trials)."""
+    rng = np.random.default_rng(0)
+    iid = rng.chisquare(6, 2000)
+    assert 0.85 * 2000 < independent_samples(iid) <= 2000
+    assert independent_samples(np.repeat(iid[:400], 5)) == pytest.approx(400, rel=0.2)
+    held = [lo <= m <= hi for m, (lo, hi, _) in ((s.mean(), honest_band(s, 6)) for s in rng.chisquare(6, (500, 40)))]
+    assert 0.9 <= np.mean(held) <= 0.99
+
+
+@pytest.mark.xfail(strict=True, reason="overcautious on the model plant: mean NEES 1.8 against the honest band "
+                   "[3.3, 9.5]; its velocities' errors are 0.1-0.4 of their variance at any process noise "
+                   "(docs/estimation.md, 'Consistency, honestly counted')")
+def test_the_ekfs_mean_nees_lies_within_the_honest_band():
+    """The issue's bound, honestly counted: the mean of the settled NEES within the 95 % band of chi2(n d)/n, n the
+    independent samples (40 steps at 0.05 s with an integrated autocorrelation time of about 8 steps: about 5)."""
+    m, res, _ = _run("mpc")
+    lo, hi, _ = honest_band(nees_series(res), 6)
+    assert lo <= m["nees_mean"] <= hi
 
 
 def test_the_mpc_through_the_ekf_settles_within_twice_the_estimation_error():
