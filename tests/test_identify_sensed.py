@@ -43,6 +43,8 @@ def slip_log(tmp_path_factory):
     plant = SlipPlant(TRUTH)
     res, log = sensor_run(plant, 8.0, seed=1)
     path = logs.write_log(log, root / "slip.npz")
+    # the same run's states as a CSV that says they are an estimator's (what track --sensors --estimator writes)
+    logs.write_log(logs.from_result(res, meta={**log.meta, "state_estimator": "ekf"}), root / "estimated.csv")
     return root, path, log, plant
 
 
@@ -93,6 +95,15 @@ def test_bad_sensor_logs_are_refused_naming_the_problem(slip_log):
     only_gyro = {k: v for k, v in log.streams.items() if k.startswith("gyro")}
     with pytest.raises(ValueError, match="needs the encoder counts"):
         identify(dataclasses.replace(log, streams=only_gyro), known=START)
+
+
+def test_a_log_of_estimated_states_says_the_fit_leans_toward_the_model(slip_log, capsys):
+    root, _, _, _ = slip_log
+    status = main(["identify", str(root / "estimated.csv"), "--fit", "mass,viscous_friction", "--out",
+                   str(root / "states.toml")])
+    err = capsys.readouterr().err
+    assert status == 0
+    assert "are the ekf estimate, made with the model's parameters" in err and ".npz" in err
 
 
 def test_the_slip_residual_flags_the_plants_slip(slip_log):
