@@ -22,12 +22,12 @@ TRUTH = RobotParams()
 START = TRUTH.replace(mass=14.0, inertia=0.3, viscous_friction=1.5, rotational_friction=0.1)
 
 
-def sensor_run(plant, duration, seed, level=0.8):
-    """An excitation run (random torques up to ``level`` times the limit) with the realistic suite, as a
-    sensor log that records its sensors and its robot."""
+def sensor_run(plant, duration, seed, level=0.8, **pose):
+    """An excitation run (random torques up to ``level`` times the limit) with the realistic suite (its pose
+    sensor changed by ``pose``), as a sensor log that records its sensors and its robot."""
     model = MecanumModel(TRUTH)
     t, u = excitation(duration, 0.01, TRUTH.torque_max, level=level, seed=seed)
-    sensors = SENSORS.replace(seed=seed)
+    sensors = SENSORS.replace(seed=seed, pose=dataclasses.replace(SENSORS.pose, **pose))
     res = simulate(OpenLoop(model, t, u), trajectory.line(), np.zeros(6), duration=duration, dt=0.01, plant=plant,
                    sensors=sensors)
     meta = {"sensors": dataclasses.asdict(sensors), "params": {"values": dataclasses.asdict(TRUTH)}}
@@ -163,3 +163,19 @@ def test_the_intervals_cover_the_slip_plants_mass_and_inertia(seed):
         assert abs(value / getattr(TRUTH, name) - 1) < 0.05
         lo, hi = result.interval[name]
         assert lo <= getattr(TRUTH, name) <= hi, (name, lo, hi)
+
+
+@pytest.mark.slow
+def test_pose_outliers_are_left_out():
+    """3 % of the poses 0.3 m off: at least as many poses are left out after the first pass, and mass and inertia
+    stay within 0.1 %."""
+    res, log = sensor_run(SlipPlant(TRUTH), 6.0, seed=5, outlier_rate=0.03, outlier_size=0.3)
+    poses = [r for r in res.sensor_log if r.kind == "pose"]
+    tp, pose = np.array([r.t for r in poses]), np.array([r.pose for r in poses])
+    off = np.hypot(pose[:, 0] - np.interp(tp, res.t, res.x[:, 0]), pose[:, 1] - np.interp(tp, res.t, res.x[:, 1]))
+    assert np.count_nonzero(off > 0.1) >= 2
+    result = identify(log, known=START, segment=1.0)
+    assert result.sensed["pose_outliers"] >= np.count_nonzero(off > 0.1)
+    assert any("outliers" in w for w in result.warnings)
+    for name in ("mass", "inertia"):
+        assert abs(getattr(result.params, name) / getattr(TRUTH, name) - 1) < 1e-3

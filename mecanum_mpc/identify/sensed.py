@@ -217,9 +217,9 @@ def dilate(flags: np.ndarray, t: np.ndarray, margin: float) -> np.ndarray:
 
 
 def prepare_sensed(log: SensorLog, model: MecanumModel, segment: float, quantum: float,
-                   also: np.ndarray | None = None) -> SensedData:
+                   also: np.ndarray | None = None, pose_keep: np.ndarray | None = None) -> SensedData:
     """The log's measurements placed for the fit: slip cut out (and the intervals ``also`` flags, (n - 1,)
-    bool), the rest in segments of about ``segment`` s.
+    bool), the rest in segments of about ``segment`` s; only the poses ``pose_keep`` (k,) bool marks, if given.
 
     Raises
     ------
@@ -250,7 +250,8 @@ def prepare_sensed(log: SensorLog, model: MecanumModel, segment: float, quantum:
     if log.has("gyro"):
         streams["gyro"] = (np.asarray(log.streams["gyro_t"], float), np.asarray(log.streams["gyro_rate"], float)[:, None])
     if log.has("pose"):
-        streams["pose"] = (np.asarray(log.streams["pose_t"], float), np.asarray(log.streams["pose"], float))
+        keep = slice(None) if pose_keep is None else np.asarray(pose_keep, dtype=bool)
+        streams["pose"] = (np.asarray(log.streams["pose_t"], float)[keep], np.asarray(log.streams["pose"], float)[keep])
     for name, (times, values) in streams.items():
         slots[name], arrays[f"D_{name}"], arrays[f"Y_{name}"], arrays[f"M_{name}"] = _place(
             times, values, _slot(times, t), segs, t, L)

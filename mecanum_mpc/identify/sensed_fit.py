@@ -30,6 +30,9 @@ logger = logging.getLogger(__name__)
 PASSES = 2
 #: Residual evaluations a pass may take.
 MAX_EVALUATIONS = 200
+#: After the first pass, a pose whose position residual exceeds this many robust standard deviations (the median
+#: absolute residual's) is an outlier and is left out.
+POSE_OUTLIER_SIGMAS = 5.0
 #: After the first pass, an interval with an encoder residual beyond this many quantization standard deviations
 #: is slip the slip residual did not show (slip along a body motion: all four wheels at once) and is cut too.
 RESIDUAL_SIGMAS = 6.0
@@ -64,6 +67,26 @@ def _encoder_outliers(problem: SensedProblem, r: np.ndarray, w: np.ndarray, limi
     for j, (a, n) in enumerate(zip(data.starts, data.lengths)):
         out[a:a + n] |= bad[j, :n]
     return out
+
+
+def _pose_outliers(log: SensorLog, data: SensedData, X: np.ndarray) -> np.ndarray | None:
+    """The pose readings (k,) bool that are outliers against the first pass's predictions (the position residual
+    beyond :data:`POSE_OUTLIER_SIGMAS` robust standard deviations); None without a pose stream."""
+    if "pose" not in data.sensors:
+        return None
+    tp, pose = np.asarray(log.streams["pose_t"], float), np.asarray(log.streams["pose"], float)
+    residual = np.full(tp.shape[0], np.nan)
+    for j, (a, n) in enumerate(zip(data.starts, data.lengths)):
+        times = data.t[a:a + n + 1]
+        inside = (tp >= times[0]) & (tp <= times[-1])
+        for c in (0, 1):
+            d = np.interp(tp[inside], times, X[j, : n + 1, c]) - pose[inside, c]
+            residual[inside] = np.hypot(np.nan_to_num(residual[inside]), d) if c else np.abs(d)
+    seen = np.isfinite(residual)
+    if np.count_nonzero(seen) < 10:
+        return None
+    sigma = float(np.median(residual[seen])) / 1.1774  # the median of a 2-D Gaussian error's norm is 1.1774 sigma
+    return seen & (residual > POSE_OUTLIER_SIGMAS * max(sigma, 1e-9))
 
 
 def _first_noise(data: SensedData) -> np.ndarray:
@@ -115,7 +138,7 @@ def identify_sensed(
     if not problem.has_pose:
         sigma[2:] = 1.0
     nq = len(fit)
-    evaluations, stopped = 0, False
+    evaluations, stopped, pose_outliers = 0, False, 0
     for rescreen in range(PASSES):
         cache = _Cache(problem)
         valid = problem.valid
@@ -133,9 +156,12 @@ def identify_sensed(
         logger.info("sensor identification pass: %d evaluations, %s", sol.nfev, sol.message)
         if rescreen == 0:
             flagged = _encoder_outliers(problem, r, w, RESIDUAL_SIGMAS * data.quantum / math.sqrt(12.0))
-            if np.any(flagged):
+            outliers = _pose_outliers(log, data, cache(z, w)[3])
+            pose_outliers = 0 if outliers is None else int(np.count_nonzero(outliers))
+            if np.any(flagged) or pose_outliers:
                 _, g = problem.split(z)
-                data = prepare_sensed(log, model, segment, quantum, also=dilate(flagged, data.t, SLIP_MARGIN))
+                data = prepare_sensed(log, model, segment, quantum, also=dilate(flagged, data.t, SLIP_MARGIN),
+                                      pose_keep=None if outliers is None else ~outliers)
                 problem = SensedProblem(model, data, fit, known.to_vector())
                 z = np.concatenate([problem.initial()[:-problem.ng], g])
                 sigma[0] = data.quantum / math.sqrt(12.0)
@@ -171,6 +197,9 @@ def identify_sensed(
     if slip > 0:
         warnings.append(f"the wheels slip in {slip:.0%} of the log (the encoders' slip residual): those intervals "
                         "are left out of the fit")
+    if pose_outliers:
+        warnings.append(f"{pose_outliers} pose reading(s) left out as outliers (position residual beyond "
+                        f"{POSE_OUTLIER_SIGMAS:g} robust standard deviations of the first pass)")
     if np.any(factor[:nq] > 1.0) and float(np.max(se_log)) > NEGLIGIBLE:
         worst = int(np.argmax(factor[:nq]))
         warnings.append(f"the segments disagree more than the sensors' noise explains, so the intervals are widened "
@@ -187,6 +216,7 @@ def identify_sensed(
         "samples": {name: int(np.count_nonzero(data.arrays[f"M_{name}"])) for name in data.sensors},
         "rms": residual_rms,
         "counts_per_rev": int(round(2.0 * math.pi / quantum)),
+        "pose_outliers": pose_outliers,
     }
     if problem.has_gyro:
         sensed["gyro_bias"] = float(g[nq])
