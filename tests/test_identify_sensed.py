@@ -143,7 +143,8 @@ def test_identify_recovers_the_slip_plants_mass_and_inertia_from_its_sensor_log(
         assert abs(getattr(fitted, name) / getattr(TRUTH, name) - 1) < tol, (name, getattr(fitted, name))
     record = json.loads(js.read_text())
     assert record["sensed"]["slip_fraction"] > 0.1
-    assert abs(record["sensed"]["gyro_bias"] - SENSORS.gyro.bias) < 5 * record["sensed"]["gyro_bias_standard_error"] + 1e-3
+    bias, se = record["sensed"]["gyro_bias"], record["sensed"]["gyro_bias_standard_error"]
+    assert abs(bias - SENSORS.gyro.bias) < 5 * se + 1e-3
     for name in ("mass", "inertia"):
         lo, hi = record["interval"][name]
         assert lo < record["params"][name] < hi

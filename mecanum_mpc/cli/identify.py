@@ -24,7 +24,7 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser("identify", help="fit mass, inertia and frictions to a run log")
     p.add_argument("log", type=Path, metavar="LOG",
                    help="run log, .csv or .npz (t,x,y,theta,vx,vy,omega,T1..T4), a sensor log (.npz: T1..T4 and the "
-                        "encoder, gyro and pose streams; fitted from the streams), or a ROS 2 bag (.mcap, .db3, folder)")
+                        "encoder, gyro and pose streams: fitted from them), or a ROS 2 bag (.mcap, .db3, folder)")
     p.add_argument("--variant", choices=("seed", "rigid_body"), default="seed", help="model to fit (default seed)")
     p.add_argument("--known", type=Path, default=None,
                    help="robot TOML: the values of the parameters not fitted (default: the robot the log records; "

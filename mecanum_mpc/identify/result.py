@@ -67,10 +67,11 @@ class IdentificationResult:
         What a reader of the numbers should know (widened intervals, the reason).
     sensed : dict
         Empty for a fit on states. For a fit on a sensor log: ``sensors`` (those it held), ``slip_fraction`` (of the
-        intervals, left out as slip), ``samples`` per sensor, ``pose_outliers`` (poses left out), ``rms`` per residual channel (encoders rad, gyro
-        rad/s, pose_x, pose_y m, pose_theta rad: the noise the second pass weighed), ``gyro_bias`` (rad/s) and its
-        standard error. ``measured`` then holds the states as the sensors show them (the pose interpolated, the
-        velocities of encoder odometry) and ``rms_one_step`` is NaN (there is no measured state to step from).
+        intervals, left out as slip), ``samples`` per sensor, ``pose_outliers`` (poses left out), ``rms`` per
+        residual channel (encoders rad, gyro rad/s, pose_x, pose_y m, pose_theta rad: the noise the second pass
+        weighed), ``gyro_bias`` (rad/s) and its standard error. ``measured`` then holds the states as the sensors
+        show them (the pose interpolated, the velocities of encoder odometry) and ``rms_one_step`` is NaN (there is
+        no measured state to step from).
     """
 
     params: RobotParams

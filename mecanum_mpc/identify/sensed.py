@@ -248,10 +248,12 @@ def prepare_sensed(log: SensorLog, model: MecanumModel, segment: float, quantum:
     slots = {}
     streams: dict[str, tuple[np.ndarray, np.ndarray]] = {"encoders": _angles(log, quantum)}
     if log.has("gyro"):
-        streams["gyro"] = (np.asarray(log.streams["gyro_t"], float), np.asarray(log.streams["gyro_rate"], float)[:, None])
+        streams["gyro"] = (np.asarray(log.streams["gyro_t"], float),
+                           np.asarray(log.streams["gyro_rate"], float)[:, None])
     if log.has("pose"):
         keep = slice(None) if pose_keep is None else np.asarray(pose_keep, dtype=bool)
-        streams["pose"] = (np.asarray(log.streams["pose_t"], float)[keep], np.asarray(log.streams["pose"], float)[keep])
+        streams["pose"] = (np.asarray(log.streams["pose_t"], float)[keep],
+                           np.asarray(log.streams["pose"], float)[keep])
     for name, (times, values) in streams.items():
         slots[name], arrays[f"D_{name}"], arrays[f"Y_{name}"], arrays[f"M_{name}"] = _place(
             times, values, _slot(times, t), segs, t, L)

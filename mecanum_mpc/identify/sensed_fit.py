@@ -123,7 +123,8 @@ def identify_sensed(
     cut out: while a wheel slips the body gets less than the logged torque, so no sensor's record of them fits
     the model. Each remaining stretch is cut into segments from free states; the residuals are every encoder
     angle, gyro rate and pose (at the time it was taken) against the model's prediction, each channel weighted
-    by its noise (re-estimated from the first pass's residuals).
+    by its noise (re-estimated from the first pass's residuals). After the first pass, intervals with encoder
+    residuals beyond the quantization's (slip the slip residual cannot see) and outlying poses are left out too.
     """
     source = log.source or "the sensor log"
     quantum = 2.0 * math.pi / counts_per_rev(log, counts)

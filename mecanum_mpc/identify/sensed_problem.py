@@ -99,7 +99,8 @@ class SensedProblem:
         z_next, r = rk4(zk, hk), ca.vertcat(*residuals)
         # one interval with its sensitivities; the segment chains them (forward sensitivities, in evaluate)
         interval = ca.Function("interval", [zk, g, w, uk, hk] + per_interval,
-                               [z_next, r] + [ca.densify(ca.jacobian(out, var)) for out in (z_next, r) for var in (zk, g)])
+                               [z_next, r] + [ca.densify(ca.jacobian(out, var))
+                                              for out in (z_next, r) for var in (zk, g)])
         self._interval = interval.map(data.segments)
         S = data.segments
         self._columns = [[a[:, k::L] for a in [data.arrays["U"], data.arrays["H"]]
