@@ -102,14 +102,12 @@ class SensedProblem:
                                [z_next, r] + [ca.densify(ca.jacobian(out, var))
                                               for out in (z_next, r) for var in (zk, g)])
         self._interval = interval.map(data.segments)
-        S = data.segments
         self._columns = [[a[:, k::L] for a in [data.arrays["U"], data.arrays["H"]]
                           + [data.arrays[f"{kind}_{name}"] for name in sensors for kind in ("D", "Y", "M")]]
                          for k in range(L)]
         self._pick = np.zeros((NZ, len(self.free)))
         self._pick[self.free, np.arange(len(self.free))] = 1.0
         self._rows_interval = len(channel)
-        assert S >= 1
         self.channel = np.tile(np.array(channel, dtype=int), L)
         self.rows = int(self.channel.shape[0])
         self.n_residuals = self.rows * data.segments
@@ -117,7 +115,7 @@ class SensedProblem:
         self.valid = self._valid(data, columns)
 
     @staticmethod
-    def _valid(data: SensedData, inputs: dict[str, Any]) -> np.ndarray:  # noqa: D401
+    def _valid(data: SensedData, inputs: dict[str, Any]) -> np.ndarray:
         """Which residual rows (m,) hold a measurement (the others are empty slots or padding), in the order the
         segment function makes them: interval by interval, the encoders' slots (4 rows each), the gyro's, the
         pose's (3 rows each)."""
