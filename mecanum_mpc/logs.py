@@ -241,7 +241,9 @@ def write_log(
     if not isinstance(log, RunLog):
         log = from_result(log)
     if suffix in bags.BAG_SUFFIXES or suffix == "":
-        return bags.write_bag(path, log.t, log.x, log.u, log.reference, log.meta, params=params, topics=topics)
+        streams = {k: v for k, v in log.record.items() if k in STREAM_KEYS}
+        return bags.write_bag(path, log.t, log.x, log.u, log.reference, log.meta, params=params, topics=topics,
+                              streams=streams or None)
     if suffix not in SUFFIXES:
         raise ValueError(f"log file {str(path)!r} must end in .csv or .npz, or {' or '.join(bags.BAG_SUFFIXES)} "
                          "for a ROS 2 bag (no suffix: a bag folder)")
@@ -286,8 +288,8 @@ def _write_sensor_npz(log: SensorLog, tmp: str) -> None:
 def load_log(
     path: str | Path, *, topics: bags.BagTopics | None = None, params: "RobotParams | None" = None
 ) -> "RunLog | SensorLog":
-    """A log of either kind: a :class:`SensorLog` when the file holds sensor streams (an NPZ; its state
-    columns, when it has them too, are then not read), else :func:`read_log`'s run log.
+    """A log of either kind: a :class:`SensorLog` when the file holds sensor streams (an NPZ, or a bag with the
+    streams' topics; its states, when it has them too, are then not read), else :func:`read_log`'s run log.
 
     Raises
     ------
@@ -296,6 +298,12 @@ def load_log(
         streams names both.
     """
     path = Path(path)
+    if bags.is_bag_path(path):
+        run = bags.read_bag(path, topics, params)
+        streams = bags.read_sensor_streams(path, run.start_ns, run.meta, topics)
+        if streams:
+            return SensorLog(run.t, run.u, streams, run.meta, str(path))
+        return RunLog(run.t, run.x, run.u, None, {}, run.meta, str(path))
     if path.suffix.lower() == ".npz" and path.is_file():
         keys = _npz_keys(path)
         if any(k in keys for k in STREAM_KEYS):

@@ -180,3 +180,20 @@ def test_pose_outliers_are_left_out():
     assert any("outliers" in w for w in result.warnings)
     for name in ("mass", "inertia"):
         assert abs(getattr(result.params, name) / getattr(TRUTH, name) - 1) < 1e-3
+
+
+def test_a_sensed_run_written_as_a_bag_reads_back_as_the_same_sensor_log(tmp_path):
+    """The streams on their topics (encoders as joint states, the gyro as an IMU, the pose with covariance logged
+    on arrival): the counts and rates exactly, the times to the nanosecond, the poses to rounding."""
+    pytest.importorskip("rosbags")
+    res, sensed = sensor_run(MecanumModel(TRUTH), 0.5, seed=0)
+    path = logs.write_log(logs.from_result(res, meta=sensed.meta), tmp_path / "run.mcap")
+    back = logs.load_log(path)
+    assert isinstance(back, logs.SensorLog)
+    np.testing.assert_array_equal(back.streams["encoders_counts"], sensed.streams["encoders_counts"])
+    np.testing.assert_array_equal(back.streams["gyro_rate"], sensed.streams["gyro_rate"])
+    np.testing.assert_allclose(back.streams["pose"], sensed.streams["pose"], atol=1e-12)
+    for key in ("encoders_t", "gyro_t", "pose_t", "pose_arrival"):
+        np.testing.assert_allclose(back.streams[key], sensed.streams[key], atol=1e-9)
+    np.testing.assert_allclose(back.t, sensed.t, atol=1e-9)
+    np.testing.assert_allclose(back.u, sensed.u, atol=1e-12)

@@ -18,9 +18,9 @@ from ..params import RobotParams
 from . import _ros
 from .align import check_stamps, check_twist, check_wheels, hold_means, interpolate
 from .topics import BAG_SUFFIXES, BagTopics
-from .write import META_TOPIC, wheel_geometry
+from .write import META_TOPIC, SENSOR_TOPICS, _quantum, wheel_geometry
 
-__all__ = ["BagRun", "read_bag"]
+__all__ = ["BagRun", "read_bag", "read_sensor_streams"]
 
 logger = logging.getLogger(__name__)
 
@@ -210,3 +210,48 @@ def _assemble(streams: dict[str, Any], topics: BagTopics, params: RobotParams | 
     meta["bag"] = {"start_stamp_ns": start, "odom_topic": topics.odom_topic, "joints_topic": topics.joints_topic,
                    "imu_topic": topics.imu_topic, "wheel_joints": list(topics.wheel_joints)}
     return BagRun(t, x, u, meta, start)
+
+
+_SENSOR_TYPES = {"encoders": JOINT_STATE, "gyro": IMU, "pose": "geometry_msgs/msg/PoseWithCovarianceStamped"}
+
+
+def read_sensor_streams(path: str | Path, start_ns: int, meta: dict[str, Any],
+                        topics: BagTopics | None = None) -> dict[str, np.ndarray]:
+    """A sensed run's raw streams from the bag's :data:`~mecanum_mpc.bags.write.SENSOR_TOPICS` as the arrays of a
+    sensor log (times in s from ``start_ns``, the encoders' counts from their positions over one count of
+    ``meta``'s sensors, each pose's arrival its log time); empty when the bag has none."""
+    topics = topics or BagTopics()
+    wanted = {topic: kind for kind, topic in SENSOR_TOPICS.items()}
+    rows: dict[str, list[Any]] = {kind: [] for kind in SENSOR_TOPICS}
+    with _ros.any_reader(Path(path)) as reader:
+        keep = [c for c in reader.connections if c.topic in wanted and c.msgtype == _SENSOR_TYPES[wanted[c.topic]]]
+        if not keep:  # (no connections would read every message)
+            return {}
+        for conn, logged, raw in reader.messages(connections=keep):
+            kind = wanted[conn.topic]
+            msg = reader.deserialize(raw, conn.msgtype)
+            stamp = (int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec) - start_ns) * 1e-9
+            if kind == "encoders":
+                order = [list(msg.name).index(n) for n in topics.wheel_joints]
+                rows[kind].append((stamp, np.asarray(msg.position, dtype=float)[order]))
+            elif kind == "gyro":
+                rows[kind].append((stamp, float(msg.angular_velocity.z)))
+            else:
+                o = msg.pose.pose.orientation
+                yaw = math.atan2(2.0 * (o.w * o.z + o.x * o.y), 1.0 - 2.0 * (o.y * o.y + o.z * o.z))
+                p = msg.pose.pose.position
+                rows[kind].append((stamp, np.array([p.x, p.y, yaw]), (int(logged) - start_ns) * 1e-9))
+    out: dict[str, np.ndarray] = {}
+    if rows["encoders"]:
+        q = _quantum(meta)
+        out["encoders_t"] = np.array([r[0] for r in rows["encoders"]])
+        out["encoders_counts"] = np.round(np.array([r[1] for r in rows["encoders"]]) / q).astype(np.int64)
+    if rows["gyro"]:
+        out["gyro_t"] = np.array([r[0] for r in rows["gyro"]])
+        out["gyro_rate"] = np.array([r[1] for r in rows["gyro"]])
+    if rows["pose"]:
+        ordered = sorted(rows["pose"], key=lambda r: r[0])  # logged on arrival: put back in the order taken
+        out["pose_t"] = np.array([r[0] for r in ordered])
+        out["pose"] = np.array([r[1] for r in ordered])
+        out["pose_arrival"] = np.array([r[2] for r in ordered])
+    return out

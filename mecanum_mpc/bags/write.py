@@ -18,7 +18,7 @@ from ..params import RobotParams
 from . import _ros
 from .topics import BAG_SUFFIXES, BagTopics
 
-__all__ = ["write_bag", "REFERENCE_TOPIC", "PATH_TOPIC", "META_TOPIC", "TF_TOPIC"]
+__all__ = ["write_bag", "REFERENCE_TOPIC", "PATH_TOPIC", "META_TOPIC", "TF_TOPIC", "SENSOR_TOPICS"]
 
 #: The reference pose at every row (geometry_msgs/PoseStamped), the whole reference once (nav_msgs/Path), the
 #: run's description (std_msgs/String, JSON) and the transforms (tf2_msgs/TFMessage).
@@ -26,6 +26,10 @@ REFERENCE_TOPIC = "/mecanum_mpc/reference"
 PATH_TOPIC = "/mecanum_mpc/reference_path"
 META_TOPIC = "/mecanum_mpc/meta"
 TF_TOPIC = "/tf"
+#: A sensed run's raw streams: the encoders as joint states (position: the counts times one count, rad, at the
+#: read-out time), the gyro as an IMU (angular velocity z; no orientation), the pose as a pose with covariance
+#: stamped with the time it was taken and logged when it arrived.
+SENSOR_TOPICS = {"encoders": "/mecanum_mpc/encoders", "gyro": "/mecanum_mpc/gyro", "pose": "/mecanum_mpc/pose"}
 
 
 def _stamp_ns(t: np.ndarray) -> np.ndarray:
@@ -56,6 +60,7 @@ def write_bag(
     *,
     params: RobotParams | None = None,
     topics: BagTopics | None = None,
+    streams: dict[str, np.ndarray] | None = None,
 ) -> Path:
     """Write a run log as a ROS 2 bag: one file, MCAP (``.mcap``) or SQLite (``.db3``), or, for a path without a
     suffix, a new bag folder (``metadata.yaml`` and its MCAP file, what ``ros2 bag record -o`` makes); whole or
@@ -79,6 +84,9 @@ def write_bag(
         The wheels' geometry (default: the robot ``meta`` records, else the reference robot).
     topics : BagTopics, optional
         The topic, frame and joint names (default: ``BagTopics()``).
+    streams : dict of ndarray, optional
+        A sensed run's raw streams (the arrays of :data:`mecanum_mpc.logs.STREAM_KEYS`), written on
+        :data:`SENSOR_TOPICS`; the encoders' need ``meta["sensors"]["encoders"]["counts_per_rev"]``.
     """
     path = Path(path)
     folder_form = path.suffix == ""
@@ -98,6 +106,8 @@ def write_bag(
         with _ros.writer(folder, storage) as writer:
             _write_messages(writer, np.asarray(t, float), np.asarray(x, float), np.asarray(u, float),
                             None if reference is None else np.asarray(reference, float), meta, wheel_speeds, topics)
+            if streams:
+                _write_streams(writer, streams, meta, topics)
         mask = current_umask()
         if folder_form:
             for item in folder.iterdir():
@@ -171,3 +181,61 @@ def _write_messages(writer: Any, t: np.ndarray, x: np.ndarray, u: np.ndarray, re
             header=header(k, topics.odom_frame), child_frame_id=topics.base_frame, transform=transform)]))
         if reference is not None:
             put("pose", k, frames[k])
+
+
+def _quantum(meta: dict[str, Any]) -> float:
+    """One encoder count, rad, from the run's recorded sensors."""
+    entry = ((meta.get("sensors") or {}).get("encoders") or {}) if isinstance(meta.get("sensors"), dict) else {}
+    cpr = entry.get("counts_per_rev") if isinstance(entry, dict) else None
+    if not isinstance(cpr, (int, float)) or isinstance(cpr, bool) or cpr < 1:
+        raise ValueError("the run's encoder counts need meta['sensors']['encoders']['counts_per_rev'] for a bag")
+    return 2.0 * math.pi / float(cpr)
+
+
+def _write_streams(writer: Any, streams: dict[str, np.ndarray], meta: dict[str, Any], topics: BagTopics) -> None:
+    """The raw sensor streams on :data:`SENSOR_TOPICS`."""
+    store = _ros.typestore()
+    T = store.types
+    names = {"encoders": "sensor_msgs/msg/JointState", "gyro": "sensor_msgs/msg/Imu",
+             "pose": "geometry_msgs/msg/PoseWithCovarianceStamped"}
+    present = [k for k, times in (("encoders", "encoders_t"), ("gyro", "gyro_t"), ("pose", "pose_t"))
+               if times in streams]
+    conn = {k: writer.add_connection(SENSOR_TOPICS[k], names[k], typestore=store) for k in present}
+
+    def header(ns: int, frame: str) -> Any:
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000,
+                                                                             nanosec=ns % 1_000_000_000),
+                                        frame_id=frame)
+
+    def put(kind: str, ns: int, msg: Any) -> None:
+        writer.write(conn[kind], int(ns), store.serialize_cdr(msg, names[kind]))
+
+    zeros3 = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    if "encoders" in conn:
+        q = _quantum(meta)
+        counts = np.asarray(streams["encoders_counts"], dtype=float)
+        for ns, c in zip(_stamp_ns(streams["encoders_t"]), counts):
+            put("encoders", ns, T["sensor_msgs/msg/JointState"](header=header(int(ns), ""), name=list(topics.wheel_joints),
+                                                                position=c * q, velocity=np.zeros(0),
+                                                                effort=np.zeros(0)))
+    if "gyro" in conn:
+        unknown = np.zeros(9)
+        unknown[0] = -1.0  # no orientation (REP 145)
+        for ns, rate in zip(_stamp_ns(streams["gyro_t"]), np.asarray(streams["gyro_rate"], dtype=float)):
+            put("gyro", ns, T["sensor_msgs/msg/Imu"](
+                header=header(int(ns), topics.base_frame),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                orientation_covariance=unknown, angular_velocity=T["geometry_msgs/msg/Vector3"](
+                    x=0.0, y=0.0, z=float(rate)), angular_velocity_covariance=np.zeros(9),
+                linear_acceleration=zeros3, linear_acceleration_covariance=np.zeros(9)))
+    if "pose" in conn:
+        arrival = streams.get("pose_arrival", streams["pose_t"])
+        for ns, logged, (px, py, yaw) in zip(_stamp_ns(streams["pose_t"]), _stamp_ns(arrival),
+                                             np.asarray(streams["pose"], dtype=float)):
+            pose = T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=float(px), y=float(py), z=0.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
+                                                              w=math.cos(yaw / 2)))
+            put("pose", logged, T["geometry_msgs/msg/PoseWithCovarianceStamped"](
+                header=header(int(ns), topics.odom_frame),
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36))))

@@ -54,11 +54,11 @@ def read_run(args: argparse.Namespace, path: Path, params: Any) -> Any:
     """``path`` itself for a CSV or NPZ log; for a bag, the run read from it with the options' names and the
     wheels' geometry of ``params`` (a RobotParams, or None)."""
     from ..bags import is_bag_path
-    from ..logs import read_log
+    from ..logs import load_log
 
     if not is_bag_path(path):
         given = _given(args)
         if given and path.suffix.lower() in (".csv", ".npz"):
             raise UsageError(f"{given[0]} applies to a ROS 2 bag, not to {str(path)!r}")
         return path
-    return read_log(path, topics=bag_topics(args), params=params)
+    return load_log(path, topics=bag_topics(args), params=params)
