@@ -18,7 +18,7 @@ from ..params import RobotParams
 from . import _ros
 from .align import check_stamps, check_twist, check_wheels, hold_means, interpolate
 from .topics import BAG_SUFFIXES, BagTopics
-from .write import META_TOPIC, SENSOR_TOPICS, _quantum, wheel_geometry
+from .write import META_TOPIC, SENSOR_TOPICS, encoder_quantum, wheel_geometry
 
 __all__ = ["BagRun", "read_bag", "read_sensor_streams"]
 
@@ -243,7 +243,7 @@ def read_sensor_streams(path: str | Path, start_ns: int, meta: dict[str, Any],
                 rows[kind].append((stamp, np.array([p.x, p.y, yaw]), (int(logged) - start_ns) * 1e-9))
     out: dict[str, np.ndarray] = {}
     if rows["encoders"]:
-        q = _quantum(meta)
+        q = encoder_quantum(meta)
         out["encoders_t"] = np.array([r[0] for r in rows["encoders"]])
         out["encoders_counts"] = np.round(np.array([r[1] for r in rows["encoders"]]) / q).astype(np.int64)
     if rows["gyro"]:

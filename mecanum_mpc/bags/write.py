@@ -183,7 +183,7 @@ def _write_messages(writer: Any, t: np.ndarray, x: np.ndarray, u: np.ndarray, re
             put("pose", k, frames[k])
 
 
-def _quantum(meta: dict[str, Any]) -> float:
+def encoder_quantum(meta: dict[str, Any]) -> float:
     """One encoder count, rad, from the run's recorded sensors."""
     entry = ((meta.get("sensors") or {}).get("encoders") or {}) if isinstance(meta.get("sensors"), dict) else {}
     cpr = entry.get("counts_per_rev") if isinstance(entry, dict) else None
@@ -212,12 +212,12 @@ def _write_streams(writer: Any, streams: dict[str, np.ndarray], meta: dict[str, 
 
     zeros3 = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
     if "encoders" in conn:
-        q = _quantum(meta)
+        q = encoder_quantum(meta)
         counts = np.asarray(streams["encoders_counts"], dtype=float)
         for ns, c in zip(_stamp_ns(streams["encoders_t"]), counts):
-            put("encoders", ns, T["sensor_msgs/msg/JointState"](header=header(int(ns), ""), name=list(topics.wheel_joints),
-                                                                position=c * q, velocity=np.zeros(0),
-                                                                effort=np.zeros(0)))
+            put("encoders", ns, T["sensor_msgs/msg/JointState"](
+                header=header(int(ns), ""), name=list(topics.wheel_joints), position=c * q, velocity=np.zeros(0),
+                effort=np.zeros(0)))
     if "gyro" in conn:
         unknown = np.zeros(9)
         unknown[0] = -1.0  # no orientation (REP 145)
