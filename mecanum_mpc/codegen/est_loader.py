@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..estimation import REJECTION_REASONS, Estimate
+from ..estimation.base import initial_state
 from ..sensing.readings import AppliedTorques, EncoderReading, GyroReading, PoseReading
 from .layout import LIBRARY_NAME, read_manifest
 from .qplib import elf_machine, machine_name, native_machine
@@ -162,11 +163,7 @@ class CompiledEKF:
 
     def reset(self, x0: Any, t0: float = 0.0) -> None:
         """Start at the state x0 (6,) (a pose (3,): at rest) at time t0 (s), with the generation's covariance."""
-        x = np.asarray(x0, dtype=float).ravel()
-        if x.shape == (3,):
-            x = np.concatenate([x, np.zeros(3)])
-        if x.shape != (6,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x0={x0!r} must be 6 finite numbers [X, Y, theta, vx, vy, omega]")
+        x = initial_state(x0)
         t0 = float(t0)
         if not math.isfinite(t0):
             raise ValueError(f"t0={t0!r} must be a finite time, s")

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..sensing.readings import Reading
 
-__all__ = ["Estimator", "Estimate", "REJECTION_REASONS", "nees"]
+__all__ = ["Estimator", "Estimate", "REJECTION_REASONS", "nees", "initial_state"]
 
 #: Why a reading can be rejected (the keys of an estimator's ``rejected`` counts).
 REJECTION_REASONS: tuple[str, ...] = (
@@ -23,6 +23,17 @@ REJECTION_REASONS: tuple[str, ...] = (
     "slip",           # encoder counts the wheels' kinematics cannot have (the slip residual beyond its gate)
     "numerical",      # an update that would have made the estimate non-finite
 )
+
+
+def initial_state(x0: Any) -> np.ndarray:
+    """An estimator's start x0 as 6 floats [X, Y, theta, vx, vy, omega] (a pose (3,): at rest); ValueError
+    naming x0 when it is neither or not finite."""
+    x = np.asarray(x0, dtype=float).ravel()
+    if x.shape == (3,):
+        x = np.concatenate([x, np.zeros(3)])
+    if x.shape != (6,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"x0={x0!r} must be 6 finite numbers [X, Y, theta, vx, vy, omega]")
+    return x
 
 
 @dataclasses.dataclass(frozen=True)

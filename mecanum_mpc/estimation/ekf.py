@@ -16,7 +16,7 @@ from .._util import nonnegative, positive, real
 from ..model import MecanumModel
 from ..sensing.config import Sensors
 from ..sensing.readings import AppliedTorques, EncoderReading, GyroReading, PoseReading
-from .base import REJECTION_REASONS, Estimate
+from .base import REJECTION_REASONS, Estimate, initial_state
 from .models import StateLayout, encoder_model, gyro_model, pose_model, process_step, slip_direction
 
 __all__ = ["EKF"]
@@ -198,11 +198,7 @@ class EKF:
     # -- protocol ---------------------------------------------------------------------------------------------
     def reset(self, x0: Any, t0: float = 0.0) -> None:
         """Start at the state x0 (6,) (a pose (3,): at rest) at time t0 (s), with the initial covariance."""
-        x = np.asarray(x0, dtype=float).ravel()
-        if x.shape == (3,):
-            x = np.concatenate([x, np.zeros(3)])
-        if x.shape != (6,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x0={x0!r} must be 6 finite numbers [X, Y, theta, vx, vy, omega]")
+        x = initial_state(x0)
         self._t = float(real(t0, "t0"))
         self._z = np.concatenate([x, np.zeros(self.layout.nz - 6)])
         self._P = self._P0.copy()
