@@ -14,9 +14,12 @@ import tempfile
 import tomllib
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, ClassVar, TypeVar
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, TypeVar, cast
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from typing_extensions import Buffer
 
 __all__ = [
     "Choice",
@@ -30,6 +33,7 @@ __all__ = [
     "current_umask",
     "read_toml",
     "ProgressBar",
+    "bind",
 ]
 
 _C = TypeVar("_C", bound="Choice")
@@ -223,3 +227,22 @@ def current_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def bind(function: Any, args: list[np.ndarray], results: list[np.ndarray]) -> Any:
+    """A zero-copy evaluator of ``function`` reading ``args`` and writing ``results``.
+
+    Returns ``(buffer, evaluate)``; ``evaluate()`` runs the function on the arrays' current contents. The
+    arrays must stay alive (and keep their memory) as long as the evaluator is used.
+    """
+    buf, evaluate = function.buffer()
+    for i, a in enumerate(args):
+        if a.size != function.nnz_in(i) or a.dtype != np.float64 or not a.flags.c_contiguous:
+            raise RuntimeError(f"argument {i} of {function.name()} does not match its {function.nnz_in(i)} nonzeros")
+        # numpy's stub declares ndarray.__buffer__ only for Python >= 3.12
+        buf.set_arg(i, memoryview(cast("Buffer", a)))
+    for i, r in enumerate(results):
+        if r.size != function.nnz_out(i) or r.dtype != np.float64 or not r.flags.c_contiguous:
+            raise RuntimeError(f"result {i} of {function.name()} does not match its {function.nnz_out(i)} nonzeros")
+        buf.set_res(i, memoryview(cast("Buffer", r)))
+    return buf, evaluate

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, Protocol, overload, runtime_checkable
 import numpy as np
 
 from . import kinematics
-from ._util import integer, nonnegative, positive
+from ._util import bind, integer, nonnegative, positive
 from .control.base import Controller, StepInfo, check_plausible, implausible, state_limits
 from .estimation import Estimator
 from .model import MecanumModel
@@ -227,15 +227,23 @@ class ModelPlant:
         self._step: Any = None
         self._built: tuple[float, int] | None = None
         self._x = np.zeros(6)
+        # the step's arguments and result, evaluated in place (a casadi call through Python converts every
+        # argument: most of a step's cost)
+        self._args = [np.zeros(6), np.zeros(4), np.zeros(3)]
+        self._next = np.zeros(6)
 
     def reset(self, x0: np.ndarray, dt: float) -> None:
         if self._built != (dt, self.substeps):  # built once per period and substeps, before the loop
-            self._step = self.model.discretize(dt, steps=self.substeps, disturbance=True)
+            F = self.model.discretize(dt, steps=self.substeps, disturbance=True)
+            self._step = bind(F, self._args, [self._next])  # (buffer, evaluate): the buffer must stay alive
             self._built = (dt, self.substeps)
         self._x = np.array(x0, dtype=float)
 
     def step(self, u: np.ndarray, wrench: np.ndarray) -> np.ndarray:
-        self._x = np.asarray(self._step(self._x, u, wrench)).ravel()
+        x, uu, d = self._args
+        x[:], uu[:], d[:] = self._x, u, wrench
+        self._step[1]()
+        self._x = self._next.copy()
         return self._x
 
     def wheel_speeds(self) -> np.ndarray:
@@ -510,10 +518,11 @@ def simulate(
     n, m = size.samples - 1, size.steps
     sensed = SensedPlant(model, sensors, ctrl_dt, substeps) if model is not None and (
         sensors is not None or isinstance(model, SlipPlant)) else None
-    step_plant = None
+    step_plant: ModelPlant | None = None
     if sensed is None and generic is None:
         assert isinstance(plant, MecanumModel)
-        step_plant = plant.discretize(ctrl_dt, steps=substeps, disturbance=True)
+        step_plant = ModelPlant(plant, substeps)  # the same RK4, evaluated in place
+        step_plant.reset(x0, ctrl_dt)
     J = kinematics.inverse_kinematics_matrix(plant.params)
     rng = np.random.default_rng(seed)
     zero_wrench = np.zeros(3)
@@ -584,7 +593,7 @@ def simulate(
         u_app[j] = u
         d = zero_wrench if disturbance is None else np.asarray(disturbance(t), dtype=float)
         if step_plant is not None:
-            x = np.asarray(step_plant(x, u, d)).ravel()
+            x = step_plant.step(u, d)
         elif generic is not None:
             x = np.asarray(generic.step(u, d), dtype=float).ravel()
         else:

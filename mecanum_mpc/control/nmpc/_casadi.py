@@ -4,34 +4,15 @@ options."""
 from __future__ import annotations
 
 import shutil
-from typing import TYPE_CHECKING, Any, cast
+from typing import Any
 
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-if TYPE_CHECKING:
-    from typing_extensions import Buffer
+from ..._util import bind
 
-
-def bind(function: ca.Function, args: list[np.ndarray], results: list[np.ndarray]) -> Any:
-    """A zero-copy evaluator of ``function`` reading ``args`` and writing ``results``.
-
-    Returns ``(buffer, evaluate)``; ``evaluate()`` runs the function on the arrays' current contents. The
-    arrays must stay alive (and keep their memory) as long as the evaluator is used.
-    """
-    buf, evaluate = function.buffer()
-    for i, a in enumerate(args):
-        if a.size != function.nnz_in(i) or a.dtype != np.float64 or not a.flags.c_contiguous:
-            raise RuntimeError(f"argument {i} of {function.name()} does not match its {function.nnz_in(i)} nonzeros")
-        # casadi's stub wants a size argument that SWIG takes from the buffer itself; numpy's stub declares
-        # ndarray.__buffer__ only for Python >= 3.12
-        buf.set_arg(i, memoryview(cast("Buffer", a)))  # type: ignore[call-arg]
-    for i, r in enumerate(results):
-        if r.size != function.nnz_out(i) or r.dtype != np.float64 or not r.flags.c_contiguous:
-            raise RuntimeError(f"result {i} of {function.name()} does not match its {function.nnz_out(i)} nonzeros")
-        buf.set_res(i, memoryview(cast("Buffer", r)))  # type: ignore[call-arg]
-    return buf, evaluate
+__all__ = ["bind", "last_line", "constant", "sparse_constant", "jit_options"]
 
 
 def last_line(exc: BaseException) -> str:
