@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from .._util import bind
+
 from ..model import MecanumModel
 from ..plants import SlipPlant, augmented_step, initial_augmented, wheel_speeds
 from .config import Sensors
@@ -39,7 +41,12 @@ class SensedPlant:
         rates = [getattr(sensors, n).rate for n in ("encoders", "gyro", "pose") if getattr(sensors, n, None) is not None]
         # one call a control period: every step of it (to each sample time, at most max_h long), padded with h = 0
         self.k = substeps + sum(math.ceil(control_dt * r) + 1 for r in rates)
-        self.steps = augmented_step(plant, 1).mapaccum("plant_steps", self.k)
+        steps = augmented_step(plant, 1).mapaccum("plant_steps", self.k)
+        n = steps.size1_in(0)
+        # evaluated in place: a casadi call through Python would convert every argument
+        self._in = [np.zeros(n), np.zeros((self.k, 4)), np.zeros((self.k, 3)), np.zeros(self.k)]  # u, d: a column each step
+        self._out = np.zeros((self.k, n))  # column-major (n, k): row j is the state after step j
+        self._steps = bind(steps, self._in, [self._out])
         self.xa = np.zeros(0)
         self._encoders: tuple[tuple[float, Any], tuple[float, Any]] = ((0.0, None), (0.0, None))
 
@@ -71,7 +78,12 @@ class SensedPlant:
         xa = self.xa
         for first in range(0, len(hs), self.k):
             chunk = hs[first:first + self.k]
-            out = np.asarray(self.steps(xa, u, d, np.array(chunk + [0.0] * (self.k - len(chunk)))))
+            x_in, u_in, d_in, h_in = self._in
+            x_in[:], u_in[:], d_in[:] = xa, u, d
+            h_in[:] = 0.0
+            h_in[:len(chunk)] = chunk
+            self._steps[1]()
+            out = self._out.T.copy()
             states.append(out[:, :len(chunk)])
             xa = out[:, len(chunk) - 1]
         path = np.hstack(states)
