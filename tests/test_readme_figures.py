@@ -226,13 +226,15 @@ def test_the_where_each_wins_bullets_are_the_results_file():
     assert "**Nominal plant, smooth paths**: both settle to nanometres or below a micrometre, a tie." in text
     for t in ("lemniscate", "circle", "s_curve"):
         assert all(_settled(t, "nominal", k) < 1e-6 for k in ("mpc", "mpc-fast", "pi")), t
-    # "A heavier, less inert robot: the adaptive MPC, which ... tracks as on a nominal plant, below the PI (far below
-    # at 20 Hz); without adaptation the PI's integrators win" (on the smooth paths that turn: lemniscate, s-curve)
-    assert "tracks as on a nominal plant, below the PI (far below at 20 Hz); without adaptation the PI's" in text
+    # "A heavier, less inert robot: the adaptive MPC, which ... tracks as on a nominal plant, below the PI (five to
+    # seven times at 20 Hz, over a hundred times at 100 Hz); without adaptation the PI's integrators win" (on the
+    # smooth paths that turn: lemniscate, s-curve)
+    assert ("tracks as on a nominal plant, below the PI (five to seven times at 20 Hz, over a hundred times at "
+            "100 Hz); without adaptation the PI's") in text
     heavy = "mass+30%_inertia-20%"
     for t in ("lemniscate", "s_curve"):
         pi = _settled(t, heavy, "pi")
-        assert _settled(t, heavy, "mpc+rls") <= pi / 3 and _settled(t, heavy, "mpc-fast+rls") < pi, t
+        assert 5 <= pi / _settled(t, heavy, "mpc+rls") <= 7.5 and pi / _settled(t, heavy, "mpc-fast+rls") >= 100, t
         assert min(_settled(t, heavy, k) for k in ("mpc", "mpc+obs", "mpc-fast")) > pi, t
     # "Measurement noise: the fast MPC (on the fast lemniscate tied with the 20 Hz one)"
     assert "**Measurement noise**: the fast MPC (on the fast lemniscate tied with the 20 Hz one)" in text
@@ -241,19 +243,20 @@ def test_the_where_each_wins_bullets_are_the_results_file():
         others = [_settled(t, "noise", k) for k in ("mpc", "mpc+obs", "pi")]
         assert (max(fast, slow) <= 1.1 * min(fast, slow)) if t == "fast_lemniscate" else fast < min(others), t
     # "The fast MPC ... settles lowest of all on the circle and the s-curve, about twice as high as the PI on the
-    # lemniscate and the square, and loses the fast lemniscate: there ... the step budget runs out at almost every
-    # step"
-    assert ("settles lowest of all on the circle and the s-curve, about twice as high as the PI on the lemniscate "
-            "and the square, and loses the fast lemniscate") in text
-    assert "the step budget runs out at almost every step" in text
+    # square and two and a half times on the lemniscate, and loses the fast lemniscate: there ... the step budget
+    # runs out on seven steps in ten"
+    assert ("settles lowest of all on the circle and the s-curve, about twice as high as the PI on the square and two "
+            "and a half times on the lemniscate, and loses the fast lemniscate") in text
+    assert "the step budget runs out on seven steps in ten" in text
     delay = "delay_0.05s"
     for t in ("circle", "s_curve"):
         assert _settled(t, delay, "mpc-fast") < min(_settled(t, delay, k) for k in ("mpc", "mpc+obs", "pi")), t
-    for t in ("lemniscate", "square"):
-        assert 1.5 <= _settled(t, delay, "mpc-fast") / _settled(t, delay, "pi") <= 2.5, t
-    assert _settled("fast_lemniscate", delay, "mpc-fast") > 0.1  # lost: tenths of a metre and more
+    for t, low, high in (("square", 1.5, 2.2), ("lemniscate", 2.2, 2.8)):
+        assert low <= _settled(t, delay, "mpc-fast") / _settled(t, delay, "pi") <= high, t
+    fast = _settled("fast_lemniscate", delay, "mpc-fast")  # lost: tenths of a metre, a multiple of the others'
+    assert fast > 0.1 and fast > 2 * max(_settled("fast_lemniscate", delay, k) for k in ("mpc", "pi")), fast
     row = _results_row("mpc_vs_pi.md", f"| fast_lemniscate | {delay} | mpc-fast | 0 |")
-    assert int(row[4]) >= 0.95 * int(row[6]), row  # over budget, of the run's steps
+    assert 0.65 <= int(row[4]) / int(row[6]) <= 0.75, row  # over budget, of the run's steps: seven in ten
 
 
 def test_every_figure_of_the_matrix_prose_is_pinned():
