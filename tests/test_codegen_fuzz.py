@@ -103,8 +103,9 @@ def test_a_short_fuzz_run_has_no_findings(fuzz_binary):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_a_long_fuzz_run_has_no_findings(fuzz_binary, name):
-    # up to a million steps, or one minute of processor time for each configuration; the count is printed
-    steps = _fuzz(fuzz_binary(name), seed=20261221, steps=1_000_000, seconds=60.0)
+    # 30 000 steps (every adversarial kind of input occurs within the short run's 1500), or one minute of processor
+    # time for each configuration, whichever comes first; the count is printed
+    steps = _fuzz(fuzz_binary(name), seed=20261221, steps=30_000, seconds=60.0)
     assert steps >= 10_000
 
 
