@@ -339,3 +339,13 @@ def test_every_figure_of_the_results_prose_is_pinned():
     prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)", "", prose)  # code spans and links name files, not figures
     numbers = set(re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e-?\d+)?", prose))
     assert numbers <= pinned, numbers - pinned
+
+
+def test_the_suites_time_is_the_results_files():
+    # README, Quick start: "29.5 minutes of processor time, which the two share: about 15 minutes on a 2-vCPU machine"
+    found = _search(r"processes \((\S+) minutes of processor time, which the two share: about (\d+) minutes on a "
+                    r"2-vCPU machine that runs\s+nothing else, `benchmarks/results/test_suite\.md`")
+    cpu = float(_results_row("test_suite.md", "| processor time (user + system")[1].removesuffix(" min"))
+    shared = float(_results_row("test_suite.md", "| processor time / 2 ")[1].removesuffix(" min"))
+    assert "`.venv/bin/python -m pytest -q -n 2` (the README's), the whole suite" in (RESULTS / "test_suite.md").read_text()
+    assert _at_level(cpu, found.group(1)) and _at_level(shared, found.group(2)), (cpu, shared)
