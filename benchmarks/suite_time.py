@@ -76,6 +76,7 @@ def main() -> None:
     ap.add_argument("--slowest", type=int, default=20)
     ap.add_argument("--junit", type=Path, help="tabulate this earlier run's --junitxml file instead of running")
     ap.add_argument("--time", type=Path, help="with --junit: GNU time -v's report of that run")
+    ap.add_argument("--load", help="with --junit: the load averages seen during that run, as text")
     args = ap.parse_args()
     command = [sys.executable, "-m", "pytest", "-q", "-n", str(args.workers)]
     load_before = os.getloadavg()[0]
@@ -88,13 +89,12 @@ def main() -> None:
             usage = resource.getrusage(resource.RUSAGE_CHILDREN)
             cpu = usage.ru_utime + usage.ru_stime
             tests, counts = _tests(junit)
-        load_before_text = f"{load_before:.1f} at the start, "
+        load = f"{load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
     else:
         assert args.time is not None, "--junit needs --time"
         wall, cpu = _time_v(args.time)
         tests, counts = _tests(args.junit)
-        load_before_text = ""
-    load_after = os.getloadavg()[0]
+        load = f"{args.load} during the run" if args.load else "not recorded"
     tests.sort(key=lambda t: -t[1])
     summed = sum(t for _, t in tests)
     lines = [
@@ -102,8 +102,7 @@ def main() -> None:
         "",
         f"- date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, mecanum_mpc {__version__}",
         f"- command: `.venv/bin/python -m pytest -q -n {args.workers}` (the README's), the whole suite",
-        f"- CPU: {cpu_model()} ({os.cpu_count()} logical CPUs, shared with other jobs; load average "
-        f"{load_before_text}{load_after:.1f} at the end)",
+        f"- CPU: {cpu_model()} ({os.cpu_count()} logical CPUs, shared with other jobs; load average {load})",
         f"- outcome: {counts['tests']} tests, {counts['failures']} failed, {counts['errors']} errors, "
         f"{counts['skipped']} skipped",
         "",
