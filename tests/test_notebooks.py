@@ -23,6 +23,7 @@ def _inject_parameters(nb, source: str) -> None:
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
 def test_notebook_executes(path, tmp_path, monkeypatch):
     monkeypatch.setenv("MPLBACKEND", "Agg")
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # the kernel's tempfile folders (02 and 04 keep theirs): the test's own
     if path.name == "08_mujoco.ipynb":
         pytest.importorskip("mujoco", reason="notebook 08 needs the [mujoco] extra")
     nb = nbformat.read(path, as_version=4)
