@@ -110,8 +110,8 @@ def main() -> None:
         "|---|---|",
         f"| wall time | {wall / 60:.1f} min |",
         f"| processor time (user + system, every process of the run) | {cpu / 60:.1f} min |",
-        f"| processor time / {args.workers} (the wall time on {args.workers} otherwise idle cores, the work split evenly) | "
-        f"{cpu / 60 / args.workers:.1f} min |",
+        f"| processor time / {args.workers} (the wall time on {args.workers} otherwise idle cores, the work split "
+        f"evenly) | {cpu / 60 / args.workers:.1f} min |",
         f"| the tests' own times, summed (wall, each on its worker) | {summed / 60:.1f} min |",
         "",
         f"The {args.slowest} slowest tests (setup + call + teardown, wall time on their worker):",

@@ -347,5 +347,6 @@ def test_the_suites_time_is_the_results_files():
                     r"2-vCPU machine that runs\s+nothing else, `benchmarks/results/test_suite\.md`")
     cpu = float(_results_row("test_suite.md", "| processor time (user + system")[1].removesuffix(" min"))
     shared = float(_results_row("test_suite.md", "| processor time / 2 ")[1].removesuffix(" min"))
-    assert "`.venv/bin/python -m pytest -q -n 2` (the README's), the whole suite" in (RESULTS / "test_suite.md").read_text()
+    command = "`.venv/bin/python -m pytest -q -n 2` (the README's), the whole suite"
+    assert command in (RESULTS / "test_suite.md").read_text(encoding="utf-8")
     assert _at_level(cpu, found.group(1)) and _at_level(shared, found.group(2)), (cpu, shared)
