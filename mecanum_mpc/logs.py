@@ -322,6 +322,17 @@ def _npz_keys(path: Path) -> list[str]:
         raise ValueError(f"log {str(path)!r} is not a readable NPZ file: {exc}") from None
 
 
+def _npz_meta(arrays: Any, path: Any) -> dict[str, Any]:
+    """An NPZ log's ``meta`` entry (the run's record, JSON), {} when it has none; ValueError naming the file if
+    it is not JSON."""
+    if "meta" not in arrays:
+        return {}
+    try:
+        return dict(json.loads(str(arrays["meta"])))
+    except (json.JSONDecodeError, TypeError, ValueError):
+        raise ValueError(f"log {str(path)!r}: its 'meta' entry is not JSON") from None
+
+
 def read_sensor_log(path: str | Path) -> SensorLog:
     """Read a sensor log (NPZ): ``t``, ``T1..T4``, the streams present and ``meta``.
 
@@ -345,12 +356,7 @@ def read_sensor_log(path: str | Path) -> SensorLog:
     if missing:
         raise ValueError(f"log {str(path)!r}: missing array(s) {', '.join(map(repr, missing))} (a sensor log needs "
                          f"t and {', '.join(TORQUE_COLUMNS)} next to its streams)")
-    meta: dict[str, Any] = {}
-    if "meta" in arrays:
-        try:
-            meta = json.loads(str(arrays["meta"]))
-        except json.JSONDecodeError:
-            raise ValueError(f"log {str(path)!r}: its 'meta' entry is not JSON") from None
+    meta = _npz_meta(arrays, path)
     try:
         t = np.asarray(arrays["t"], dtype=float)
         u = np.column_stack([np.asarray(arrays[c], dtype=float) for c in TORQUE_COLUMNS])
@@ -486,12 +492,7 @@ def _read_npz(path: Path) -> RunLog:
             ref = np.column_stack([np.asarray(arrays[c], dtype=float) for c in REFERENCE_COLUMNS])
     except ValueError as exc:
         raise ValueError(f"log {str(path)!r}: the columns do not form a table: {exc}") from None
-    meta: dict[str, Any] = {}
-    if "meta" in arrays:
-        try:
-            meta = json.loads(str(arrays["meta"]))
-        except json.JSONDecodeError:
-            raise ValueError(f"log {str(path)!r}: its 'meta' entry is not JSON") from None
+    meta = _npz_meta(arrays, path)
     record = {k: arrays[k] for k in RECORD_FIELDS if k in arrays}
     if poses_only:
         _check_arrays(t, x, u, ref, f"log {str(path)!r}")
