@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-rosbags = pytest.importorskip("rosbags")
+rosbags = pytest.importorskip("rosbags", reason="the bag tests need the [ros] extra (rosbags)")
 
 from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer  # noqa: E402

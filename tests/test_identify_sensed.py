@@ -185,7 +185,7 @@ def test_pose_outliers_are_left_out():
 def test_a_sensed_run_written_as_a_bag_reads_back_as_the_same_sensor_log(tmp_path):
     """The streams on their topics (encoders as joint states, the gyro as an IMU, the pose with covariance logged
     on arrival): the counts and rates exactly, the times to the nanosecond, the poses to rounding."""
-    pytest.importorskip("rosbags")
+    pytest.importorskip("rosbags", reason="bag logs need the [ros] extra (rosbags)")
     res, sensed = sensor_run(MecanumModel(TRUTH), 0.5, seed=0)
     path = logs.write_log(logs.from_result(res, meta=sensed.meta), tmp_path / "run.mcap")
     back = logs.load_log(path)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-mujoco = pytest.importorskip("mujoco")
+mujoco = pytest.importorskip("mujoco", reason="the MuJoCo plant needs the [mujoco] extra")
 
 from mecanum_mpc import CascadedPI, MecanumModel, RobotParams, kinematics, metrics, simulate, trajectory  # noqa: E402
 from mecanum_mpc.cli.main import main  # noqa: E402
