@@ -199,6 +199,21 @@ def _tree(root: Path) -> list[tuple[str, int]]:
     return sorted((str(p.relative_to(root)), p.stat().st_size if p.is_file() else -1) for p in root.rglob("*"))
 
 
+
+def assert_one_line_error(capfd, argv, fragment):
+    """The command ``argv`` exits with status 2, printing nothing on stdout and one line naming ``fragment`` on
+    stderr, without a traceback."""
+    try:
+        status = main(argv)
+    except SystemExit as exc:  # argparse's errors
+        status = exc.code
+    out, err = capfd.readouterr()
+    assert status == 2, err
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("mecanum-mpc") and fragment in lines[0], lines[0]
+
 @pytest.mark.parametrize("args, fragment", CATALOG, ids=[" ".join(a) for a, _ in CATALOG])
 def test_bad_input(tmp_path, monkeypatch, capfd, generated, args, fragment):
     for name, text in FILES.items():
@@ -214,16 +229,7 @@ def test_bad_input(tmp_path, monkeypatch, capfd, generated, args, fragment):
             argv += [option, {"--json": "out.json", "--log": "out.csv", "--plot": "out.png"}[option]]
     monkeypatch.chdir(tmp_path)
     before = _tree(tmp_path), _tree(Path(generated["solver"]).parent)
-    try:
-        status = main(argv)
-    except SystemExit as exc:  # argparse's errors
-        status = exc.code
-    out, err = capfd.readouterr()
-    assert status == 2, err
-    assert out == ""
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in err, err
-    assert lines[0].startswith("mecanum-mpc") and fragment in lines[0], lines[0]
+    assert_one_line_error(capfd, argv, fragment)
     assert (_tree(tmp_path), _tree(Path(generated["solver"]).parent)) == before
 
 
@@ -399,7 +405,7 @@ def _write_bag(path: Path, *, odom_ns=None, joint_ns=None, joints=WHEELS, effort
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory):
     """Every bag of BAG_CATALOG, written once."""
-    pytest.importorskip("rosbags")
+    pytest.importorskip("rosbags", reason="bag logs need the [ros] extra (rosbags)")
     root = tmp_path_factory.mktemp("bags")
     base = [100_000_000_000 + 20_000_000 * k for k in range(30)]
     _write_bag(root / "good.mcap")
@@ -424,14 +430,5 @@ def test_bad_bag(tmp_path, monkeypatch, capfd, bags, args, fragment):
             (tmp_path / name).write_text(text)
     monkeypatch.chdir(tmp_path)
     before = _tree(tmp_path)
-    try:
-        status = main([*args, "--out", "fitted.toml"])
-    except SystemExit as exc:  # argparse's errors
-        status = exc.code
-    out, err = capfd.readouterr()
-    assert status == 2, err
-    assert out == ""
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in err, err
-    assert lines[0].startswith("mecanum-mpc") and fragment in lines[0], lines[0]
+    assert_one_line_error(capfd, [*args, "--out", "fitted.toml"], fragment)
     assert _tree(tmp_path) == before
