@@ -11,8 +11,6 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.stats import norm
-from scipy.stats import t as student_t
 
 from .._util import positive, real
 from ..logs import DIFFERENTIATED, VELOCITIES_KEY, RunLog, SensorLog, load_log
@@ -21,7 +19,7 @@ from ..params import RobotParams
 from .checks import (FITTABLE, check_fit, check_intervals, check_motion, check_rank, check_rows, check_sampling,
                      dropped_rows, noise_std)
 from .problem import Data, Problem, prepare, reduced_sensitivity
-from .misfit import NEGLIGIBLE, lag1_correlation, segment_robust_covariance, widen
+from .misfit import NEGLIGIBLE, lag1_correlation, log_scale_errors, segment_robust_covariance, widen
 from .record import recorded_robot
 from .result import IdentificationResult
 from .sensed_fit import identify_sensed
@@ -225,19 +223,16 @@ def _result(
             f"the residuals are not white noise of a right model (lag-1 autocorrelation {states}): the segments "
             f"disagree more than their noise explains, so the intervals are widened (up to {factor[worst]:.3g} "
             f"times, {fit[worst]}); look for what the model lacks (see the figure)")
-    # a widened error rests on the segments' spread: the quantile of Student's t with segments - 1 degrees of freedom
-    zq = np.where(factor > 1.0, student_t.ppf(0.5 + level / 2.0, max(data.segments - 1, 1)),
-                  norm.ppf(0.5 + level / 2.0))
     values = {name: float(p[j]) for name, j in zip(fit, problem.index)}
+    standard_error, interval = log_scale_errors(values, se_log, factor, level, data.segments)
     params = known.replace(**values)
     one_step = problem.one_step(q) - data.y[1:]
     return IdentificationResult(
         params=params,
         fitted=fit,
         variant=variant.value,
-        standard_error={n: values[n] * float(e) for n, e in zip(fit, se_log)},
-        interval={n: (values[n] * float(np.exp(-z * e)), values[n] * float(np.exp(z * e)))
-                  for n, e, z in zip(fit, se_log, zq)},
+        standard_error=standard_error,
+        interval=interval,
         level=level,
         covariance=covariance,
         rms_one_step=np.sqrt(np.mean(one_step**2, axis=0)),

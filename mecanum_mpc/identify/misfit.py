@@ -5,9 +5,10 @@ intervals when the log shows the assumption fails (docs/identification.md, "The 
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.stats import chi2, norm
+from scipy.stats import t as student_t
 
-__all__ = ["lag1_correlation", "segment_robust_covariance", "widen", "WIDEN_LEVEL", "NEGLIGIBLE"]
+__all__ = ["lag1_correlation", "segment_robust_covariance", "widen", "log_scale_errors", "WIDEN_LEVEL", "NEGLIGIBLE"]
 
 #: The robust variance is taken when it exceeds the model-based one beyond this quantile of its spread under a
 #: right model with white noise (the ratio is then about chi-square with segments - 1 degrees of freedom).
@@ -50,3 +51,17 @@ def widen(model: np.ndarray, robust: np.ndarray, segments: int) -> tuple[np.ndar
     limit = float(chi2.ppf(WIDEN_LEVEL, max(segments - 1, 1)) / max(segments - 1, 1))
     factor = np.where(ratio > limit, np.sqrt(ratio), 1.0)
     return model * np.outer(factor, factor), factor
+
+
+def log_scale_errors(values: dict[str, float], se_log: np.ndarray, factor: np.ndarray, level: float,
+                     segments: int) -> tuple[dict[str, float], dict[str, tuple[float, float]]]:
+    """Standard errors and ``level`` intervals of parameters fitted in log scale: ``values`` (name -> value),
+    ``se_log`` their log-scale standard errors in the same order, ``factor`` how much each was widened by the
+    segments' spread (:func:`widen`). A widened error rests on that spread: its quantile is Student's t with
+    segments - 1 degrees of freedom, the others the normal's. The intervals are ``value exp(+-q se)``."""
+    zq = np.where(np.asarray(factor) > 1.0, student_t.ppf(0.5 + level / 2.0, max(segments - 1, 1)),
+                  norm.ppf(0.5 + level / 2.0))
+    standard_error = {n: values[n] * float(e) for n, e in zip(values, se_log)}
+    interval = {n: (values[n] * float(np.exp(-q * e)), values[n] * float(np.exp(q * e)))
+                for n, e, q in zip(values, se_log, zq)}
+    return standard_error, interval

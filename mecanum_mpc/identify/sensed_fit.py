@@ -9,14 +9,12 @@ import logging
 import math
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.stats import norm
-from scipy.stats import t as student_t
 
 from ..logs import SensorLog
 from ..model import MecanumModel, ModelVariant
 from ..params import RobotParams
 from .checks import check_motion, noise_std, weak_directions
-from .misfit import NEGLIGIBLE, segment_robust_covariance, widen
+from .misfit import NEGLIGIBLE, log_scale_errors, segment_robust_covariance, widen
 from .problem import reduced_sensitivity
 from .result import IdentificationResult
 from .sensed import SLIP_MARGIN, CHANNELS, SensedData, counts_per_rev, dilate, prepare_sensed, sensed_states
@@ -191,8 +189,7 @@ def identify_sensed(
     values = {name: float(p[j]) for name, j in zip(fit, problem.index)}
     se_all = np.sqrt(np.diag(covariance))
     se_log = se_all[:nq]
-    zq = np.where(factor[:nq] > 1.0, student_t.ppf(0.5 + level / 2.0, max(data.segments - 1, 1)),
-                  norm.ppf(0.5 + level / 2.0))
+    standard_error, interval = log_scale_errors(values, se_log, factor[:nq], level, data.segments)
     warnings = []
     slip = float(np.mean(data.slipping))
     if slip > 0:
@@ -227,9 +224,8 @@ def identify_sensed(
         params=params,
         fitted=fit,
         variant=variant.value,
-        standard_error={n: values[n] * float(e) for n, e in zip(fit, se_log)},
-        interval={n: (values[n] * float(np.exp(-q * e)), values[n] * float(np.exp(q * e)))
-                  for n, e, q in zip(fit, se_log, zq)},
+        standard_error=standard_error,
+        interval=interval,
         level=level,
         covariance=covariance[:nq, :nq],
         rms_one_step=np.full(6, np.nan),
