@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -132,6 +133,36 @@ def test_generated_grid_solver_equals_python_rti(built: Path, ocp: TrackingOCP) 
     r_py = simulate(NMPC(ocp, solver="rti", qp_solver="daqp"), REF, x0, duration=3.0, dt=DT)
     assert r_c.failures == r_py.failures == 0
     assert np.max(np.abs(r_c.u - r_py.u)) < PARITY_LOOP
+
+
+@needs_cc
+def test_the_held_row_iteration_solves_the_transient_as_daqp_does(built: Path, ocp: TrackingOCP) -> None:
+    """From a 2 m offset the torques and the wheel speeds saturate. The route's held-row iteration (one Riccati
+    recursion an iterate, no dense factorization) solves most of the transient's constrained steps (no DAQP
+    round: qp_rounds 0 with iterations), and every input equals the Python rti/daqp backend's, which solves each
+    step's dense least-distance problem with DAQP."""
+    cg = codegen.load(built)
+    records: list[dict[str, Any]] = []
+
+    class Recorded:
+        dt, model, name = cg.dt, cg.model, cg.name
+
+        def reset(self, x0: np.ndarray) -> None:
+            cg.reset(x0)
+
+        def step(self, t: float, x: np.ndarray, reference: Any) -> Any:
+            out = cg.step(t, x, reference)
+            records.append(cg.info_record())
+            return out
+
+    x0 = start(2.0)
+    r_c = simulate(Recorded(), REF, x0, duration=3.0, dt=DT)
+    r_py = simulate(NMPC(ocp, solver="rti", qp_solver="daqp"), REF, x0, duration=3.0, dt=DT)
+    assert r_c.failures == r_py.failures == 0
+    assert np.max(np.abs(r_c.u - r_py.u)) < PARITY_LOOP
+    held = sum(r["qp_rounds"] == 0 and r["iterations"] > 0 for r in records)
+    dense = sum(r["qp_rounds"] > 0 for r in records)
+    assert held >= 3 * dense and held >= 20, (held, dense)
 
 
 @needs_cc

@@ -472,7 +472,11 @@ def _grid_values(data: dict[str, Any]) -> dict[str, Any]:
     tau, dt = data["stage_times"], data["dt"]
     steps = np.round(tau / dt).astype(int)
     j, w, ju = shift_map(tau, dt)
-    warm = [-1 if m < 1 else int(np.argmin(np.abs(steps - (m - 1)))) for m in steps]
+    # the warm start follows the guess: new interval k continues the old interval holding tau_k + dt, new node k
+    # the old node nearest to it; nothing past the old plan's end
+    target = steps + 1
+    warm_u = [int(ju[k]) if target[k] < steps[-1] else -1 for k in range(steps.size - 1)]
+    warm_w = [int(np.argmin(np.abs(steps - t))) if t <= steps[-1] else -1 for t in target]
     budget: StepBudget = data["budget"]
 
     def ints(v: Any) -> str:
@@ -488,7 +492,8 @@ def _grid_values(data: dict[str, Any]) -> dict[str, Any]:
         "SHIFT_J": ints(j),
         "SHIFT_W": _c_array(w),
         "SHIFT_JU": ints(ju),
-        "WARM_STAGE": ints(warm),
+        "WARM_U": ints(warm_u),
+        "WARM_W": ints(warm_w),
         "BUDGET_ITER": budget.iterations or 0,
         "BUDGET_TIME": _c_double(budget.deadline or 0.0),
     }

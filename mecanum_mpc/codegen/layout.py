@@ -96,13 +96,15 @@ ROUTES: dict[QPRoute, Route] = {
         name="DAQP",
         library="DAQP, linked statically (qp/lib/libdaqpstat.a)",
         formulation=(
+            "first a primal-dual active-set iteration on the rows held at their limits, one Riccati recursion on "
+            "the free input directions per iterate, from the previous step's active rows; when it does not settle, "
             "LDP by a Riccati recursion (u = u* + K dz + L^-T y, cost J* + |y|^2/2); rows of the previously "
             "active and the violated constraints by adjoint sweeps; DAQP dual active set, warm-started; wheel-speed "
             "rows hard first, with the exact-penalty check (multipliers <= slack_l1), else solved again with a "
             "slack per wheel row (sigma = sqrt(2 slack_l2) (s + slack_l1 / (2 slack_l2)) in the LDP)"
         ),
         rebuild="build DAQP for it (static, double precision; its headers under include/daqp/)",
-        helpers=("mmpc_riccati.c", "mmpc_riccati.h"),
+        helpers=("mmpc_riccati.c", "mmpc_riccati.h", "mmpc_held.c", "mmpc_held.h"),
     ),
     QPRoute.HPIPM: Route(
         source="mmpc_qp_hpipm.c",

@@ -27,6 +27,7 @@
 
 #include "mmpc_internal.h"
 #include "mmpc_riccati.h"
+#include "mmpc_held.h"
 
 #define MROWS (NU * NH + NW * NH) /* every (two-sided) inequality row: torques, wheel speeds */
 /* the candidate rows the LDP holds at most, and how many of them may be slacked wheel rows (mmpc_config.h):
@@ -40,12 +41,18 @@
 #define OUT_OF_BUDGET (-200)         /* ldp_solve: the step's budget ran out (usol, zsol: the best so far) */
 #define DAQP_ITER_LIMIT_FLAG (-4)    /* DAQP's exit flag when it hits its iteration limit */
 #define DEADLINE_CHUNK 10            /* with a deadline, DAQP runs this many iterations between clock readings */
+#ifndef MMPC_HELD_ITER
+#define MMPC_HELD_ITER 8 /* the held-row iteration's solves before it hands the step to DAQP */
+#endif
+#define HELD_DUAL_TOL 1e-9 /* a held row's multiplier this far below 0 releases it */
 #ifndef MMPC_WARM_FRACTION
 #define MMPC_WARM_FRACTION 0.8 /* the share of the time left that factoring the warm rows may take */
 #endif
 
-/* the new stage of an old stage's active rows after the shift by one period (-1: none; k - 1 when uniform) */
-static const int warm_stage_map[NH + 1] = MMPC_WARM_STAGE_INIT;
+/* the old interval (node) whose active rows warm-start new interval (node) k after the shift by one period
+ * (-1: none; k + 1 when uniform) */
+static const int warm_u_map[NH] = MMPC_WARM_U_INIT;
+static const int warm_w_map[NH + 1] = MMPC_WARM_W_INIT;
 #define MMPC_INF 1e30
 
 struct mmpc_route {
@@ -79,6 +86,10 @@ struct mmpc_route {
      * largest seen, decaying; with a deadline, the warm rows a round starts with are capped to what fits */
     double est_factor;
     double est_iter; /* what one DAQP iteration costs, s: the largest seen, decaying */
+    /* the held-row iteration: its recursion, the rows it holds at a limit (+1 upper, -1 lower), their multipliers */
+    mmpc_held held;
+    signed char held_u[NH * NU], held_w[(NH + 1) * NW];
+    double mu_u[NH * NU], mu_w[(NH + 1) * NW];
     DAQPProblem dq;
     DAQPWorkspace dw;
     DAQPResult dr;
@@ -467,6 +478,129 @@ static void residuals(const mmpc_solver *s, const double *u, const double *z, do
     res[3] = 0.0;
 }
 
+/* The last step's active rows, one period later, as the candidates' warm start: new interval k takes the
+ * active torque rows of old interval warm_u_map[k], new node k the wheel rows of old node warm_w_map[k] (the
+ * tables the guess's shift uses). On a uniform grid every row moves one stage earlier; on a blocked grid a long
+ * interval keeps its rows, since one period later it still holds the same input. */
+static void warm_shifted(mmpc_route *q, const mmpc_solver *s)
+{
+    signed char old_u[NH * NU], old_w[(NH + 1) * NW];
+    int i, k, c;
+    memset(old_u, 0, sizeof(old_u));
+    memset(old_w, 0, sizeof(old_w));
+    for (i = 0; i < q->warm_n; i++) {
+        signed char a = q->warm_lower[i] ? -1 : 1;
+        if (q->warm_type[i] == ROW_U)
+            old_u[q->warm_stage[i] * NU + q->warm_idx[i]] = a;
+        else
+            old_w[q->warm_stage[i] * NW + q->warm_idx[i]] = a;
+    }
+    for (k = 0; k < NH; k++)
+        for (i = 0; i < NU && warm_u_map[k] >= 0; i++)
+            if (old_u[warm_u_map[k] * NU + i] && q->ncand < MCAND) {
+                c = add_candidate(q, s, ROW_U, k, i);
+                q->act[c] = old_u[warm_u_map[k] * NU + i];
+            }
+    for (k = 1; k <= NH; k++)
+        for (i = 0; i < NW && warm_w_map[k] >= 1; i++)
+            if (old_w[warm_w_map[k] * NW + i] && q->ncand < MCAND) {
+                c = add_candidate(q, s, ROW_W, k, i);
+                q->act[c] = old_w[warm_w_map[k] * NW + i];
+            }
+}
+
+/* The step's QP by a primal-dual active-set iteration (Hintermueller, Ito, Kunisch) on the rows held at a limit,
+ * each iterate one Riccati recursion on the free input directions (mmpc_riccati_held: linear in N, no dense
+ * factorization), started from the warm rows. A held row whose multiplier is negative is released, a free one
+ * beyond its limit is held; when nothing changes the iterate satisfies every row with multipliers of the right
+ * sign: the QP's KKT point, the optimum DAQP would find (the QP is strictly convex; a wheel row's multiplier
+ * within the slack's L1 weight keeps its slack at 0). Returns 1 then (the plan in usol, zsol), 0 when the step
+ * goes to DAQP: a stage holding more rows than inputs, no settling within MMPC_HELD_ITER solves, a wheel row that
+ * needs its slack, or the budget; DAQP starts from the same warm rows. */
+static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters)
+{
+    const double tu = s->p[6] + 1e-9 * (1.0 + s->p[6]), tw = s->p[7] + 1e-9 * (1.0 + s->p[7]);
+    int c, it, k, i, changed, at_hand, flag, release = -1;
+    memset(q->held_u, 0, sizeof(q->held_u));
+    memset(q->held_w, 0, sizeof(q->held_w));
+    for (c = 0; c < q->ncand; c++) {
+        if (q->cand_type[c] == ROW_U)
+            q->held_u[q->cand_stage[c] * NU + q->cand_idx[c]] = (signed char)q->act[c];
+        else
+            q->held_w[q->cand_stage[c] * NW + q->cand_idx[c]] = (signed char)q->act[c];
+    }
+    /* nothing held: the first iterate is the unconstrained optimum, at hand without a solve */
+    at_hand = q->ncand == 0;
+    if (at_hand) {
+        memcpy(q->ric.usol, q->ric.uu, sizeof(q->ric.usol));
+        memcpy(q->ric.zsol, q->ric.zu, sizeof(q->ric.zsol));
+        memset(q->mu_u, 0, sizeof(q->mu_u));
+        memset(q->mu_w, 0, sizeof(q->mu_w));
+    }
+    for (it = 0;; at_hand = 0) {
+        if (!at_hand) {
+            if (it == MMPC_HELD_ITER || mmpc_budget_iterations_left(s, *iters) <= 0 ||
+                (it > 0 && mmpc_budget_time_up(s)))
+                return 0;
+            flag = mmpc_held_solve(&q->held, &q->ric, s, q->held_u, q->held_w, q->mu_u, q->mu_w, &release);
+            ++*iters;
+            it++;
+            if (flag == 2) { /* a wheel row the others imply: release it and solve again */
+                q->held_w[release] = 0;
+                continue;
+            }
+            if (flag == 3) { /* the torques held at a wheel row's stage leave it no room: release them */
+                for (i = 0; i < NU; i++)
+                    q->held_u[(release / NW - 1) * NU + i] = 0;
+                continue;
+            }
+            if (flag != 1)
+                return 0;
+        }
+        changed = 0;
+        for (i = 0; i < NH * NU; i++) {
+            const double u = q->ric.usol[i];
+            if (q->held_u[i] != 0 && q->mu_u[i] < -HELD_DUAL_TOL) {
+                q->held_u[i] = 0;
+                changed = 1;
+            } else if (q->held_u[i] == 0 && fabs(u) > tu) {
+                q->held_u[i] = u > 0.0 ? 1 : -1;
+                changed = 1;
+            }
+        }
+        for (k = 1; k <= NH; k++)
+            for (i = 0; i < NW; i++) {
+                const int j = k * NW + i;
+                const double w = wheel_speed(s, q->ric.zsol + k * NZ, i);
+                if (q->held_w[j] != 0 && q->mu_w[j] < -HELD_DUAL_TOL) {
+                    q->held_w[j] = 0;
+                    changed = 1;
+                } else if (q->held_w[j] == 0 && fabs(w) > tw) {
+                    q->held_w[j] = w > 0.0 ? 1 : -1;
+                    changed = 1;
+                }
+            }
+        if (!changed)
+            break;
+    }
+    for (i = 0; i < (NH + 1) * NW; i++)
+        if (q->held_w[i] && q->mu_w[i] > MMPC_SLACK_L1 * (1.0 - 1e-9))
+            return 0;
+    return 1;
+}
+
+/* The plan from the route's solution (usol, zsol), its residuals, and the step's status. */
+static int finish(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info *info, int budget)
+{
+    int k;
+    memcpy(s->xbar, x_hat, NX * sizeof(double));
+    for (k = 1; k <= NH; k++)
+        memcpy(s->xbar + k * NX, q->ric.zsol + k * NZ, NX * sizeof(double));
+    memcpy(s->ubar, q->ric.usol, sizeof(s->ubar));
+    residuals(s, q->ric.usol, q->ric.zsol, info->qp_res);
+    return budget ? MMPC_BUDGET_EXHAUSTED : MMPC_SUCCESS;
+}
+
 /* ---------------------------------------------------------------------------------------------- */
 /* the route interface (mmpc_internal.h) */
 
@@ -474,7 +608,7 @@ static void residuals(const mmpc_solver *s, const double *u, const double *z, do
  * it. On success the plan is in s->xbar/ubar and the slacks in s->slack; the active rows warm-start the next. */
 int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info *info)
 {
-    int i, k, flag, iters = 0, soft = 0, need_soft = 0, have_feasible = 0, budget = 0;
+    int i, flag, iters = 0, soft = 0, need_soft = 0, have_feasible = 0, budget = 0;
     q->rounds = 0;
     q->est_setup[0] *= 0.95; /* costs seen long ago count less: the estimate follows the machine */
     q->est_setup[1] *= 0.95;
@@ -490,14 +624,39 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     for (i = 0; i < (NH + 1) * NW; i++)
         q->cand_of_w[i] = -1;
     soft = MMPC_SOFT && q->soft_hint;
-    for (i = 0; i < q->warm_n; i++) {
-        int st = q->same_time ? q->warm_stage[i] : warm_stage_map[q->warm_stage[i]], c;
-        if (q->warm_type[i] == ROW_U ? st < 0 : st < 1)
-            continue;
-        c = add_candidate(q, s, q->warm_type[i], st, q->warm_idx[i]);
-        q->act[c] = q->warm_lower[i] ? -1 : 1;
+    if (q->same_time) {
+        for (i = 0; i < q->warm_n; i++) {
+            int c = add_candidate(q, s, q->warm_type[i], q->warm_stage[i], q->warm_idx[i]);
+            q->act[c] = q->warm_lower[i] ? -1 : 1;
+        }
+    } else {
+        warm_shifted(q, s);
     }
     q->same_time = 0;
+    if (!soft && held_solve(q, s, &iters)) {
+        if (!mmpc_all_finite(q->ric.usol, NH * NU) || !mmpc_all_finite(q->ric.zsol, (NH + 1) * NZ))
+            return MMPC_QP_NAN;
+        info->iterations += iters;
+        info->qp_status = 1;
+        info->qp_soft = 0;
+        info->qp_rounds = 0;
+        info->max_slack = 0.0;
+        memset(s->slack, 0, sizeof(s->slack));
+        q->soft_hint = 0;
+        q->warm_n = 0;
+        for (i = 0; i < NH * NU + (NH + 1) * NW; i++) {
+            const int w = i >= NH * NU, j = w ? i - NH * NU : i;
+            const signed char h = w ? q->held_w[j] : q->held_u[j];
+            if (!h || q->warm_n == MCAND)
+                continue;
+            q->warm_type[q->warm_n] = w ? ROW_W : ROW_U;
+            q->warm_stage[q->warm_n] = w ? j / NW : j / NU;
+            q->warm_idx[q->warm_n] = w ? j % NW : j % NU;
+            q->warm_lower[q->warm_n] = h < 0;
+            q->warm_n++;
+        }
+        return finish(q, s, x_hat, info, 0);
+    }
     flag = add_violated(q, s, q->ric.uu, q->ric.zu, soft) == NO_ROOM ? NO_ROOM : ldp_solve(q, s, soft, &iters);
     if (MMPC_SOFT && !soft) {
         /* exact penalty: with hard rows feasible and every wheel-row multiplier <= rho1 the slacks are 0 */
@@ -571,12 +730,7 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         q->warm_lower[q->warm_n] = q->act[i] < 0;
         q->warm_n++;
     }
-    memcpy(s->xbar, x_hat, NX * sizeof(double));
-    for (k = 1; k <= NH; k++)
-        memcpy(s->xbar + k * NX, q->ric.zsol + k * NZ, NX * sizeof(double));
-    memcpy(s->ubar, q->ric.usol, sizeof(s->ubar));
-    residuals(s, q->ric.usol, q->ric.zsol, info->qp_res);
-    return budget ? MMPC_BUDGET_EXHAUSTED : MMPC_SUCCESS;
+    return finish(q, s, x_hat, info, budget);
 }
 
 mmpc_route *mmpc_route_create(mmpc_solver *s)

@@ -8,7 +8,7 @@
 
 /* The inverse Li of the Cholesky factor L (H = L L', lower) of an NU x NU symmetric matrix: H^-1 = Li' Li.
  * 0 if H is not positive definite. */
-static int chol_inv_nu(const double *H, double *Li)
+int mmpc_chol_inv_nu(const double *H, double *Li)
 {
     double L[NU * NU], dinv[NU];
     int i, j, k;
@@ -43,7 +43,7 @@ static int chol_inv_nu(const double *H, double *Li)
 
 /* C (m x n) += A (m x p) B (p x n), column-major, written as column updates (axpy) that the compiler can
  * vectorize; the sizes are compile-time constants at every call. */
-static void gemm_acc(int m, int n, int p, const double *A, const double *B, double *C)
+void mmpc_gemm_acc(int m, int n, int p, const double *A, const double *B, double *C)
 {
     int i, j, l;
     for (j = 0; j < n; j++)
@@ -55,7 +55,7 @@ static void gemm_acc(int m, int n, int p, const double *A, const double *B, doub
 }
 
 /* T (n x m) = A' for A (m x n) */
-static void transpose(int m, int n, const double *A, double *T)
+void mmpc_transpose(int m, int n, const double *A, double *T)
 {
     int i, j;
     for (j = 0; j < n; j++)
@@ -76,52 +76,52 @@ int mmpc_riccati_solve(mmpc_riccati *q, const mmpc_solver *s)
         const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *b = s->bz + k * NZ;
         double *Li = q->Li + k * NU * NU, *K = q->K + k * NU * NZ, *kf = q->kff + k * NU;
         double *Acl = q->Acl + k * NZ * NZ;
-        transpose(NZ, NZ, A, At);
-        transpose(NZ, NU, B, Bt);
+        mmpc_transpose(NZ, NZ, A, At);
+        mmpc_transpose(NZ, NU, B, Bt);
         /* PA = P A, PB = P B, Pb = P b + p */
         memset(PA, 0, sizeof(PA));
-        gemm_acc(NZ, NZ, NZ, P, A, PA);
+        mmpc_gemm_acc(NZ, NZ, NZ, P, A, PA);
         memset(PB, 0, sizeof(PB));
-        gemm_acc(NZ, NU, NZ, P, B, PB);
+        mmpc_gemm_acc(NZ, NU, NZ, P, B, PB);
         memcpy(Pb, p, sizeof(Pb));
-        gemm_acc(NZ, 1, NZ, P, b, Pb);
+        mmpc_gemm_acc(NZ, 1, NZ, P, b, Pb);
         /* Huu = Rz + B' P B, Hux = Sz + B' P A, gu = rz + B' Pb (rz: the input reference's gradient) */
         memcpy(Huu, s->Rzk + k * NU * NU, sizeof(Huu));
-        gemm_acc(NU, NU, NZ, Bt, PB, Huu);
+        mmpc_gemm_acc(NU, NU, NZ, Bt, PB, Huu);
         memcpy(Hux, s->Sz, sizeof(Hux));
-        gemm_acc(NU, NZ, NZ, Bt, PA, Hux);
+        mmpc_gemm_acc(NU, NZ, NZ, Bt, PA, Hux);
         memcpy(gu, s->rz + k * NU, sizeof(gu));
-        gemm_acc(NU, 1, NZ, Bt, Pb, gu);
+        mmpc_gemm_acc(NU, 1, NZ, Bt, Pb, gu);
         for (j = 0; j < NU; j++) /* symmetrize */
             for (i = j + 1; i < NU; i++)
                 Huu[i + NU * j] = Huu[j + NU * i] = 0.5 * (Huu[i + NU * j] + Huu[j + NU * i]);
-        if (!chol_inv_nu(Huu, Li))
+        if (!mmpc_chol_inv_nu(Huu, Li))
             return 0;
         /* Huu^-1 = Li' Li; K = -Huu^-1 Hux, kff = -Huu^-1 gu */
-        transpose(NU, NU, Li, Lit);
+        mmpc_transpose(NU, NU, Li, Lit);
         memset(Hinv, 0, sizeof(Hinv));
-        gemm_acc(NU, NU, NU, Lit, Li, Hinv);
+        mmpc_gemm_acc(NU, NU, NU, Lit, Li, Hinv);
         for (i = 0; i < NU * NU; i++)
             Hinv[i] = -Hinv[i];
         memset(K, 0, NU * NZ * sizeof(double));
-        gemm_acc(NU, NZ, NU, Hinv, Hux, K);
+        mmpc_gemm_acc(NU, NZ, NU, Hinv, Hux, K);
         memset(kf, 0, NU * sizeof(double));
-        gemm_acc(NU, 1, NU, Hinv, gu, kf);
+        mmpc_gemm_acc(NU, 1, NU, Hinv, gu, kf);
         /* closed loop Acl = A + B K */
         memcpy(Acl, A, NZ * NZ * sizeof(double));
-        gemm_acc(NZ, NZ, NU, B, K, Acl);
+        mmpc_gemm_acc(NZ, NZ, NU, B, K, Acl);
         if (k > 0) {
             /* P <- Qz + A' P A + Hux' K, p <- qz + A' Pb + Hux' kff */
-            transpose(NU, NZ, Hux, Huxt);
+            mmpc_transpose(NU, NZ, Hux, Huxt);
             memcpy(P, s->Qzk + k * NZ * NZ, sizeof(P));
-            gemm_acc(NZ, NZ, NZ, At, PA, P);
-            gemm_acc(NZ, NZ, NU, Huxt, K, P);
+            mmpc_gemm_acc(NZ, NZ, NZ, At, PA, P);
+            mmpc_gemm_acc(NZ, NZ, NU, Huxt, K, P);
             for (j = 0; j < NZ; j++) /* symmetrize */
                 for (i = j + 1; i < NZ; i++)
                     P[i + NZ * j] = P[j + NZ * i] = 0.5 * (P[i + NZ * j] + P[j + NZ * i]);
             memcpy(p, s->qz + k * NZ, sizeof(p));
-            gemm_acc(NZ, 1, NZ, At, Pb, p);
-            gemm_acc(NZ, 1, NU, Huxt, kf, p);
+            mmpc_gemm_acc(NZ, 1, NZ, At, Pb, p);
+            mmpc_gemm_acc(NZ, 1, NU, Huxt, kf, p);
         }
     }
     /* forward: the unconstrained optimum */
@@ -131,10 +131,10 @@ int mmpc_riccati_solve(mmpc_riccati *q, const mmpc_solver *s)
         const double *K = q->K + k * NU * NZ, *z = q->zu + k * NZ;
         double *u = q->uu + k * NU, *zn = q->zu + (k + 1) * NZ;
         memcpy(u, q->kff + k * NU, NU * sizeof(double));
-        gemm_acc(NU, 1, NZ, K, z, u);
+        mmpc_gemm_acc(NU, 1, NZ, K, z, u);
         memcpy(zn, b, NZ * sizeof(double));
-        gemm_acc(NZ, 1, NZ, A, z, zn);
-        gemm_acc(NZ, 1, NU, B, u, zn);
+        mmpc_gemm_acc(NZ, 1, NZ, A, z, zn);
+        mmpc_gemm_acc(NZ, 1, NU, B, u, zn);
     }
     return 1;
 }
@@ -165,7 +165,7 @@ void mmpc_riccati_row(const mmpc_riccati *q, const mmpc_solver *s, int type, int
                 v += B[l + NZ * i] * g[l];
             t[i] = v;
         }
-        gemm_acc(NU, 1, NU, q->Li + j * NU * NU, t, r); /* Li B' g */
+        mmpc_gemm_acc(NU, 1, NU, q->Li + j * NU * NU, t, r); /* Li B' g */
         if (j > 0) {
             for (i = 0; i < NZ; i++) {
                 double v = 0.0;

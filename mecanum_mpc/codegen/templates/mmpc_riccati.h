@@ -21,7 +21,7 @@ typedef struct {
     double Acl[NH * NZ * NZ];   /* closed loop A_k + B_k K_k */
     double zu[(NH + 1) * NZ];   /* unconstrained optimum: states */
     double uu[NH * NU];         /*                        inputs */
-    double zsol[(NH + 1) * NZ]; /* the constrained solution (mmpc_riccati_primal) */
+    double zsol[(NH + 1) * NZ]; /* the constrained solution (mmpc_riccati_primal, mmpc_riccati_held) */
     double usol[NH * NU];
 } mmpc_riccati;
 
@@ -34,5 +34,11 @@ void mmpc_riccati_row(const mmpc_riccati *q, const mmpc_solver *s, int type, int
 
 /* The trajectory of the LDP point y (NY): usol = uu + du, zsol = zu + dz. */
 void mmpc_riccati_primal(mmpc_riccati *q, const mmpc_solver *s, const double *y);
+
+/* The small dense kernels the recursions share (column-major): C (m x n) += A (m x p) B (p x n); T = A' for A
+ * (m x n); Li = L^-1 for the Cholesky factor L of an NU x NU matrix (0 if it is not positive definite). */
+void mmpc_gemm_acc(int m, int n, int p, const double *A, const double *B, double *C);
+void mmpc_transpose(int m, int n, const double *A, double *T);
+int mmpc_chol_inv_nu(const double *H, double *Li);
 
 #endif
