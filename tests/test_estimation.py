@@ -52,6 +52,14 @@ def honest_band(series, dim, level=0.95):
     return chi2.ppf((1 - level) / 2, n * dim) / n, chi2.ppf((1 + level) / 2, n * dim) / n, n
 
 
+def normalized_errors(res, t_min=5.0):
+    """Each state's mean normalized squared error e_i^2 / P_ii over the control steps with t >= t_min (6,)."""
+    k = res.t_u >= t_min - 1e-12
+    e = res.x_true_u[k] - res.x_estimated[k]
+    e[:, 2] = np.arctan2(np.sin(e[:, 2]), np.cos(e[:, 2]))
+    return np.mean(e**2 / np.array([np.diag(c) for c in res.estimate_covariance[k]]), axis=0)
+
+
 @functools.cache
 def _run(controller: str, **kind):
     """One closed loop on the nominal lemniscate through an EKF: (metrics, result, estimator)."""
@@ -61,6 +69,8 @@ def _run(controller: str, **kind):
     if kind.get("outliers"):
         sensors = SENSORS.replace(pose=dataclasses.replace(SENSORS.pose, outlier_rate=0.02, outlier_size=0.3))
     ekf_options = {"latency_aware": False, "gate": 1.0} if kind.get("on_arrival") else {}
+    if kind.get("small_noise"):  # the process noise a hundred times smaller
+        ekf_options = {"accel_noise": 2e-4, "yaw_accel_noise": 5e-4, "pose_noise": 1e-6, "wheel_noise": 1e-5}
     est = MHE(MODEL, sensors) if kind.get("mhe") else EKF(MODEL, sensors, **ekf_options)
     ctrl = NMPC(TrackingOCP(MODEL, horizon=20, dt=0.05), solver="rti") if controller == "mpc" else CascadedPI(MODEL)
     plant = SlipPlant(MODEL.params) if kind.get("slip") else None
@@ -116,15 +126,49 @@ def test_the_honest_band_counts_independent_samples():
     assert 0.9 <= np.mean(held) <= 0.99
 
 
-@pytest.mark.xfail(strict=True, reason="overcautious on the model plant: mean NEES 1.8 against the honest band "
-                   "[3.3, 9.5]; its velocities' errors are 0.1-0.4 of their variance at any process noise "
-                   "(docs/estimation.md, 'Consistency, honestly counted')")
+@pytest.mark.xfail(strict=True, reason="overcautious on the noise-free model plant: mean NEES 1.86 against the "
+                   "honest band [3.2, 9.6] (seed 1: 3.3 against [4.1, 8.3]); a filter with process noise on a plant "
+                   "without any is overcautious by a factor no noise level removes (docs/estimation.md, "
+                   "'Consistency, honestly counted')")
 def test_the_ekfs_mean_nees_lies_within_the_honest_band():
     """The issue's bound, honestly counted: the mean of the settled NEES within the 95 % band of chi2(n d)/n, n the
     independent samples (40 steps at 0.05 s with an integrated autocorrelation time of about 8 steps: about 5)."""
     m, res, _ = _run("mpc")
     lo, hi, _ = honest_band(nees_series(res), 6)
     assert lo <= m["nees_mean"] <= hi
+
+
+def test_process_noise_a_plant_lacks_makes_a_kalman_filter_overcautious_by_a_fixed_factor():
+    """A Kalman filter on a double integrator, its position measured every 10 ms, that assumes white acceleration
+    noise of density qa on a plant that has none: its true error covariance (the Lyapunov equation of the filter's
+    error driven by the measurement noise alone) over the covariance it reports is about 3/4 in position and 1/4
+    in velocity, whatever qa (four decades)."""
+    from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
+
+    dt, r = 0.01, np.array([[1e-6]])
+    A, H = np.array([[1.0, dt], [0.0, 1.0]]), np.array([[1.0, 0.0]])
+    ratios = []
+    for qa in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6):
+        Q = qa**2 * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+        P_prior = solve_discrete_are(A.T, H.T, Q, r)
+        K = P_prior @ H.T / (H @ P_prior @ H.T + r)[0, 0]
+        P = (np.eye(2) - K @ H) @ P_prior
+        F = (np.eye(2) - K @ H) @ A
+        true = solve_discrete_lyapunov(F, K @ r @ K.T)  # no process noise: the measurement noise alone
+        ratios.append(np.diag(true) / np.diag(P))
+    ratios = np.array(ratios)
+    np.testing.assert_allclose(ratios, np.tile([0.75, 0.25], (5, 1)), atol=0.02)
+
+
+def test_the_ekfs_overcaution_on_the_noise_free_plant_is_its_process_noise():
+    """The EKF's velocities on the noise-free model plant: their normalized squared errors about the double
+    integrator's 1/4, with the default process noise and with one a hundred times smaller alike."""
+    for kind in ({}, {"small_noise": True}):
+        _, res, _ = _run("mpc", **kind)
+        velocities = normalized_errors(res)[3:6]
+        assert 0.05 < np.mean(velocities) < 0.5, velocities
+        lo, hi, _ = honest_band(nees_series(res), 6)
+        assert np.mean(nees_series(res)) <= hi  # never overconfident
 
 
 def test_the_mpc_through_the_ekf_settles_within_twice_the_estimation_error():
