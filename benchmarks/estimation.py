@@ -40,6 +40,9 @@ ROWS = [
     ("mpc, EKF, slip plant", "mpc", "realistic", {}, "slip"),
     ("pi, EKF, slip plant", "pi", "realistic", {}, "slip"),
     ("mpc, full state, slip plant", "mpc", None, None, "slip"),
+    ("mpc, EKF with slip states", "mpc", "realistic", {"slip_states": True}, "seed"),
+    ("mpc, EKF with slip states, slip plant", "mpc", "realistic", {"slip_states": True}, "slip"),
+    ("pi, EKF with slip states, slip plant", "pi", "realistic", {"slip_states": True}, "slip"),
 ]
 
 
@@ -123,6 +126,10 @@ def main() -> None:
         f"- MHE / EKF estimation error: {ratio('mpc, MHE', 'mpc, EKF', 'estimation')} (outliers: "
         f"{ratio('mpc, MHE, 2 % outliers of 0.3 m', 'mpc, EKF, 2 % outliers of 0.3 m', 'estimation')})",
         f"- slip plant / nominal, EKF error: {ratio('mpc, EKF, slip plant', 'mpc, EKF', 'estimation')}",
+        f"- EKF error with / without slip states: slip plant MPC "
+        f"{ratio('mpc, EKF with slip states, slip plant', 'mpc, EKF, slip plant', 'estimation')}, PI "
+        f"{ratio('pi, EKF with slip states, slip plant', 'pi, EKF, slip plant', 'estimation')}; nominal plant MPC "
+        f"{ratio('mpc, EKF with slip states', 'mpc, EKF', 'estimation')}",
         f"- through the EKF / on the full state, tracking: MPC {ratio('mpc, EKF', 'mpc, full state', 'tracking')}, "
         f"PI {ratio('pi, EKF', 'pi, full state', 'tracking')}; MPC / PI through the EKF: "
         f"{ratio('mpc, EKF', 'pi, EKF', 'tracking')}, on the slip plant: "

@@ -86,7 +86,13 @@ def test_the_readme_sensing_words_are_the_results_file():
     assert 1.3 <= ratio("slip plant / nominal")[0] <= 1.7                                    # "grows by half"
     mpc, pi = ratio("tracking over the EKF's own error")
     assert mpc <= 1.2 and pi <= 1.2                                                          # "within about it"
+    _, pi_slip, mpc_nominal = ratio("EKF error with / without slip states")
+    assert pi_slip <= 0.45 and mpc_nominal > 1.2              # "falls to 0.37 of it", "costs accuracy where nothing slips"
+    nees = {row.split("|")[1].strip(): float(row.split("|")[4]) for row in text.splitlines()
+            if row.startswith("| pi, EKF") and "slip plant" in row}
+    assert nees["pi, EKF, slip plant"] > 50 and nees["pi, EKF with slip states, slip plant"] < 6   # "118", "then not"
     readme = (root / "README.md").read_text(encoding="utf-8")
     for words in ("about a tenth of the pose sensor's", "two orders of magnitude worse", "the MHE\nmatches the EKF",
-                  "its error grows by half", "the MPC and the PI both settle within about it"):
+                  "its error grows by half", "the MPC and the PI both settle within about it",
+                  "its error falls to 0.37 of it"):
         assert words in readme, words

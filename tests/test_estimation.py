@@ -289,3 +289,50 @@ def test_estimators_follow_the_protocol_and_nees_is_the_quadratic_form():
     with pytest.raises(ValueError, match="the sensors' own noise applies"):
         simulate(CascadedPI(MODEL), trajectory.line(), np.zeros(6), duration=0.1, sensors=SENSORS, estimator=est,
                  noise_std=0.01)
+
+
+def test_the_slip_states_turn_the_wheels_and_decay_as_the_rollers_regrip():
+    """With slip states, a wheel at rest on a body at rest turns at its slip speed, which decays with the regrip
+    time: against s(h) = s0 exp(-h / tau) and the angle s0 tau (1 - exp(-h / tau)), RK4's error at h / tau = 0.1."""
+    layout = StateLayout(disturbance=False, slip=True)
+    assert layout.nz == 15 and layout.names[11:] == ("s1", "s2", "s3", "s4")
+    tau, h = 0.1, 0.01
+    z, u, hh, z_next = process_step(MODEL, layout, regrip_time=tau)
+    f = ca.Function("f", [z, u, hh], [z_next])
+    s0 = np.array([2.0, -1.0, 0.5, 0.0])
+    z0 = np.concatenate([np.zeros(11), s0])
+    out = np.asarray(f(z0, np.zeros(4), h)).ravel()
+    np.testing.assert_allclose(out[11:15], s0 * math.exp(-h / tau), rtol=1e-7)
+    np.testing.assert_allclose(out[7:11], s0 * tau * (1 - math.exp(-h / tau)), rtol=2e-6, atol=1e-12)
+    np.testing.assert_allclose(out[:6], 0.0, atol=1e-15)  # slip moves no body
+    z, u, hh, z_next = process_step(MODEL, layout)  # no regrip: the slip is a random walk, constant in the mean
+    out = np.asarray(ca.Function("g", [z, u, hh], [z_next])(z0, np.zeros(4), h)).ravel()
+    np.testing.assert_allclose(out[11:15], s0)
+    np.testing.assert_allclose(out[7:11], s0 * h, rtol=1e-12)
+
+
+def test_the_slip_states_are_the_python_ekfs_alone():
+    from mecanum_mpc.codegen.estimator import estimator_code
+
+    with pytest.raises(ValueError, match="slip_states=True cannot be generated"):
+        estimator_code(EKF(MODEL, SENSORS, slip_states=True), MODEL, 0.05)
+    with pytest.raises(ValueError, match="the MHE has no slip states"):
+        MHE(MODEL, SENSORS, slip_states=True)
+    with pytest.raises(ValueError, match="regrip_time"):
+        EKF(MODEL, SENSORS, slip_states=True, regrip_time=-1.0)
+
+
+def test_with_slip_states_the_pis_ekf_on_the_slip_plant_is_no_longer_overconfident():
+    """Without slip states it is (mean NEES 35 over this 7 s run): the encoders report slip as motion. With them
+    its mean NEES stays below the honest band's top and its error falls (1.47 mm without, 0.91 mm with)."""
+    model = MecanumModel()
+    ref = trajectory.lemniscate()
+    x0 = np.concatenate([ref.sample(0.0).pose + [0.3, -0.3, 0.2], np.zeros(3)])
+    est = EKF(model, SENSORS, slip_states=True)
+    res = simulate(CascadedPI(model), ref, x0, duration=DURATION, sensors=SENSORS, estimator=est,
+                   plant=SlipPlant(model.params))
+    m = metrics.summarize(res)
+    lo, hi, _ = honest_band(nees_series(res), 6)
+    assert m["nees_mean"] <= hi
+    assert m["estimation_rmse_position_settled"] < 1.2e-3  # without slip states: 1.47 mm
+    assert any(flagged for _, _, flagged in est.slip_log) and est.rejected["slip"] == 0  # flagged, and fused

@@ -143,4 +143,6 @@ def estimator_code(estimator: Any, model: MecanumModel, dt: float) -> EstimatorC
     if not isinstance(estimator, EKF):
         raise ValueError(f"estimator={estimator!r} must be an EKF (mecanum_mpc.estimation.EKF) or a mapping of its "
                          "arguments")
+    if estimator.layout.slip:
+        raise ValueError("an EKF with slip_states=True cannot be generated: the C filter has no slip states")
     return EstimatorCode(estimator, dt)

@@ -100,6 +100,12 @@ class EKF:
         accelerations is ``slip_accel_noise`` m/s^2/sqrt(Hz) (and that over the half length L on the yaw).
     max_gated : int
         Poses gated in a row after which the next one is taken.
+    slip_states : bool
+        Carry each wheel's slip speed (rad/s) as a state: the wheel turns at its rolling speed plus its slip, so
+        the encoders count both and the gyro and the pose tell them apart. The slip decays with ``regrip_time``
+        s and wanders with ``slip_noise`` rad/s/sqrt(s), ``slip_noise_slipping`` within ``slip_hold`` of a
+        flagged slip (where the reading is then fused, not restarted from). Python only: the generated C filter
+        has no slip states.
     """
 
     name = "ekf"
@@ -126,13 +132,18 @@ class EKF:
         slip_accel_noise: float = 2.0,
         slip_hold: float = 0.1,
         max_gated: int = 10,
+        slip_states: bool = False,
+        slip_noise: float = 0.5,
+        slip_noise_slipping: float = 20.0,
+        regrip_time: float = 0.1,
     ) -> None:
         if not isinstance(model, MecanumModel):
             raise ValueError(f"model={model!r} must be a MecanumModel")
         if not isinstance(sensors, Sensors):
             raise ValueError(f"sensors={sensors!r} must be a Sensors")
         self.model, self.sensors = model, sensors
-        self.layout = StateLayout(disturbance)
+        self.layout = StateLayout(disturbance, slip=bool(slip_states))
+        self.regrip_time = real(regrip_time, "regrip_time", low=0.0, low_open=True, allow_inf=True)
         self.latency_aware = bool(latency_aware)
         self.history = positive(history, "history", "s")
         self.max_step = positive(max_step, "max_step", "s")
@@ -150,23 +161,30 @@ class EKF:
         gyro = sensors.gyro
         bias_std = max(abs(gyro.bias), 1e-3) if gyro is not None else 1e-3
         q_enc = sensors.encoders.quantum if sensors.encoders is not None else 1e-3
-        self._P0 = np.diag(np.concatenate([init, [bias_std], [q_enc] * 4, [5.0, 5.0, 1.0] if disturbance else []]) ** 2)
+        slip_std = [positive(slip_noise, "slip_noise") * math.sqrt(min(self.regrip_time, 1.0) / 2)] * 4
+        self._P0 = np.diag(np.concatenate([init, [bias_std], [q_enc] * 4, [5.0, 5.0, 1.0] if disturbance else [],
+                                           slip_std if slip_states else []]) ** 2)
         q = [nonnegative(pose_noise, "pose_noise")] * 3 + [positive(accel_noise, "accel_noise")] * 2
         q += [positive(yaw_accel_noise, "yaw_accel_noise"), gyro.bias_walk if gyro is not None else 0.0]
         q += [nonnegative(wheel_noise, "wheel_noise")] * 4
         if disturbance:
             q += [positive(disturbance_noise, "disturbance_noise")] * 3
+        if slip_states:
+            q += [float(slip_noise)] * 4
         self._Qc = np.diag(np.asarray(q) ** 2)
         slip_q = positive(slip_accel_noise, "slip_accel_noise")
         self._Qc_slip = self._Qc.copy()
         self._Qc_slip[3, 3] = self._Qc_slip[4, 4] = slip_q**2
         self._Qc_slip[5, 5] = (slip_q / self.model.params.half_length) ** 2
+        if self.layout.slips is not None:
+            sl = self.layout.slips
+            self._Qc_slip[sl, sl] = np.eye(4) * positive(slip_noise_slipping, "slip_noise_slipping") ** 2
         self._build()
         self.reset(np.zeros(6))
 
     # -- the CasADi functions, built once ---------------------------------------------------------------------
     def _build(self) -> None:
-        z, u, h, z_next = process_step(self.model, self.layout)
+        z, u, h, z_next = process_step(self.model, self.layout, self.regrip_time)
         self._predict = ca.Function("ekf_predict", [z, u, h], [z_next, ca.jacobian(z_next, z)],
                                     ["z", "u", "h"], ["z_next", "A"])
         # every measurement function is linear in z: its Jacobian, evaluated once, is its matrix
@@ -420,11 +438,16 @@ class EKF:
             if first:
                 self.slip_log.append((stamp, residual, slipping))
                 if slipping:
-                    self.rejected["slip"] += 1
                     self._slip_times.append(stamp)
-            if slipping:  # the wheels turned without the body: the angles start again from the counts
+                    if self.layout.slips is None:
+                        self.rejected["slip"] += 1
+            if slipping and self.layout.slips is None:  # the wheels turned without the body: start again from the counts
                 self._z, self._P = self._anchored(z, P, angles, var)
                 return
+            if slipping:  # the slip states take it: their spread as after a hold of slipping
+                sl = self.layout.slips
+                P = P.copy()
+                P[sl, sl] += self._Qc_slip[sl, sl] * self.slip_hold
         elif kind == "gyro":
             H = self._H["gyro"]
             mean, var = payload

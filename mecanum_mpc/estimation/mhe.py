@@ -71,6 +71,8 @@ class MHE:
         self.max_iter = integer(max_iter, "max_iter", 1)
         window = self.intervals * self.interval
         ekf_options.setdefault("history", max(0.5, window + 0.2))
+        if ekf_options.get("slip_states"):
+            raise ValueError("slip_states=True is the EKF's alone: the MHE has no slip states")
         self.ekf = EKF(model, sensors, **ekf_options)
         self.model, self.sensors = model, sensors
         self.layout = self.ekf.layout

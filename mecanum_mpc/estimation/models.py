@@ -1,14 +1,16 @@
 """The estimators' models, derived from the symbolic robot model: the augmented process (the controllers' RK4
 step plus a gyro bias and, optionally, a disturbance wrench) and each sensor's measurement function.
 
-Augmented state ``z = [X, Y, theta, vx, vy, omega, b, phi1..phi4, (dFx, dFy, dT)]``: the robot's state, the
-gyro bias (rad/s, a random walk), the four wheel angles (rad, turning at the model's wheel speeds: what the
-encoders count) and the optional global-frame wrench (N, N, N m, a random walk) that the model's disturbed
-dynamics take.
+Augmented state ``z = [X, Y, theta, vx, vy, omega, b, phi1..phi4, (dFx, dFy, dT), (s1..s4)]``: the robot's
+state, the gyro bias (rad/s, a random walk), the four wheel angles (rad, turning at the model's wheel speeds: what
+the encoders count), the optional global-frame wrench (N, N, N m, a random walk) that the model's disturbed
+dynamics take, and the optional wheel slip speeds (rad/s: each wheel turns at its rolling speed plus its slip, which
+decays as the rollers regrip).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import casadi as ca
@@ -25,28 +27,42 @@ class StateLayout:
     bias = 6
     angles = slice(7, 11)
 
-    def __init__(self, disturbance: bool) -> None:
+    def __init__(self, disturbance: bool, slip: bool = False) -> None:
         self.disturbance = bool(disturbance)
-        self.nz = 14 if disturbance else 11
+        self.slip = bool(slip)
+        base = 14 if disturbance else 11
+        #: The slip speeds' place (None without them).
+        self.slips: slice | None = slice(base, base + 4) if self.slip else None
+        self.nz = base + (4 if self.slip else 0)
         self.names: tuple[str, ...] = ("X", "Y", "theta", "vx", "vy", "omega", "gyro_bias", "phi1", "phi2", "phi3",
                                        "phi4") + (("dFx", "dFy", "dT") if disturbance else ())
+        self.names += ("s1", "s2", "s3", "s4") if self.slip else ()
 
     def wrench(self, z: Any) -> Any:
         return z[11:14] if self.disturbance else ca.DM.zeros(3)
 
 
-def process_step(model: MecanumModel, layout: StateLayout) -> tuple[Any, Any, Any, Any]:
+def process_step(model: MecanumModel, layout: StateLayout, regrip_time: float = math.inf
+                 ) -> tuple[Any, Any, Any, Any]:
     """The symbols (z, u, h) and the discrete process ``z_next`` over h s with u (4,) held: one RK4 step of the
     model's dynamics (the controllers' discretization: its robot-state part is ``model.discretize``'s) with the
-    wheel angles integrating the wheel speeds, the bias and wrench constant."""
+    wheel angles integrating the wheel speeds (plus the slip speeds, which decay with ``regrip_time`` s; inf:
+    they are constant), the bias and wrench constant."""
     z, u, h = ca.SX.sym("z", layout.nz), ca.SX.sym("u", 4), ca.SX.sym("h")
     p = model.p_nominal
 
     def f(zz: Any) -> Any:
         x = zz[0:6]
         xdot = model.dynamics_disturbed(x, u, p, layout.wrench(zz))
-        rest = ca.DM.zeros(layout.nz - 11)
-        return ca.vertcat(xdot, 0, model.wheel_speeds(x), rest)
+        wheels = model.wheel_speeds(x)
+        parts: list[Any] = [xdot, 0, wheels]
+        if layout.disturbance:
+            parts.append(ca.DM.zeros(3))
+        if layout.slips is not None:
+            slip = zz[layout.slips]
+            parts[2] = wheels + slip
+            parts.append(-slip / regrip_time if math.isfinite(regrip_time) else ca.DM.zeros(4))
+        return ca.vertcat(*parts)
 
     k1 = f(z)
     k2 = f(z + h / 2 * k1)
