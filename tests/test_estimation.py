@@ -171,6 +171,60 @@ def test_the_ekfs_overcaution_on_the_noise_free_plant_is_its_process_noise():
         assert np.mean(nees_series(res)) <= hi  # never overconfident
 
 
+def _on_its_own_model(seed, duration=8.0, dt=0.001):
+    """The EKF fed the realistic suite's readings of a robot that follows the EKF's own process model with its
+    process noise realized (the RK4 step every dt, then white noise of the filter's densities on every state),
+    driven by the lemniscate's feed-forward torques: the NEES samples of the updates at t >= 5 s and the states'
+    mean normalized squared errors."""
+    from mecanum_mpc import Feedforward
+
+    sensors = realistic(seed=seed)
+    est = EKF(MODEL, sensors)
+    z_sym, u_sym, h_sym, z_next = process_step(MODEL, est.layout)
+    step = ca.Function("step", [z_sym, u_sym, h_sym], [z_next])
+    rng = np.random.default_rng(seed + 100)
+    q, noise_std = sensors.encoders.quantum, np.sqrt(np.diag(est.constants()["Qc"]) * dt)
+    ref, ff = trajectory.lemniscate(), Feedforward(MODEL, dt=0.05)
+    z = np.concatenate([ref.sample(0.0).pose, np.zeros(3), [sensors.gyro.bias], rng.uniform(0.0, q, 4)])
+    est.reset(z[:6])
+    u = ff.step(0.0, z[:6], ref).u
+    pending, late, samples, normalized = [AppliedTorques(0.0, u)], [], [], []
+    for i in range(1, int(round(duration / dt)) + 1):
+        z = np.asarray(step(z, u, dt)).ravel() + noise_std * rng.standard_normal(z.size)
+        t = i * dt
+        if i % 2 == 0:  # 500 Hz
+            pending.append(EncoderReading(t, np.floor(z[7:11] / q).astype(np.int64)))
+        if i % 5 == 0:  # 200 Hz
+            pending.append(GyroReading(t, z[5] + z[6] + sensors.gyro.sample_std * rng.standard_normal()))
+        if i % 50 == 0:  # 20 Hz, 60 ms late
+            pose = z[0:3] + np.asarray(sensors.pose.noise) * rng.standard_normal(3)
+            late.append(PoseReading(t, pose, t + sensors.pose.latency))
+        if i % 5 == 0:  # the estimator updated every 5 ms
+            arrived = [p for p in late if p.arrival <= t + 1e-9]
+            late = [p for p in late if p.arrival > t + 1e-9]
+            e = est.update(t, pending + arrived)
+            if i % 50 == 0:
+                u = ff.step(t, z[:6], ref).u
+            pending = [AppliedTorques(t, u)]
+            if t >= 5.0 - 1e-9:
+                err = z[:6] - e.x
+                err[2] = math.atan2(math.sin(err[2]), math.cos(err[2]))
+                samples.append(float(err @ np.linalg.solve(e.covariance, err)))
+                normalized.append(err**2 / np.diag(e.covariance))
+    assert sum(est.rejected.values()) == est.rejected["outlier"] <= 2, est.rejected  # the gate: 1 pose in 1000
+    return np.array(samples), np.mean(normalized, axis=0)
+
+
+def test_on_a_robot_with_the_process_noise_it_assumes_the_ekfs_velocities_are_consistent():
+    """The diagnosis of the overcaution above, on the filter itself: fed a robot that has the process noise it
+    assumes, the same EKF with the same sensor models (quantized counts, gyro windows, late poses) is consistent
+    in the velocities: their normalized squared errors are about 1 (0.8-1.06 over three seeds), against 0.13-0.29
+    on the noise-free plant. Its mean NEES lies within one sample's 95 % interval."""
+    samples, normalized = _on_its_own_model(seed=0)
+    assert NEES_BAND[0] <= np.mean(samples) <= NEES_BAND[1]
+    assert np.all((0.6 <= normalized[3:6]) & (normalized[3:6] <= 1.5)), normalized
+
+
 def test_the_mpc_through_the_ekf_settles_within_twice_the_estimation_error():
     m, _, _ = _run("mpc")
     assert m["rmse_position_settled"] <= 2 * m["estimation_rmse_position_settled"]
