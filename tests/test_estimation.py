@@ -52,6 +52,14 @@ def honest_band(series, dim, level=0.95):
     return chi2.ppf((1 - level) / 2, n * dim) / n, chi2.ppf((1 + level) / 2, n * dim) / n, n
 
 
+def normalized_errors(res, t_min=5.0):
+    """Each state's mean normalized squared error e_i^2 / P_ii over the control steps with t >= t_min (6,)."""
+    k = res.t_u >= t_min - 1e-12
+    e = res.x_true_u[k] - res.x_estimated[k]
+    e[:, 2] = np.arctan2(np.sin(e[:, 2]), np.cos(e[:, 2]))
+    return np.mean(e**2 / np.array([np.diag(c) for c in res.estimate_covariance[k]]), axis=0)
+
+
 @functools.cache
 def _run(controller: str, **kind):
     """One closed loop on the nominal lemniscate through an EKF: (metrics, result, estimator)."""
@@ -61,6 +69,8 @@ def _run(controller: str, **kind):
     if kind.get("outliers"):
         sensors = SENSORS.replace(pose=dataclasses.replace(SENSORS.pose, outlier_rate=0.02, outlier_size=0.3))
     ekf_options = {"latency_aware": False, "gate": 1.0} if kind.get("on_arrival") else {}
+    if kind.get("small_noise"):  # the process noise a hundred times smaller
+        ekf_options = {"accel_noise": 2e-4, "yaw_accel_noise": 5e-4, "pose_noise": 1e-6, "wheel_noise": 1e-5}
     est = MHE(MODEL, sensors) if kind.get("mhe") else EKF(MODEL, sensors, **ekf_options)
     ctrl = NMPC(TrackingOCP(MODEL, horizon=20, dt=0.05), solver="rti") if controller == "mpc" else CascadedPI(MODEL)
     plant = SlipPlant(MODEL.params) if kind.get("slip") else None
@@ -116,15 +126,103 @@ def test_the_honest_band_counts_independent_samples():
     assert 0.9 <= np.mean(held) <= 0.99
 
 
-@pytest.mark.xfail(strict=True, reason="overcautious on the model plant: mean NEES 1.8 against the honest band "
-                   "[3.3, 9.5]; its velocities' errors are 0.1-0.4 of their variance at any process noise "
-                   "(docs/estimation.md, 'Consistency, honestly counted')")
+@pytest.mark.xfail(strict=True, reason="overcautious on the noise-free model plant: mean NEES 1.86 against the "
+                   "honest band [3.2, 9.6] (seed 1: 3.3 against [4.1, 8.3]); a filter with process noise on a plant "
+                   "without any is overcautious by a factor no noise level removes (docs/estimation.md, "
+                   "'Consistency, honestly counted')")
 def test_the_ekfs_mean_nees_lies_within_the_honest_band():
     """The issue's bound, honestly counted: the mean of the settled NEES within the 95 % band of chi2(n d)/n, n the
     independent samples (40 steps at 0.05 s with an integrated autocorrelation time of about 8 steps: about 5)."""
     m, res, _ = _run("mpc")
     lo, hi, _ = honest_band(nees_series(res), 6)
     assert lo <= m["nees_mean"] <= hi
+
+
+def test_process_noise_a_plant_lacks_makes_a_kalman_filter_overcautious_by_a_fixed_factor():
+    """A Kalman filter on a double integrator, its position measured every 10 ms, that assumes white acceleration
+    noise of density qa on a plant that has none: its true error covariance (the Lyapunov equation of the filter's
+    error driven by the measurement noise alone) over the covariance it reports is about 3/4 in position and 1/4
+    in velocity, whatever qa (four decades)."""
+    from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
+
+    dt, r = 0.01, np.array([[1e-6]])
+    A, H = np.array([[1.0, dt], [0.0, 1.0]]), np.array([[1.0, 0.0]])
+    ratios = []
+    for qa in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6):
+        Q = qa**2 * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+        P_prior = solve_discrete_are(A.T, H.T, Q, r)
+        K = P_prior @ H.T / (H @ P_prior @ H.T + r)[0, 0]
+        P = (np.eye(2) - K @ H) @ P_prior
+        F = (np.eye(2) - K @ H) @ A
+        true = solve_discrete_lyapunov(F, K @ r @ K.T)  # no process noise: the measurement noise alone
+        ratios.append(np.diag(true) / np.diag(P))
+    ratios = np.array(ratios)
+    np.testing.assert_allclose(ratios, np.tile([0.75, 0.25], (5, 1)), atol=0.02)
+
+
+def test_the_ekfs_overcaution_on_the_noise_free_plant_is_its_process_noise():
+    """The EKF's velocities on the noise-free model plant: their normalized squared errors about the double
+    integrator's 1/4, with the default process noise and with one a hundred times smaller alike."""
+    for kind in ({}, {"small_noise": True}):
+        _, res, _ = _run("mpc", **kind)
+        velocities = normalized_errors(res)[3:6]
+        assert 0.05 < np.mean(velocities) < 0.5, velocities
+        lo, hi, _ = honest_band(nees_series(res), 6)
+        assert np.mean(nees_series(res)) <= hi  # never overconfident
+
+
+def _on_its_own_model(seed, duration=8.0, dt=0.001):
+    """The EKF fed the realistic suite's readings of a robot that follows the EKF's own process model with its
+    process noise realized (the RK4 step every dt, then white noise of the filter's densities on every state),
+    driven by the lemniscate's feed-forward torques: the NEES samples of the updates at t >= 5 s and the states'
+    mean normalized squared errors."""
+    from mecanum_mpc import Feedforward
+
+    sensors = realistic(seed=seed)
+    est = EKF(MODEL, sensors)
+    z_sym, u_sym, h_sym, z_next = process_step(MODEL, est.layout)
+    step = ca.Function("step", [z_sym, u_sym, h_sym], [z_next])
+    rng = np.random.default_rng(seed + 100)
+    q, noise_std = sensors.encoders.quantum, np.sqrt(np.diag(est.constants()["Qc"]) * dt)
+    ref, ff = trajectory.lemniscate(), Feedforward(MODEL, dt=0.05)
+    z = np.concatenate([ref.sample(0.0).pose, np.zeros(3), [sensors.gyro.bias], rng.uniform(0.0, q, 4)])
+    est.reset(z[:6])
+    u = ff.step(0.0, z[:6], ref).u
+    pending, late, samples, normalized = [AppliedTorques(0.0, u)], [], [], []
+    for i in range(1, int(round(duration / dt)) + 1):
+        z = np.asarray(step(z, u, dt)).ravel() + noise_std * rng.standard_normal(z.size)
+        t = i * dt
+        if i % 2 == 0:  # 500 Hz
+            pending.append(EncoderReading(t, np.floor(z[7:11] / q).astype(np.int64)))
+        if i % 5 == 0:  # 200 Hz
+            pending.append(GyroReading(t, z[5] + z[6] + sensors.gyro.sample_std * rng.standard_normal()))
+        if i % 50 == 0:  # 20 Hz, 60 ms late
+            pose = z[0:3] + np.asarray(sensors.pose.noise) * rng.standard_normal(3)
+            late.append(PoseReading(t, pose, t + sensors.pose.latency))
+        if i % 5 == 0:  # the estimator updated every 5 ms
+            arrived = [p for p in late if p.arrival <= t + 1e-9]
+            late = [p for p in late if p.arrival > t + 1e-9]
+            e = est.update(t, pending + arrived)
+            if i % 50 == 0:
+                u = ff.step(t, z[:6], ref).u
+            pending = [AppliedTorques(t, u)]
+            if t >= 5.0 - 1e-9:
+                err = z[:6] - e.x
+                err[2] = math.atan2(math.sin(err[2]), math.cos(err[2]))
+                samples.append(float(err @ np.linalg.solve(e.covariance, err)))
+                normalized.append(err**2 / np.diag(e.covariance))
+    assert sum(est.rejected.values()) == est.rejected["outlier"] <= 2, est.rejected  # the gate: 1 pose in 1000
+    return np.array(samples), np.mean(normalized, axis=0)
+
+
+def test_on_a_robot_with_the_process_noise_it_assumes_the_ekfs_velocities_are_consistent():
+    """The diagnosis of the overcaution above, on the filter itself: fed a robot that has the process noise it
+    assumes, the same EKF with the same sensor models (quantized counts, gyro windows, late poses) is consistent
+    in the velocities: their normalized squared errors are about 1 (0.8-1.06 over three seeds), against 0.13-0.29
+    on the noise-free plant. Its mean NEES lies within one sample's 95 % interval."""
+    samples, normalized = _on_its_own_model(seed=0)
+    assert NEES_BAND[0] <= np.mean(samples) <= NEES_BAND[1]
+    assert np.all((0.6 <= normalized[3:6]) & (normalized[3:6] <= 1.5)), normalized
 
 
 def test_the_mpc_through_the_ekf_settles_within_twice_the_estimation_error():
@@ -245,3 +343,50 @@ def test_estimators_follow_the_protocol_and_nees_is_the_quadratic_form():
     with pytest.raises(ValueError, match="the sensors' own noise applies"):
         simulate(CascadedPI(MODEL), trajectory.line(), np.zeros(6), duration=0.1, sensors=SENSORS, estimator=est,
                  noise_std=0.01)
+
+
+def test_the_slip_states_turn_the_wheels_and_decay_as_the_rollers_regrip():
+    """With slip states, a wheel at rest on a body at rest turns at its slip speed, which decays with the regrip
+    time: against s(h) = s0 exp(-h / tau) and the angle s0 tau (1 - exp(-h / tau)), RK4's error at h / tau = 0.1."""
+    layout = StateLayout(disturbance=False, slip=True)
+    assert layout.nz == 15 and layout.names[11:] == ("s1", "s2", "s3", "s4")
+    tau, h = 0.1, 0.01
+    z, u, hh, z_next = process_step(MODEL, layout, regrip_time=tau)
+    f = ca.Function("f", [z, u, hh], [z_next])
+    s0 = np.array([2.0, -1.0, 0.5, 0.0])
+    z0 = np.concatenate([np.zeros(11), s0])
+    out = np.asarray(f(z0, np.zeros(4), h)).ravel()
+    np.testing.assert_allclose(out[11:15], s0 * math.exp(-h / tau), rtol=1e-7)
+    np.testing.assert_allclose(out[7:11], s0 * tau * (1 - math.exp(-h / tau)), rtol=2e-6, atol=1e-12)
+    np.testing.assert_allclose(out[:6], 0.0, atol=1e-15)  # slip moves no body
+    z, u, hh, z_next = process_step(MODEL, layout)  # no regrip: the slip is a random walk, constant in the mean
+    out = np.asarray(ca.Function("g", [z, u, hh], [z_next])(z0, np.zeros(4), h)).ravel()
+    np.testing.assert_allclose(out[11:15], s0)
+    np.testing.assert_allclose(out[7:11], s0 * h, rtol=1e-12)
+
+
+def test_the_slip_states_are_the_python_ekfs_alone():
+    from mecanum_mpc.codegen.estimator import estimator_code
+
+    with pytest.raises(ValueError, match="slip_states=True cannot be generated"):
+        estimator_code(EKF(MODEL, SENSORS, slip_states=True), MODEL, 0.05)
+    with pytest.raises(ValueError, match="the MHE has no slip states"):
+        MHE(MODEL, SENSORS, slip_states=True)
+    with pytest.raises(ValueError, match="regrip_time"):
+        EKF(MODEL, SENSORS, slip_states=True, regrip_time=-1.0)
+
+
+def test_with_slip_states_the_pis_ekf_on_the_slip_plant_is_no_longer_overconfident():
+    """Without slip states it is (mean NEES 35 over this 7 s run): the encoders report slip as motion. With them
+    its mean NEES stays below the honest band's top and its error falls (1.47 mm without, 0.91 mm with)."""
+    model = MecanumModel()
+    ref = trajectory.lemniscate()
+    x0 = np.concatenate([ref.sample(0.0).pose + [0.3, -0.3, 0.2], np.zeros(3)])
+    est = EKF(model, SENSORS, slip_states=True)
+    res = simulate(CascadedPI(model), ref, x0, duration=DURATION, sensors=SENSORS, estimator=est,
+                   plant=SlipPlant(model.params))
+    m = metrics.summarize(res)
+    lo, hi, _ = honest_band(nees_series(res), 6)
+    assert m["nees_mean"] <= hi
+    assert m["estimation_rmse_position_settled"] < 1.2e-3  # without slip states: 1.47 mm
+    assert any(flagged for _, _, flagged in est.slip_log) and est.rejected["slip"] == 0  # flagged, and fused
