@@ -42,7 +42,7 @@
 #define DAQP_ITER_LIMIT_FLAG (-4)    /* DAQP's exit flag when it hits its iteration limit */
 #define DEADLINE_CHUNK 10            /* with a deadline, DAQP runs this many iterations between clock readings */
 #ifndef MMPC_HELD_ITER
-#define MMPC_HELD_ITER 8 /* the held-row iteration's solves before it hands the step to DAQP */
+#define MMPC_HELD_ITER 5 /* the held-row iteration's solves before it hands the step to DAQP */
 #endif
 #define HELD_DUAL_TOL 1e-9 /* a held row's multiplier this far below 0 releases it */
 #ifndef MMPC_WARM_FRACTION
@@ -86,6 +86,7 @@ struct mmpc_route {
      * largest seen, decaying; with a deadline, the warm rows a round starts with are capped to what fits */
     double est_factor;
     double est_iter; /* what one DAQP iteration costs, s: the largest seen, decaying */
+    double est_held; /* what one held-row solve costs, s: the largest seen, decaying */
     /* the held-row iteration: its recursion, the rows it holds at a limit (+1 upper, -1 lower), their multipliers */
     mmpc_held held;
     signed char held_u[NH * NU], held_w[(NH + 1) * NW];
@@ -516,7 +517,8 @@ static void warm_shifted(mmpc_route *q, const mmpc_solver *s)
  * sign: the QP's KKT point, the optimum DAQP would find (the QP is strictly convex; a wheel row's multiplier
  * within the slack's L1 weight keeps its slack at 0). Returns 1 then (the plan in usol, zsol), 0 when the step
  * goes to DAQP: a stage holding more rows than inputs, no settling within MMPC_HELD_ITER solves, a wheel row that
- * needs its slack, or the budget; DAQP starts from the same warm rows. */
+ * needs its slack, or the budget (with a deadline, a solve starts only when its cost, the largest seen, fits);
+ * DAQP starts from the same warm rows. */
 static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters)
 {
     const double tu = s->p[6] + 1e-9 * (1.0 + s->p[6]), tw = s->p[7] + 1e-9 * (1.0 + s->p[7]);
@@ -539,10 +541,13 @@ static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters)
     }
     for (it = 0;; at_hand = 0) {
         if (!at_hand) {
+            double t0 = mmpc_cpu_clock_s();
             if (it == MMPC_HELD_ITER || mmpc_budget_iterations_left(s, *iters) <= 0 ||
-                (it > 0 && mmpc_budget_time_up(s)))
+                (s->budget_time > 0.0 && s->budget_time - (mmpc_clock_s() - s->t_start) < q->est_held))
                 return 0;
             flag = mmpc_held_solve(&q->held, &q->ric, s, q->held_u, q->held_w, q->mu_u, q->mu_w, &release);
+            if (mmpc_cpu_clock_s() - t0 > q->est_held)
+                q->est_held = mmpc_cpu_clock_s() - t0;
             ++*iters;
             it++;
             if (flag == 2) { /* a wheel row the others imply: release it and solve again */
@@ -614,6 +619,7 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     q->est_setup[1] *= 0.95;
     q->est_factor *= 0.95;
     q->est_iter *= 0.95;
+    q->est_held *= 0.95;
     if (!mmpc_riccati_solve(&q->ric, s))
         return MMPC_QP_NAN;
     /* candidates: the previous active rows (shifted one stage), then what the unconstrained optimum violates */
