@@ -72,9 +72,9 @@ static int own_rows(const mmpc_solver *s, int k, const signed char *hu, const si
 /* Gram-Schmidt (twice) of the rows' input directions: the independent ones give Q1 (NU x nind) and R (D' = Q1 R);
  * each dependent one its combination alpha of the independent ones and, less that combination, the state row it
  * becomes (c, e into moved, for the stage before). Q2 completes Q1 to a basis. Returns nind; -1 when a dependent
- * row finds no room; at stage 0, where it is a condition on z_0 (*release: its wheel row), -2 when z_0 meets it
- * (with the others held the wheel row holds nothing back) and -3 when z_0 violates it (the torques held where the
- * wheel row is leave its limit no room). */
+ * row finds no room; at stage 0, where it is a condition on z_0, -3 when z_0 violates it (the torques held where
+ * its wheel row is leave the limit no room; *release: that wheel row). One that z_0 meets is dropped: with the
+ * others held its wheel row holds nothing back. */
 static int split_rows(mmpc_held *h, int k, const row *rows, int n, double *Q2, row *moved, int *nmoved,
                       const mmpc_solver *s, int *release)
 {
@@ -131,8 +131,14 @@ static int split_rows(mmpc_held *h, int k, const row *rows, int n, double *Q2, r
                 double res = -e;
                 for (m = 0; m < NZ; m++)
                     res += c[m] * s->z0[m];
-                *release = rows[j].origin;
-                return rows[j].sign * res > 1e-9 * (1.0 + s->p[7]) ? -3 : -2;
+                if (rows[j].sign * res > 1e-9 * (1.0 + s->p[7])) {
+                    *release = rows[j].origin;
+                    return -3;
+                }
+                /* z_0 meets it: with the others held its wheel row holds nothing back; dropped (nu 0) */
+                h->pos[j] = -2;
+                h->dropped[h->ndropped++] = rows[j].origin;
+                continue;
             }
             moved[*nmoved].origin = rows[j].origin;
             moved[*nmoved].sign = rows[j].sign;
@@ -268,13 +274,14 @@ static int stage_policy(mmpc_held *h, int k, const row *rows, int n, const doubl
     return 1;
 }
 
-int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const signed char *hu,
-                    const signed char *hw, double *mu_u, double *mu_w, int *release)
+int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const signed char *hu, signed char *hw,
+                    double *mu_u, double *mu_w, int *release)
 {
     double P[NZ * NZ], p[NZ], At[NZ * NZ], Bt[NU * NZ], PA[NZ * NZ], PB[NZ * NU], Pb[NZ], Q2[NU * NU];
     double Huxt[NZ * NU], Kt[NZ * NU], HK[NU * NZ], Hk[NU];
     row rows[HELD_ROWS], moved[HELD_ROWS], next[HELD_ROWS];
     int k, i, j, l, split, nmoved = 0, nnext = 0;
+    h->ndropped = 0;
     memcpy(P, s->QzN, sizeof(P));
     memcpy(p, s->qz + NH * NZ, sizeof(p));
     for (k = NH - 1; k >= 0; k--) {
@@ -292,7 +299,7 @@ int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const
         nmoved = 0;
         split = split_rows(h, k, rows, n + nnext, Q2, moved, &nmoved, s, release);
         if (split < 0)
-            return split == -2 ? 2 : (split == -3 ? 3 : 0);
+            return split == -3 ? 3 : 0;
         memcpy(next, moved, (size_t)nmoved * sizeof(row));
         nnext = nmoved;
         /* the Q-function: Huu = Rz + B'PB, Hux = Sz + B'PA, gu = rz + B'(Pb + p) */
@@ -372,6 +379,10 @@ int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const
             const int at = k * HELD_ROWS + j;
             if (h->pos[at] >= 0)
                 continue;
+            if (h->pos[at] == -2) {
+                h->nu[at] = 0.0;
+                continue;
+            }
             h->nu[at] = h->nu[(k - 1) * HELD_ROWS + h->nown[k - 1] + h->to[at]];
             for (i = 0; i < r; i++)
                 nu[i] -= h->alpha[at * NU + i] * h->nu[at];
@@ -386,5 +397,7 @@ int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const
                 mu_w[(k + 1) * NW + (id - NU)] = hw[(k + 1) * NW + (id - NU)] * h->nu[at];
         }
     }
+    for (i = 0; i < h->ndropped; i++)
+        hw[h->dropped[i]] = 0;
     return 1;
 }

@@ -510,6 +510,27 @@ static void warm_shifted(mmpc_route *q, const mmpc_solver *s)
             }
 }
 
+/* The torques held at the stage of wheel row w (index in held_w) that push its speed past the held limit (all of
+ * them if none does): released, so that the wheel row can hold. */
+static void release_pushing(mmpc_route *q, const mmpc_solver *s, int w)
+{
+    const int k = w / NW - 1, i = w % NW, side = q->held_w[w];
+    const double *B = s->Bz + k * NZ * NU;
+    int j, l, n = 0;
+    for (j = 0; j < NU; j++) {
+        double d = 0.0;
+        for (l = 0; l < 3; l++)
+            d += s->J[i + NW * l] * B[(3 + l) + NZ * j];
+        if (q->held_u[k * NU + j] * side * d > 0.0) {
+            q->held_u[k * NU + j] = 0;
+            n++;
+        }
+    }
+    if (n == 0)
+        for (j = 0; j < NU; j++)
+            q->held_u[k * NU + j] = 0;
+}
+
 /* The step's QP by a primal-dual active-set iteration (Hintermueller, Ito, Kunisch) on the rows held at a limit,
  * each iterate one Riccati recursion on the free input directions (mmpc_riccati_held: linear in N, no dense
  * factorization), started from the warm rows. A held row whose multiplier is negative is released, a free one
@@ -550,13 +571,8 @@ static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters)
                 q->est_held = mmpc_cpu_clock_s() - t0;
             ++*iters;
             it++;
-            if (flag == 2) { /* a wheel row the others imply: release it and solve again */
-                q->held_w[release] = 0;
-                continue;
-            }
             if (flag == 3) { /* the torques held at a wheel row's stage leave it no room: release them */
-                for (i = 0; i < NU; i++)
-                    q->held_u[(release / NW - 1) * NU + i] = 0;
+                release_pushing(q, s, release);
                 continue;
             }
             if (flag != 1)
