@@ -285,8 +285,6 @@ def log_paths(path: Path | None, controllers: Sequence[str]) -> dict[str, Path]:
 def _declare_outputs(args: argparse.Namespace, controllers: Sequence[str], out: Any) -> dict[str, Path]:
     """Declare every output in ``out`` (:class:`~._common.Outputs`), refusing unwritable ones and two outputs on
     one path before any work; returns the log paths."""
-    from ..animation import check_writable
-
     out.inputs(trajectory=args.trajectory if str(args.trajectory).lower().endswith(".csv") else None,
                params=args.params, config=args.config, plant_params=args.plant_params)
     out.add("json", args.json)
@@ -308,6 +306,8 @@ def _declare_outputs(args: argparse.Namespace, controllers: Sequence[str], out: 
         out.add("log", path, None if path == args.log else f"--log {str(args.log)!r} (the {name}'s log "
                 f"{str(path)!r})")
     if args.animate is not None:
+        from ..animation import check_writable  # matplotlib loads only for a run that draws
+
         check_writable(args.animate)
         out.add("animate", args.animate)
     return logs
@@ -316,7 +316,7 @@ def _declare_outputs(args: argparse.Namespace, controllers: Sequence[str], out: 
 # -- commands -------------------------------------------------------------------------------------
 def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
     """Run each controller on the same plant; write what was asked for; print the settings and the table."""
-    from .. import logs, metrics, plotting
+    from .. import logs, metrics
     from ..config import checked_controller, load
     from ..sweep import case_size, simulate_case
 
@@ -363,6 +363,8 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
             target = path if path.suffix == "" else out.staged(path)  # a bag folder is written whole by its writer
             logs.write_log(logs.from_result(results[name], meta=metas[name]), target, params=robot)
         if args.plot is not None:
+            from .. import plotting
+
             fig = plotting.comparison_figure(results) if len(controllers) > 1 else plotting.run_figure(first)
             plotting.save_figure(fig, out.staged(args.plot))
         if args.animate is not None:
