@@ -307,13 +307,14 @@ def test_closed_loop_parity_with_python_rti(reference_runs: dict[str, Any]) -> N
     assert metrics.position_rmse(rc, 5.0) <= 5e-7  # the input reference at work (measured 2.6e-7 m)
 
 
-def test_reference_problem_compiled(tmp_path_factory: pytest.TempPathFactory) -> None:
-    ocp = TrackingOCP(MecanumModel(), horizon=N, dt=DT, input_reference="zero")
-    compiled = codegen.load(_build(tmp_path_factory, "reference_problem", ocp))
-    assert compiled.ocp.input_reference == "zero"
-    ref = trajectory.lemniscate()
-    rc = simulate(compiled, ref, X0)
-    rp = simulate(NMPC(ocp, solver="rti", qp_solver="daqp"), ref, X0)
+def test_reference_problem_compiled(reference_loop: Any) -> None:
+    # the reference problem's solver, generated and built with the warnings as errors, and the Python rti (DAQP),
+    # each in the closed loop from X0 for 20 s: tests/conftest.py runs both once a session
+    compiled, python = reference_loop.controller("codegen"), reference_loop.controller("rti-daqp")
+    assert compiled.ocp.input_reference == "zero" and (compiled.horizon, compiled.dt) == (N, DT)
+    assert python.ocp.input_reference == "zero" and python.horizon == N and python.qp_solver.value == "daqp"
+    rc, rp = reference_loop("codegen"), reference_loop("rti-daqp")
+    assert np.array_equal(rc.x[0], X0) and np.array_equal(rp.x[0], X0) and rc.t[-1] == rp.t[-1] == 20.0
     np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=PARITY_LOOP)
     rmse = metrics.summarize(rc)["rmse_position"]
     assert abs(rmse / 0.05785 - 1) < 0.01  # docs/reference_problem.md: every converged solver gives 0.05785 m

@@ -5,7 +5,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mecanum_mpc import MecanumModel, RobotParams, metrics, simulate, trajectory
+from mecanum_mpc import MecanumModel, RobotParams, metrics, trajectory
 from mecanum_mpc.control.base import Feedforward, interval_inverse_dynamics
 from mecanum_mpc.control.nmpc import NMPC, TrackingOCP
 from mecanum_mpc.control.nmpc.problem import Layout, expressions
@@ -137,10 +137,11 @@ def test_the_input_reference_moves_the_solution(converged, lemniscate):
 
 
 # -- what it buys ----------------------------------------------------------------------------------------------
-def test_default_rti_settles_to_the_zero_order_hold(lemniscate):
-    model = MecanumModel()
-    res = simulate(NMPC(TrackingOCP(model), solver="rti"), lemniscate, X0, duration=20.0)
-    zero = simulate(NMPC(TrackingOCP(model, input_reference="zero"), solver="rti"), lemniscate, X0, duration=20.0)
+def test_default_rti_settles_to_the_zero_order_hold(reference_loop):
+    # rti on the default problem and on the one without input reference, from X0 on the lemniscate for 20 s
+    # (tests/conftest.py: the runs tests/test_readme_figures.py checks too)
+    res, zero = reference_loop("default"), reference_loop("rti")
+    assert np.array_equal(res.x[0], X0) and np.array_equal(zero.x[0], X0) and res.t[-1] == zero.t[-1] == 20.0
     assert res.failures == 0
     # measured: 2.6e-7 m, against 8.4e-6 m with the torque cost u'Ru
     assert metrics.position_rmse(res, 5.0) <= 5e-7

@@ -44,9 +44,9 @@ def lemniscate():
 
 
 @pytest.fixture(scope="module")
-def ipopt_run(reference_ocp, lemniscate):
-    ctrl = NMPC(reference_ocp, "ipopt")
-    return simulate(ctrl, lemniscate, X0, duration=DURATION)
+def ipopt_run(reference_loop):
+    """IPOPT on the reference problem: reference_ocp from X0 on the lemniscate for DURATION (tests/conftest.py)."""
+    return reference_loop("ipopt")
 
 
 def first_step(ocp, reference, solver, x0=X0, t=0.0, **kwargs):
@@ -75,18 +75,10 @@ def test_reference_problem_records_predictions(ipopt_run, reference_ocp):
     np.testing.assert_allclose(info.x_pred[0], ipopt_run.x[7], atol=1e-9)
 
 
-@pytest.mark.parametrize(
-    "solver, kwargs",
-    [
-        ("sqp", {}),
-        ("fatrop", {}),
-        ("rti", {}),
-        ("rti", {"qp_solver": "hpipm"}),
-    ],
-    ids=["sqp", "fatrop", "rti-osqp", "rti-hpipm"],
-)
-def test_every_backend_gives_the_same_closed_loop(reference_ocp, lemniscate, ipopt_run, solver, kwargs):
-    res = simulate(NMPC(reference_ocp, solver, **kwargs), lemniscate, X0, duration=DURATION)
+@pytest.mark.parametrize("backend", ["sqp", "fatrop", "rti", "rti-hpipm"], ids=["sqp", "fatrop", "rti-osqp", "rti-hpipm"])
+def test_every_backend_gives_the_same_closed_loop(reference_loop, ipopt_run, backend):
+    # the backend's closed loop on the reference problem, as ipopt_run's (tests/conftest.py runs it once a session)
+    res = reference_loop(backend)
     s = metrics.summarize(res)
     reference = metrics.position_rmse(ipopt_run)
     assert s["failures"] == 0
@@ -95,9 +87,8 @@ def test_every_backend_gives_the_same_closed_loop(reference_ocp, lemniscate, ipo
     assert np.max(np.abs(res.wheel_speeds)) <= WMAX + 1e-3
 
 
-@pytest.mark.slow
-def test_rti_with_daqp_gives_the_same_closed_loop(reference_ocp, lemniscate, ipopt_run):
-    res = simulate(NMPC(reference_ocp, "rti", qp_solver="daqp"), lemniscate, X0, duration=DURATION)
+def test_rti_with_daqp_gives_the_same_closed_loop(reference_loop, ipopt_run):
+    res = reference_loop("rti-daqp")  # also the parity reference of tests/test_readme_figures.py
     reference = metrics.position_rmse(ipopt_run)
     assert res.failures == 0
     assert abs(metrics.position_rmse(res) - reference) <= 0.01 * reference
@@ -551,8 +542,8 @@ def test_disturbance_observer_removes_the_offset_of_a_mismatched_plant(
     assert np.all(np.isfinite(rti_observer.disturbance_estimate))
 
 
-def test_disturbance_observer_on_the_nominal_plant_changes_little(ocp, lemniscate, rti_observer):
-    without = simulate(NMPC(ocp, "rti"), lemniscate, X0, duration=DURATION)
+def test_disturbance_observer_on_the_nominal_plant_changes_little(ocp, lemniscate, rti_observer, reference_loop):
+    without = reference_loop("default")  # NMPC(ocp, "rti") from X0 for DURATION (tests/conftest.py)
     estimates = []
 
     def record(t, x):

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mecanum_mpc import NMPC, CascadedPI, MecanumModel, TrackingOCP, codegen, metrics, simulate, sweep, trajectory
+from mecanum_mpc import MecanumModel, TrackingOCP, metrics, sweep, trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text(encoding="utf-8")
@@ -79,23 +79,14 @@ def _table() -> list[list[str]]:
 
 
 @pytest.fixture(scope="module")
-def reference_runs(tmp_path_factory):
+def reference_runs(reference_loop):
     """Each controller of the table on the reference problem (its cost u'Ru: ``input_reference="zero"``): 400 steps
-    of 0.05 s from the offset start; and "default", the default problem (the input reference) with rti."""
-    ocp = TrackingOCP(MecanumModel(), input_reference="zero")
-    out = codegen.generate(ocp, tmp_path_factory.mktemp("codegen") / "solver")
-    codegen.build(out)
-    controllers = {
-        "ipopt": NMPC(ocp, solver="ipopt"),
-        "sqp": NMPC(ocp, solver="sqp"),
-        "fatrop": NMPC(ocp, solver="fatrop"),
-        "rti": NMPC(ocp, solver="rti"),
-        "rti-daqp": NMPC(ocp, solver="rti", qp_solver="daqp"),
-        "codegen": codegen.load(out),
-        "pi": CascadedPI(MecanumModel()),
-        "default": NMPC(TrackingOCP(MecanumModel()), solver="rti"),
-    }
-    return {name: simulate(c, REF, X0, duration=20.0, keep_predictions=False) for name, c in controllers.items()}
+    of 0.05 s from the offset start; and "default", the default problem (the input reference) with rti. The runs
+    are tests/conftest.py's, which tests/test_nmpc.py checks too."""
+    runs = {name: reference_loop(name) for name in ("ipopt", "sqp", "fatrop", "rti", "rti-daqp", "codegen", "pi",
+                                                    "default")}
+    assert all(np.array_equal(run.x[0], X0) for run in runs.values())  # the README's start
+    return runs
 
 
 def test_every_row_of_the_results_table_is_run_here():

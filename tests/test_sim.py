@@ -146,13 +146,15 @@ def test_measurement_hook_and_keep_predictions(model, lemniscate):
     assert res.info.x_pred is None and res.info[4].x_pred is None
 
 
-def test_delay_compensation_restores_the_undelayed_loop(model, lemniscate):
+def test_delay_compensation_restores_the_undelayed_loop(model, lemniscate, reference_loop):
     from mecanum_mpc import NMPC, TrackingOCP
     from mecanum_mpc.control.base import DelayCompensation
 
     x0 = np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
     mpc = NMPC(TrackingOCP(model))
-    base = metrics.summarize(simulate(mpc, lemniscate, x0, duration=20.0))
+    undelayed = reference_loop("default")  # simulate(mpc, lemniscate, x0, duration=20.0), run once (tests/conftest.py)
+    assert np.array_equal(undelayed.x[0], x0) and undelayed.t[-1] == 20.0
+    base = metrics.summarize(undelayed)
     late = metrics.summarize(simulate(mpc, lemniscate, x0, duration=20.0, delay=0.05))
     comp = metrics.summarize(simulate(DelayCompensation(mpc, 0.05), lemniscate, x0, duration=20.0, delay=0.05))
     # uncompensated, a one-period delay costs three orders of magnitude of settled error and hits the limits
