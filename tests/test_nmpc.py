@@ -75,7 +75,8 @@ def test_reference_problem_records_predictions(ipopt_run, reference_ocp):
     np.testing.assert_allclose(info.x_pred[0], ipopt_run.x[7], atol=1e-9)
 
 
-@pytest.mark.parametrize("backend", ["sqp", "fatrop", "rti", "rti-hpipm"], ids=["sqp", "fatrop", "rti-osqp", "rti-hpipm"])
+@pytest.mark.parametrize("backend", ["sqp", "fatrop", "rti", "rti-hpipm"],
+                         ids=["sqp", "fatrop", "rti-osqp", "rti-hpipm"])
 def test_every_backend_gives_the_same_closed_loop(reference_loop, ipopt_run, backend):
     # the backend's closed loop on the reference problem, as ipopt_run's (tests/conftest.py runs it once a session)
     res = reference_loop(backend)
@@ -188,8 +189,10 @@ def _linearization(ctrl, z):
 def test_first_move_is_the_lqr_gain_near_a_straight_line(model):
     # At heading 0 along a line at constant speed, with no bound active, the linearized discretized model is LTI:
     # for a long horizon the NMPC's first move is the infinite-horizon LQR feedback u0 = u_ff - K (x0 - x_ref).
+    # The gap shrinks geometrically with the horizon (measured: 6e-4 at N = 10, 3e-7 at 20) down to the finite
+    # differences' own error, 9e-11, from N = 40 on (N = 200 too): N = 60 is as long as any for this check.
     line = trajectory.line(start=(0.0, 0.0, 0.0), velocity=(0.2, 0.0))
-    ocp = TrackingOCP(model, horizon=200)
+    ocp = TrackingOCP(model, horizon=60)
     ctrl = NMPC(ocp, "ipopt", ipopt_options={"tol": 1e-12, "acceptable_tol": 1e-12})
     x_ref = line.sample(0.0).state
     u_ref, _ = Feedforward(model, ocp.dt, substeps=ocp.substeps).torques(0.0, line)
