@@ -33,15 +33,22 @@ def _build(tmp_path_factory: pytest.TempPathFactory, ocp: TrackingOCP, **kw: Any
     return codegen.load(out)
 
 
+@pytest.fixture(scope="module")
+def n100(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The default solver generated at N = 100, dt = 0.01 s, built once for the tests that use it as it is."""
+    return _build(tmp_path_factory, TrackingOCP(MecanumModel(), horizon=100, dt=0.01))
+
+
 @pytest.mark.parametrize(
     "horizon, dt, duration",
     [(100, 0.01, 0.5), pytest.param(200, 0.005, 0.2, marks=pytest.mark.slow)],
     ids=["N100-100Hz", "N200-200Hz"],
 )
-def test_long_horizons_at_high_rates_match_python(tmp_path_factory: pytest.TempPathFactory, horizon: int,
-                                                  dt: float, duration: float) -> None:
+def test_long_horizons_at_high_rates_match_python(request: pytest.FixtureRequest,
+                                                  tmp_path_factory: pytest.TempPathFactory, horizon: int, dt: float,
+                                                  duration: float) -> None:
     ocp = TrackingOCP(MecanumModel(), horizon=horizon, dt=dt)
-    compiled = _build(tmp_path_factory, ocp)
+    compiled = request.getfixturevalue("n100") if horizon == 100 else _build(tmp_path_factory, ocp)
     assert compiled.dt == dt and compiled.horizon == horizon
     ref = trajectory.lemniscate()
     # the start-up transient: a third to a half of the rows active, the hardest steps of the run
@@ -58,11 +65,11 @@ def test_default_ldp_bound() -> None:
     assert ldp_rows(200) == (1600, 400)
 
 
-def test_a_start_above_the_wheel_speed_limit_at_a_long_horizon(tmp_path_factory: pytest.TempPathFactory) -> None:
+def test_a_start_above_the_wheel_speed_limit_at_a_long_horizon(n100: Any) -> None:
     # 2.4 m/s: 48 rad/s on every wheel against a limit of 40; at N = 100 the LDP needs more than half of the rows
     # and slacks (with half of the candidate rows every step failed, qp_rows_exhausted); the default bound holds
-    ocp = TrackingOCP(MecanumModel(), horizon=100, dt=0.01)
-    compiled = _build(tmp_path_factory, ocp)
+    compiled = n100
+    assert (compiled.horizon, compiled.dt) == (100, 0.01)
     x0 = np.array([1.0, 0.0, 0.0, 2.4, 0.0, 0.0])
     res = simulate(compiled, trajectory.lemniscate(), x0, duration=0.3, dt=0.01)
     assert np.max(np.abs(res.wheel_speeds[0])) > 45.0
@@ -102,9 +109,9 @@ def test_a_bound_below_the_active_rows_fails_safely(tmp_path_factory: pytest.Tem
     assert np.all(np.isfinite(res.u)) and np.max(np.abs(res.u)) <= 0.5
 
 
-def test_the_bound_saves_memory_at_long_horizons(tmp_path_factory: pytest.TempPathFactory) -> None:
+def test_the_bound_saves_memory_at_long_horizons(tmp_path_factory: pytest.TempPathFactory, n100: Any) -> None:
     ocp = TrackingOCP(MecanumModel(), horizon=100, dt=0.01)
-    bounded = _build(tmp_path_factory, ocp).memory_bytes
+    bounded = n100.memory_bytes  # the default bound
     every_row = _build(tmp_path_factory, ocp, qp_options={"daqp_max_soft_rows": 400})
     half_rows = _build(tmp_path_factory, ocp, qp_options={"daqp_max_rows": 400, "daqp_max_soft_rows": 100})
     # measured: 15.5 MiB by default, 24.8 MiB with every wheel row slacked, 7.1 MiB with half the rows
