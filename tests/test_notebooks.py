@@ -9,9 +9,9 @@ nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
 #: Shorter closed loops for the test: a cell injected after the notebook's cell tagged "parameters" (as papermill
-#: does), so that every cell runs as written, on shorter runs (7 s still covers the settled window from 5 s and the
-#: force pulse at 6-6.5 s).
-PARAMETERS = {"03_mpc_vs_pi.ipynb": "DURATION = 7.0"}
+#: does), so that every cell runs as written, on shorter runs (03: 7 s still covers the settled window from 5 s and
+#: the force pulse at 6-6.5 s; 04: its parity, timing and replay cells print and draw the same things from 5 s).
+PARAMETERS = {"03_mpc_vs_pi.ipynb": "DURATION = 7.0", "04_codegen.ipynb": "DURATION = 5.0"}
 
 
 def _inject_parameters(nb, source: str) -> None:
