@@ -133,7 +133,8 @@ def pytest_configure(config: pytest.Config) -> None:
 # -- closed loops that several modules check ---------------------------------------------------------------------
 #: The reference problem's start (docs/reference_problem.md): 0.3 m, -0.3 m, 0.2 rad off the lemniscate, at rest.
 REFERENCE_X0 = np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
-REFERENCE_LOOPS = ("ipopt", "sqp", "fatrop", "rti", "rti-hpipm", "rti-daqp", "codegen", "pi", "default")
+REFERENCE_LOOPS = ("ipopt", "sqp", "fatrop", "rti", "rti-hpipm", "rti-daqp", "codegen", "pi", "default",
+                   "default-daqp")
 
 
 def _read_only(result: Any) -> Any:
@@ -176,8 +177,9 @@ class ReferenceLoops:
             ctrl = codegen.load(out)
         elif name == "pi":
             ctrl = CascadedPI(MecanumModel())
-        elif name == "default":
-            ctrl = NMPC(TrackingOCP(MecanumModel()), solver="rti")
+        elif name.startswith("default"):
+            qp_solver = name.partition("-")[2] or "osqp"
+            ctrl = NMPC(TrackingOCP(MecanumModel()), solver="rti", qp_solver=qp_solver)
         else:
             solver, _, qp_solver = name.partition("-")
             ctrl = NMPC(ocp, solver=solver, **({"qp_solver": qp_solver} if qp_solver else {}))
@@ -196,5 +198,6 @@ class ReferenceLoops:
 @pytest.fixture(scope="session")
 def reference_loop(tmp_path_factory: pytest.TempPathFactory) -> ReferenceLoops:
     """The reference problem's closed loops (:class:`ReferenceLoops`), each run once a session: tests/test_nmpc.py,
-    test_readme_figures.py, test_codegen.py, test_input_reference.py and test_sim.py check the same runs."""
+    test_readme_figures.py, test_codegen.py, test_codegen_deploy.py, test_input_reference.py and test_sim.py check
+    the same runs."""
     return ReferenceLoops(lambda: tmp_path_factory.mktemp("reference_codegen"))

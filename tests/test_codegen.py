@@ -64,11 +64,12 @@ def built_observer(tmp_path_factory: pytest.TempPathFactory, ocp: TrackingOCP) -
 
 
 @pytest.fixture(scope="module")
-def reference_runs(built: Path, python_rti: NMPC) -> dict[str, Any]:
-    """The reference problem's closed loop, compiled (through Python) and Python RTI (DAQP)."""
-    ref = trajectory.lemniscate()
-    compiled = codegen.load(built)
-    return {"compiled": simulate(compiled, ref, X0), "python": simulate(python_rti, ref, X0)}
+def reference_runs(built: Path, reference_loop: Any) -> dict[str, Any]:
+    """The default problem's closed loop from X0, compiled (through Python) and Python RTI (DAQP; tests/conftest.py
+    runs it once a session, for tests/test_codegen_deploy.py too)."""
+    python = reference_loop("default-daqp")
+    assert python.t[-1] == 20.0 and np.array_equal(python.x[0], X0)
+    return {"compiled": simulate(codegen.load(built), trajectory.lemniscate(), X0), "python": python}
 
 
 class FixedWindow:

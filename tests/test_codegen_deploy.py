@@ -23,7 +23,7 @@ import pytest
 
 from mecanum_mpc import MecanumModel, codegen, simulate, trajectory
 from mecanum_mpc.codegen import layout, qplib
-from mecanum_mpc.control.nmpc import NMPC, TrackingOCP
+from mecanum_mpc.control.nmpc import TrackingOCP
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None,
                                 reason="needs a C compiler and make")
@@ -74,9 +74,12 @@ def generated(tmp_path_factory: pytest.TempPathFactory, ocp: TrackingOCP) -> dic
 
 
 @pytest.fixture(scope="module")
-def python_loop(ocp: TrackingOCP) -> np.ndarray:
-    """The Python rti (DAQP) closed loop of the reference problem: states, shape (401, 6)."""
-    return simulate(NMPC(ocp, solver="rti", qp_solver="daqp"), trajectory.lemniscate(), X0).x
+def python_loop(reference_loop: Any) -> np.ndarray:
+    """The Python rti (DAQP) closed loop of the default problem from X0: states, shape (401, 6) (tests/conftest.py
+    runs it once a session, for tests/test_codegen.py too)."""
+    run = reference_loop("default-daqp")
+    assert np.array_equal(run.x[0], X0) and run.t[-1] == 20.0
+    return run.x
 
 
 @pytest.fixture(scope="session")
