@@ -678,10 +678,11 @@ int main(void) {
 
 
 @pytest.mark.parametrize("which", ["built", "built_observer"])
-def test_memory_is_allocated_at_init_only(tmp_path: Path, which: str, request: pytest.FixtureRequest) -> None:
+def test_memory_is_allocated_at_init_only(tmp_path: Path, which: str, built: Path, built_observer: Path) -> None:
     """A harness that counts every heap call (interposing malloc & co.) runs 400 steps with set_params, a NaN
     measurement, a reset and a slack-needing state: no heap call after mmpc_create (with the observer too)."""
-    built = request.getfixturevalue(which)
+    # both module fixtures named: the test joins the module's worker and reuses its builds (tests/conftest.py)
+    built = {"built": built, "built_observer": built_observer}[which]
     src = tmp_path / "count.c"
     src.write_text(MALLOC_HARNESS)
     paths = codegen.casadi_paths()

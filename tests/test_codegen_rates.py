@@ -44,11 +44,10 @@ def n100(tmp_path_factory: pytest.TempPathFactory) -> Any:
     [(100, 0.01, 0.5), pytest.param(200, 0.005, 0.2, marks=pytest.mark.slow)],
     ids=["N100-100Hz", "N200-200Hz"],
 )
-def test_long_horizons_at_high_rates_match_python(request: pytest.FixtureRequest,
-                                                  tmp_path_factory: pytest.TempPathFactory, horizon: int, dt: float,
-                                                  duration: float) -> None:
+def test_long_horizons_at_high_rates_match_python(tmp_path_factory: pytest.TempPathFactory, n100: Any, horizon: int,
+                                                  dt: float, duration: float) -> None:
     ocp = TrackingOCP(MecanumModel(), horizon=horizon, dt=dt)
-    compiled = request.getfixturevalue("n100") if horizon == 100 else _build(tmp_path_factory, ocp)
+    compiled = n100 if horizon == 100 else _build(tmp_path_factory, ocp)
     assert compiled.dt == dt and compiled.horizon == horizon
     ref = trajectory.lemniscate()
     # the start-up transient: a third to a half of the rows active, the hardest steps of the run
