@@ -5,7 +5,7 @@ The wall time depends on what else the machine runs; the processor time much les
 load average, so that a run on a shared machine can be read. ``--junit`` and ``--time`` tabulate a run made
 earlier (a pytest ``--junitxml`` file and the output of GNU ``/usr/bin/time -v`` around it) instead of running.
 
-    python benchmarks/suite_time.py [--workers 2] [--slowest 20] [--junit FILE --time FILE]
+    python benchmarks/suite_time.py [--workers 2] [--slowest 20] [--junit FILE --time FILE] [--note TEXT]
 
 Writes benchmarks/results/test_suite.md.
 """
@@ -77,6 +77,8 @@ def main() -> None:
     ap.add_argument("--junit", type=Path, help="tabulate this earlier run's --junitxml file instead of running")
     ap.add_argument("--time", type=Path, help="with --junit: GNU time -v's report of that run")
     ap.add_argument("--load", help="with --junit: the load averages seen during that run, as text")
+    ap.add_argument("--note", action="append", default=[],
+                    help="a line on what the run's figures include (repeatable), written under the outcome")
     args = ap.parse_args()
     command = [sys.executable, "-m", "pytest", "-q", "-n", str(args.workers)]
     load_before = os.getloadavg()[0]
@@ -105,6 +107,7 @@ def main() -> None:
         f"- CPU: {cpu_model()} ({os.cpu_count()} logical CPUs, shared with other jobs; load average {load})",
         f"- outcome: {counts['tests']} tests, {counts['failures']} failed, {counts['errors']} errors, "
         f"{counts['skipped']} skipped",
+        *(f"- note: {note}" for note in args.note),
         "",
         "| measure | value |",
         "|---|---|",
