@@ -64,11 +64,12 @@ def built_observer(tmp_path_factory: pytest.TempPathFactory, ocp: TrackingOCP) -
 
 
 @pytest.fixture(scope="module")
-def reference_runs(built: Path, python_rti: NMPC) -> dict[str, Any]:
-    """The reference problem's closed loop, compiled (through Python) and Python RTI (DAQP)."""
-    ref = trajectory.lemniscate()
-    compiled = codegen.load(built)
-    return {"compiled": simulate(compiled, ref, X0), "python": simulate(python_rti, ref, X0)}
+def reference_runs(built: Path, reference_loop: Any) -> dict[str, Any]:
+    """The default problem's closed loop from X0, compiled (through Python) and Python RTI (DAQP; tests/conftest.py
+    runs it once a session, for tests/test_codegen_deploy.py too)."""
+    python = reference_loop("default-daqp")
+    assert python.t[-1] == 20.0 and np.array_equal(python.x[0], X0)
+    return {"compiled": simulate(codegen.load(built), trajectory.lemniscate(), X0), "python": python}
 
 
 class FixedWindow:
@@ -307,13 +308,14 @@ def test_closed_loop_parity_with_python_rti(reference_runs: dict[str, Any]) -> N
     assert metrics.position_rmse(rc, 5.0) <= 5e-7  # the input reference at work (measured 2.6e-7 m)
 
 
-def test_reference_problem_compiled(tmp_path_factory: pytest.TempPathFactory) -> None:
-    ocp = TrackingOCP(MecanumModel(), horizon=N, dt=DT, input_reference="zero")
-    compiled = codegen.load(_build(tmp_path_factory, "reference_problem", ocp))
-    assert compiled.ocp.input_reference == "zero"
-    ref = trajectory.lemniscate()
-    rc = simulate(compiled, ref, X0)
-    rp = simulate(NMPC(ocp, solver="rti", qp_solver="daqp"), ref, X0)
+def test_reference_problem_compiled(reference_loop: Any) -> None:
+    # the reference problem's solver, generated and built with the warnings as errors, and the Python rti (DAQP),
+    # each in the closed loop from X0 for 20 s: tests/conftest.py runs both once a session
+    compiled, python = reference_loop.controller("codegen"), reference_loop.controller("rti-daqp")
+    assert compiled.ocp.input_reference == "zero" and (compiled.horizon, compiled.dt) == (N, DT)
+    assert python.ocp.input_reference == "zero" and python.horizon == N and python.qp_solver.value == "daqp"
+    rc, rp = reference_loop("codegen"), reference_loop("rti-daqp")
+    assert np.array_equal(rc.x[0], X0) and np.array_equal(rp.x[0], X0) and rc.t[-1] == rp.t[-1] == 20.0
     np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=PARITY_LOOP)
     rmse = metrics.summarize(rc)["rmse_position"]
     assert abs(rmse / 0.05785 - 1) < 0.01  # docs/reference_problem.md: every converged solver gives 0.05785 m
@@ -676,10 +678,11 @@ int main(void) {
 
 
 @pytest.mark.parametrize("which", ["built", "built_observer"])
-def test_memory_is_allocated_at_init_only(tmp_path: Path, which: str, request: pytest.FixtureRequest) -> None:
+def test_memory_is_allocated_at_init_only(tmp_path: Path, which: str, built: Path, built_observer: Path) -> None:
     """A harness that counts every heap call (interposing malloc & co.) runs 400 steps with set_params, a NaN
     measurement, a reset and a slack-needing state: no heap call after mmpc_create (with the observer too)."""
-    built = request.getfixturevalue(which)
+    # both module fixtures named: the test joins the module's worker and reuses its builds (tests/conftest.py)
+    built = {"built": built, "built_observer": built_observer}[which]
     src = tmp_path / "count.c"
     src.write_text(MALLOC_HARNESS)
     paths = codegen.casadi_paths()

@@ -44,9 +44,9 @@ def lemniscate():
 
 
 @pytest.fixture(scope="module")
-def ipopt_run(reference_ocp, lemniscate):
-    ctrl = NMPC(reference_ocp, "ipopt")
-    return simulate(ctrl, lemniscate, X0, duration=DURATION)
+def ipopt_run(reference_loop):
+    """IPOPT on the reference problem: reference_ocp from X0 on the lemniscate for DURATION (tests/conftest.py)."""
+    return reference_loop("ipopt")
 
 
 def first_step(ocp, reference, solver, x0=X0, t=0.0, **kwargs):
@@ -75,18 +75,11 @@ def test_reference_problem_records_predictions(ipopt_run, reference_ocp):
     np.testing.assert_allclose(info.x_pred[0], ipopt_run.x[7], atol=1e-9)
 
 
-@pytest.mark.parametrize(
-    "solver, kwargs",
-    [
-        ("sqp", {}),
-        ("fatrop", {}),
-        ("rti", {}),
-        ("rti", {"qp_solver": "hpipm"}),
-    ],
-    ids=["sqp", "fatrop", "rti-osqp", "rti-hpipm"],
-)
-def test_every_backend_gives_the_same_closed_loop(reference_ocp, lemniscate, ipopt_run, solver, kwargs):
-    res = simulate(NMPC(reference_ocp, solver, **kwargs), lemniscate, X0, duration=DURATION)
+@pytest.mark.parametrize("backend", ["sqp", "fatrop", "rti", "rti-hpipm"],
+                         ids=["sqp", "fatrop", "rti-osqp", "rti-hpipm"])
+def test_every_backend_gives_the_same_closed_loop(reference_loop, ipopt_run, backend):
+    # the backend's closed loop on the reference problem, as ipopt_run's (tests/conftest.py runs it once a session)
+    res = reference_loop(backend)
     s = metrics.summarize(res)
     reference = metrics.position_rmse(ipopt_run)
     assert s["failures"] == 0
@@ -95,9 +88,8 @@ def test_every_backend_gives_the_same_closed_loop(reference_ocp, lemniscate, ipo
     assert np.max(np.abs(res.wheel_speeds)) <= WMAX + 1e-3
 
 
-@pytest.mark.slow
-def test_rti_with_daqp_gives_the_same_closed_loop(reference_ocp, lemniscate, ipopt_run):
-    res = simulate(NMPC(reference_ocp, "rti", qp_solver="daqp"), lemniscate, X0, duration=DURATION)
+def test_rti_with_daqp_gives_the_same_closed_loop(reference_loop, ipopt_run):
+    res = reference_loop("rti-daqp")  # also the parity reference of tests/test_readme_figures.py
     reference = metrics.position_rmse(ipopt_run)
     assert res.failures == 0
     assert abs(metrics.position_rmse(res) - reference) <= 0.01 * reference
@@ -197,8 +189,10 @@ def _linearization(ctrl, z):
 def test_first_move_is_the_lqr_gain_near_a_straight_line(model):
     # At heading 0 along a line at constant speed, with no bound active, the linearized discretized model is LTI:
     # for a long horizon the NMPC's first move is the infinite-horizon LQR feedback u0 = u_ff - K (x0 - x_ref).
+    # The gap shrinks geometrically with the horizon (measured: 6e-4 at N = 10, 3e-7 at 20) down to the finite
+    # differences' own error, 9e-11, from N = 40 on (N = 200 too): N = 60 is as long as any for this check.
     line = trajectory.line(start=(0.0, 0.0, 0.0), velocity=(0.2, 0.0))
-    ocp = TrackingOCP(model, horizon=200)
+    ocp = TrackingOCP(model, horizon=60)
     ctrl = NMPC(ocp, "ipopt", ipopt_options={"tol": 1e-12, "acceptable_tol": 1e-12})
     x_ref = line.sample(0.0).state
     u_ref, _ = Feedforward(model, ocp.dt, substeps=ocp.substeps).torques(0.0, line)
@@ -551,8 +545,8 @@ def test_disturbance_observer_removes_the_offset_of_a_mismatched_plant(
     assert np.all(np.isfinite(rti_observer.disturbance_estimate))
 
 
-def test_disturbance_observer_on_the_nominal_plant_changes_little(ocp, lemniscate, rti_observer):
-    without = simulate(NMPC(ocp, "rti"), lemniscate, X0, duration=DURATION)
+def test_disturbance_observer_on_the_nominal_plant_changes_little(ocp, lemniscate, rti_observer, reference_loop):
+    without = reference_loop("default")  # NMPC(ocp, "rti") from X0 for DURATION (tests/conftest.py)
     estimates = []
 
     def record(t, x):
