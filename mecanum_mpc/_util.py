@@ -34,6 +34,8 @@ __all__ = [
     "read_toml",
     "ProgressBar",
     "bind",
+    "all_finite",
+    "all_within",
 ]
 
 _C = TypeVar("_C", bound="Choice")
@@ -246,3 +248,17 @@ def bind(function: Any, args: list[np.ndarray], results: list[np.ndarray]) -> An
             raise RuntimeError(f"result {i} of {function.name()} does not match its {function.nnz_out(i)} nonzeros")
         buf.set_res(i, memoryview(cast("Buffer", r)))
     return buf, evaluate
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """Whether every entry of the small 1-D float array ``a`` is finite: ``np.isfinite(a).all()`` on Python floats
+    (a numpy reduction's call costs several times a control step's own arithmetic on a few entries)."""
+    return all(map(math.isfinite, a.tolist()))
+
+
+def all_within(a: np.ndarray, bound: float) -> bool:
+    """Whether every entry of the small 1-D float array ``a`` lies in [-bound, bound] (a NaN does not):
+    ``a.max() <= bound and a.min() >= -bound`` on Python floats."""
+    v = a.tolist()
+    # max and min may pass over a NaN; the sum does not
+    return max(v) <= bound and min(v) >= -bound and not math.isnan(sum(v))

@@ -166,6 +166,13 @@ def rotation(theta: Any) -> Any:
 
 
 def _rotate(theta: Any, v: Any, sign: float) -> Any:
+    if isinstance(theta, (float, int, np.floating)) and isinstance(v, np.ndarray) and v.shape in ((2,), (3,)):
+        # one vector (a control step's case, tested first): plain floats, several times faster than the array path
+        c1, s1 = math.cos(theta), math.sin(sign * theta)
+        x, y = float(v[0]), float(v[1])
+        if v.shape[0] == 2:
+            return np.array([c1 * x - s1 * y, s1 * x + c1 * y])
+        return np.array([c1 * x - s1 * y, s1 * x + c1 * y, float(v[2])])
     if _is_symbolic(theta, v) or isinstance(v, ca.DM):
         v = ca.vertcat(v) if not isinstance(v, _CASADI_TYPES) else v
         n = v.shape[0]
@@ -176,13 +183,6 @@ def _rotate(theta: Any, v: Any, sign: float) -> Any:
         if n == 3:
             out.append(v[2])
         return ca.vertcat(*out)
-    if isinstance(theta, (float, int, np.floating)) and isinstance(v, np.ndarray) and v.shape in ((2,), (3,)):
-        # one vector (a control step's case): plain floats, several times faster than the array path
-        c1, s1 = math.cos(theta), math.sin(sign * theta)
-        x, y = float(v[0]), float(v[1])
-        if v.shape[0] == 2:
-            return np.array([c1 * x - s1 * y, s1 * x + c1 * y])
-        return np.array([c1 * x - s1 * y, s1 * x + c1 * y, float(v[2])])
     vv = np.asarray(v, dtype=float)
     if vv.shape[-1] not in (2, 3):
         raise ValueError(f"vector has shape {vv.shape}, expected (..., 2) or (..., 3)")

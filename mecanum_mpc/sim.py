@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, Protocol, overload, runtime_checkable
 import numpy as np
 
 from . import kinematics
-from ._util import bind, integer, nonnegative, positive
+from ._util import all_finite, bind, integer, nonnegative, positive
 from .control.base import Controller, StepInfo, check_plausible, implausible, state_limits
 from .estimation import Estimator
 from .model import MecanumModel
@@ -559,9 +559,15 @@ def simulate(
     if estimator is not None:
         estimator.reset(x0, 0.0)
     x = x0.copy()
+    noisy = bool(np.any(noise))
+    checked = measurement is not None or estimated is not None  # else x_meas is x, a (6,) array
+    step = controller.step
     for j in range(m):
         t = float(t_u[j])
-        w_u[j] = _wheels(J, x, sensed, generic)
+        if step_plant is not None:
+            np.matmul(J, x[3:6], out=w_u[j])
+        else:
+            w_u[j] = _wheels(J, x, sensed, generic)
         if j % ratio == 0:
             x_rec[j // ratio] = x
             w_rec[j // ratio] = w_u[j]
@@ -570,20 +576,23 @@ def simulate(
             x_meas = estimated.record(j, x, estimator.update(t, sensed.delivered(t, t_u[j - 1] if j else None,
                                                                                   u_app[j - 1] if j else None)))
         else:
-            x_meas = x + noise * rng.standard_normal(6) if np.any(noise) else x.copy()
+            x_meas = x + noise * rng.standard_normal(6) if noisy else x.copy()
         if measurement is not None:
             x_meas = np.asarray(measurement(t, x_meas), dtype=float)
-        x_seen[j] = x_meas if np.shape(x_meas) == (6,) else np.nan  # a bad hook: the controller says so
+        if checked:
+            x_seen[j] = x_meas if np.shape(x_meas) == (6,) else np.nan  # a bad hook: the controller says so
+        else:
+            x_seen[j] = x_meas
         started = time.perf_counter()
         if estimated is not None and wheel_loops:  # the PI's wheel loops on the encoders' speeds
             assert sensed is not None
             pi_step: Any = controller.step
             out = pi_step(t, x_meas, reference, wheel_speeds=sensed.encoder_speeds(J @ x_meas[3:6]))
         else:
-            out = controller.step(t, x_meas, reference)
+            out = step(t, x_meas, reference)
         step_time[j] = time.perf_counter() - started
         u = np.asarray(out.u, dtype=float).ravel()
-        if u.shape != (4,) or not np.all(np.isfinite(u)):
+        if u.shape != (4,) or not all_finite(u):
             raise RuntimeError(f"controller {type(controller).__name__} returned u={u!r} at t={t}: need 4 finite torques")
         u_cmd[j] = u
         record.record(j, out.info)
@@ -599,7 +608,7 @@ def simulate(
         else:
             assert sensed is not None
             x = sensed.advance(t, ctrl_dt, u, d)
-        if not np.all(np.isfinite(x)):
+        if not all_finite(x):
             raise RuntimeError(f"the plant state became non-finite at t={t + ctrl_dt}: {x.tolist()}")
         if j + 1 >= next_report:
             assert progress is not None

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
-from .._util import Choice, integer, positive
+from .._util import Choice, bind, integer, positive
 from ..kinematics import global_to_local, inverse_kinematics_matrix
 
 if TYPE_CHECKING:
@@ -423,26 +423,38 @@ class DelayCompensation:
         step = controller.model.discretize(dt, steps=substeps)
         # (x, [u_1 .. u_k]) -> the k states after them, in one call
         self._predict = step.mapaccum("predict_in_flight", self.delay_steps) if self.delay_steps else None
-        self._in_flight: list[np.ndarray] = [np.zeros(4) for _ in range(self.delay_steps)]
+        # the commands in flight, oldest first: row i is u_i, so the C-ordered (k, 4) array is casadi's
+        # column-major (4, k) argument; the (k, 6) result is the (6, k) states. Evaluated in place (a casadi call
+        # through Python converts every argument: most of a step's cost)
+        k = self.delay_steps
+        self._x = np.zeros(6)
+        self._in_flight = np.zeros((k, 4))
+        self._states = np.zeros((k, 6))
+        self._evaluate = bind(self._predict, [self._x, self._in_flight], [self._states]) if k else None
 
     def reset(self, x0: np.ndarray) -> None:
         self.inner.reset(x0)
-        self._in_flight = [np.zeros(4) for _ in range(self.delay_steps)]
+        self._in_flight[:] = 0.0
 
     def predicted_state(self, x: np.ndarray) -> np.ndarray:
         """The state when the next command takes effect, from the measurement x (6,)."""
         xk = np.asarray(x, dtype=float).ravel()
-        if self._predict is None:
+        if self._evaluate is None or self._predict is None:
             return xk
-        states = np.asarray(self._predict(xk, np.column_stack(self._in_flight)))
-        return states[:, -1].copy()
+        if xk.shape != (6,):  # the call's own error
+            return np.asarray(self._predict(xk, self._in_flight.T))[:, -1].copy()
+        self._x[:] = xk
+        self._evaluate[1]()
+        return self._states[-1].copy()
 
     def step(self, t: float, x: np.ndarray, reference: "Trajectory") -> ControlOutput:
         start = time.perf_counter()
         x_ahead = self.predicted_state(x)  # a non-finite measurement stays non-finite: the inner step falls back
         out = self.inner.step(float(t) + self.delay_steps * self.dt, x_ahead, reference)
         if self.delay_steps:
-            self._in_flight.pop(0)
-            self._in_flight.append(np.asarray(out.u, dtype=float).copy())
+            u = np.asarray(out.u, dtype=float).ravel()
+            self._in_flight[:-1] = self._in_flight[1:]
+            if u.size == 4:  # else the loop refuses the command
+                self._in_flight[-1] = u
         info = dataclasses.replace(out.info, solve_time_s=time.perf_counter() - start)
         return ControlOutput(out.u, info)

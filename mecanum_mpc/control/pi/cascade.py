@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from ..._util import integer, positive
+from ..._util import all_finite, integer, positive
 from ..base import STEP_FAILURES, ControlOutput, Feedforward, check_state
 from .gains import PIGains, default_gains
 from .loops import AntiWindup, GlobalSpeedController, _fallback, _measurement, _output, logger
@@ -198,7 +198,7 @@ class CascadedPI:
         xx = _measurement(x)
         try:
             omega = None if wheel_speeds is None else np.asarray(wheel_speeds, dtype=float).reshape(4)
-            if not np.isfinite(xx).all() or (omega is not None and not np.isfinite(omega).all()):
+            if not all_finite(xx) or (omega is not None and not all_finite(omega)):
                 return _fallback(start, "invalid measurement")
             pose_ref, vel_ref, u_ff = self.reference_at(float(t), reference)
             v_g = self.command(xx, pose_ref, vel_ref)

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -17,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ... import kinematics
-from ..._util import Choice, positive
+from ..._util import Choice, all_finite, all_within, positive
 from ..base import STEP_FAILURES, ControlOutput, StepInfo, check_state, clamp_torques
 from .gains import PIGains, default_gains, wheel_modes
 
@@ -135,7 +136,7 @@ class WheelPI:
         torque within the limit, or, if none does, the one that minimizes the peak torque before clipping.
         """
         tmax = self.torque_max
-        if u.max() <= tmax and u.min() >= -tmax:
+        if all_within(u, tmax):
             return u, False
         if not self._n_is_sign:
             return np.clip(u, -tmax, tmax), True
@@ -234,7 +235,8 @@ class RobotSpeedController:
         omega_ref = self.J @ v_body
         self.scale = 1.0
         if self.limit_wheel_speed:
-            peak = max(float(omega_ref.max()), -float(omega_ref.min()))
+            w = omega_ref.tolist()
+            peak = math.nan if any(map(math.isnan, w)) else max(max(w), -min(w))  # NaN as numpy's max gives
             if peak > self.wheel_speed_max:
                 self.scale = self.wheel_speed_max / peak
                 omega_ref *= self.scale
@@ -319,7 +321,7 @@ def _guarded(controller: Any, t: float, x: Any, law: Callable[[np.ndarray], np.n
     start = time.perf_counter()
     xx = _measurement(x)
     try:
-        if not np.isfinite(xx).all():
+        if not all_finite(xx):
             return _fallback(start, "invalid measurement")
         u = law(xx)
     except STEP_FAILURES as exc:  # a numerical failure is a failed step; anything else is a bug and propagates
@@ -331,7 +333,7 @@ def _guarded(controller: Any, t: float, x: Any, law: Callable[[np.ndarray], np.n
 def _output(start: float, u: np.ndarray, torque_max: float) -> ControlOutput:
     """The step's ControlOutput; the final clamp only acts on torques the saturation did not bound (NaN)."""
     clamped = False
-    if not (u.max() <= torque_max and u.min() >= -torque_max):
+    if not all_within(u, torque_max):
         u, clamped = clamp_torques(u, torque_max)
     return ControlOutput(u, StepInfo(True, "ok", 0, time.perf_counter() - start, clamped=clamped))
 
