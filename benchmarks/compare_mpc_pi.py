@@ -155,15 +155,48 @@ def timed_case(case: sweep.Case) -> dict:
     return row
 
 
-def run_cases(cases: list[sweep.Case], workers: int) -> tuple[list[dict], float, tuple[float, ...]]:
-    """Run ``cases`` on ``workers`` processes: the rows (each with its ``name``), the wall time (s) and the load
-    average at the start."""
+def longest_first(cases: list[sweep.Case], previous: list[dict]) -> list[int]:
+    """The order to run ``cases`` in: the most CPU first, as each run took in ``previous`` (the rows of the last
+    results file, with their ``case_cpu_s``), so that no worker is left alone with a long run at the end. A run
+    the rows do not have costs its controller's mean there (or, for a controller they lack, goes first)."""
+    cost = {(r["trajectory"], r["label"], r["name"], r["seed"]): r["case_cpu_s"] for r in previous
+            if "case_cpu_s" in r and "name" in r}
+    by_name: dict[str, list[float]] = {}
+    for (_, _, n, _), c in cost.items():
+        by_name.setdefault(n, []).append(c)
+
+    def estimate(case: sweep.Case) -> float:
+        n = name(case)
+        known = cost.get((case.trajectory, case.label, n, case.seed))
+        if known is not None:
+            return known
+        return sum(by_name[n]) / len(by_name[n]) if n in by_name else math.inf
+
+    return sorted(range(len(cases)), key=lambda i: -estimate(cases[i]))
+
+
+def previous_rows(path: Path) -> list[dict]:
+    """The rows of an earlier results file (none when there is no readable one)."""
+    try:
+        return list(json.loads(path.read_text())["rows"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+
+
+def run_cases(cases: list[sweep.Case], workers: int, previous: list[dict] | None = None,
+              ) -> tuple[list[dict], float, tuple[float, ...]]:
+    """Run ``cases`` on ``workers`` processes, longest first by ``previous`` (see :func:`longest_first`): the rows
+    in the order of ``cases`` (each with its ``name``), the wall time (s) and the load average at the start."""
     load = os.getloadavg()
     print(f"{len(cases)} runs on {workers} workers; CPU: {cpu_model()}; load {load[0]:.2f}", flush=True)
+    order = longest_first(cases, previous or [])
     start = time.perf_counter()
     with ProcessPoolExecutor(workers) as pool:
-        rows = sweep.run(cases, executor=pool, fn=timed_case)
+        done = sweep.run([cases[i] for i in order], executor=pool, fn=timed_case)
     wall = time.perf_counter() - start
+    rows: list[dict] = [{}] * len(cases)
+    for i, row in zip(order, done):
+        rows[i] = row
     for case, row in zip(cases, rows):
         row["name"] = name(case)
     return rows, wall, load
@@ -201,7 +234,7 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
         cases = matrix(Path(tmp), args.solver, args.duration, args.noise_seeds)
-        rows, wall, load = run_cases(cases, args.workers)
+        rows, wall, load = run_cases(cases, args.workers, previous_rows(RESULTS / "mpc_vs_pi.json"))
         data = {"wall_time_s": wall, "workers": args.workers, "load_average": load, "date": str(datetime.date.today()),
                 "cpu": cpu_model(), "version": __version__, "casadi": casadi.__version__, "solver": args.solver,
                 "duration": args.duration, "noise_seeds": args.noise_seeds, "runs": len(rows)}
@@ -224,7 +257,7 @@ def rerun(args: argparse.Namespace) -> None:
     data = json.loads(path.read_text())
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
         cases = [c for c in matrix(Path(tmp), args.solver, args.duration, args.noise_seeds) if c.label == args.only]
-        rows, wall, load = run_cases(cases, args.workers)
+        rows, wall, load = run_cases(cases, args.workers, data["rows"])
     data["rows"] = [r for r in data["rows"] if r["label"] != args.only] + rows
     data.setdefault("reruns", []).append({"condition": args.only, "date": str(datetime.date.today()),
                                           "cpu": cpu_model(), "wall_time_s": wall, "load_average": load,
