@@ -26,6 +26,10 @@ row's budget-exhausted steps, the matrix's own wall time and where it goes: each
 writes the report again from the JSON, without running anything. The matrix's sensing axis (the controllers through
 the EKF under realistic sensors) is benchmarks/mpc_vs_pi_sensing.py, with its own results file.
 
+The runs go to the workers longest first (by each run's CPU time in the last results file); the generated solvers
+are built while the workers run the PI, or taken from ``BUILD_CACHE`` (a folder of the system's temporary
+directory) when a build of the same sources is there (``--fresh-build`` builds anyway).
+
     python benchmarks/compare_mpc_pi.py [--workers 2] [--duration 23] [--solver codegen|rti] [--noise-seeds 5]
     python benchmarks/compare_mpc_pi.py --report-only
 """
@@ -35,18 +39,23 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import hashlib
 import json
 import math
 import os
+import shutil
+import subprocess
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 import casadi
 
 from mecanum_mpc import MecanumModel, __version__, codegen, plotting, sweep
 from mecanum_mpc._util import cpu_model
+from mecanum_mpc.codegen import layout
 from mecanum_mpc.control.nmpc import DEFAULT_OBSERVER_GAIN, TrackingOCP
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -114,11 +123,53 @@ def fmt(value, spec: str) -> str:
 
 def generated(folder: Path, problem: dict, gain: float | None, budget=None) -> str:
     """A generated solver of the default problem on ``problem``'s grid (TrackingOCP keywords) with an observer of
-    ``gain`` and a step ``budget``: its solver name. Built once here; each worker loads it once (sweep's cache)."""
+    ``gain`` and a step ``budget``: its solver name. Generated here and built once by :func:`run_cases` while the
+    workers run the cases that need no solver; each worker loads it once (sweep's cache)."""
     out = folder / f"N{problem['horizon']}_dt{problem['dt']:g}_g{gain}"
     codegen.generate(TrackingOCP(MecanumModel(), **problem), out, disturbance_observer=gain, budget=budget)
-    codegen.build(out)
     return f"codegen:{out}"
+
+
+#: Built solvers by the hash of their generated files and of the compiler (:func:`build_cached`): a rerun with the
+#: same sources skips the compiler. A folder of the system's temporary directory that only the benchmarks use.
+BUILD_CACHE = Path(tempfile.gettempdir()) / "mecanum_mpc_benchmarks" / "solvers"
+
+
+def build_key(folder: Path) -> str:
+    """The hash of everything a build of ``folder`` depends on: its files (names and bytes), the build flags and
+    the compiler's version text."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in folder.rglob("*") if p.is_file() and p.name != "libmmpc.so"):
+        h.update(str(f.relative_to(folder)).encode() + b"\0" + f.read_bytes() + b"\0")
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or ""
+    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout if cc else ""
+    h.update(" ".join(layout.CFLAGS).encode() + version.encode())
+    return h.hexdigest()[:24]
+
+
+def build_cached(folder: Path, cache: Path | None = BUILD_CACHE) -> None:
+    """``codegen.build(folder)``, or the library of an earlier build of the same sources from ``cache`` (None: always
+    build); a new build's library goes into the cache."""
+    if cache is None:
+        codegen.build(folder)
+        return
+    kept = cache / build_key(folder) / "libmmpc.so"
+    if kept.is_file():
+        shutil.copyfile(kept, folder / "libmmpc.so")
+        return
+    codegen.build(folder)
+    kept.parent.mkdir(parents=True, exist_ok=True)
+    staged = kept.with_name(f".libmmpc.so.{os.getpid()}")  # renamed when complete: never a truncated library
+    shutil.copyfile(folder / "libmmpc.so", staged)
+    os.replace(staged, kept)
+
+
+def unbuilt(case: sweep.Case) -> Path | None:
+    """The folder of the case's generated solver while it is not built yet, else None."""
+    if case.controller != "mpc" or not case.solver.startswith("codegen:"):
+        return None
+    folder = Path(case.solver.split(":", 1)[1])
+    return None if (folder / "libmmpc.so").exists() else folder
 
 
 def fast_case(case: sweep.Case, solver: str) -> sweep.Case:
@@ -147,11 +198,15 @@ def matrix(folder: Path, solver: str, duration: float, noise_seeds: int = 1) -> 
     return [dataclasses.replace(c, seed=k) for c in out for k in range(noise_seeds if c.label == SEEDED_CONDITION else 1)]
 
 
-def timed_case(case: sweep.Case) -> dict:
-    """``sweep.run_case`` with the case's own wall and CPU time (s, the worker process's), for the profile."""
+def timed_case(case: sweep.Case, keep: bool = False) -> dict:
+    """``sweep.run_case`` with the case's own wall and CPU time (s, the worker process's), for the profile; with
+    ``keep`` the run itself too (``"result"``: its SimResult, for the figures)."""
     wall, cpu = time.perf_counter(), time.process_time()
-    row = sweep.run_case(case)
+    result = sweep.simulate_case(case)
+    row = sweep.case_row(case, result)
     row["case_wall_s"], row["case_cpu_s"] = time.perf_counter() - wall, time.process_time() - cpu
+    if keep:
+        row["result"] = result
     return row
 
 
@@ -184,19 +239,32 @@ def previous_rows(path: Path) -> list[dict]:
 
 
 def run_cases(cases: list[sweep.Case], workers: int, previous: list[dict] | None = None,
+              keep: Callable[[sweep.Case], bool] | None = None, cache: Path | None = BUILD_CACHE,
               ) -> tuple[list[dict], float, tuple[float, ...]]:
     """Run ``cases`` on ``workers`` processes, longest first by ``previous`` (see :func:`longest_first`): the rows
-    in the order of ``cases`` (each with its ``name``), the wall time (s) and the load average at the start."""
+    in the order of ``cases`` (each with its ``name``; with its SimResult as ``"result"`` where ``keep(case)``),
+    the wall time (s, the generated solvers' build included) and the load average at the start.
+
+    The cases that need no solver built go to the workers first; the generated solvers are built meanwhile (side
+    by side, or taken from ``cache``: :func:`build_cached`), and their cases follow, so no core waits for the
+    compiler."""
     load = os.getloadavg()
     print(f"{len(cases)} runs on {workers} workers; CPU: {cpu_model()}; load {load[0]:.2f}", flush=True)
     order = longest_first(cases, previous or [])
+    to_build = sorted({f for f in map(unbuilt, cases) if f is not None})
+    first = [i for i in order if unbuilt(cases[i]) is None]
     start = time.perf_counter()
+    futures = {}
     with ProcessPoolExecutor(workers) as pool:
-        done = sweep.run([cases[i] for i in order], executor=pool, fn=timed_case)
+        for i in first:
+            futures[i] = pool.submit(timed_case, cases[i], bool(keep and keep(cases[i])))
+        with ThreadPoolExecutor(max(1, len(to_build))) as builders:
+            list(builders.map(lambda folder: build_cached(folder, cache), to_build))
+        for i in order:
+            if i not in futures:
+                futures[i] = pool.submit(timed_case, cases[i], bool(keep and keep(cases[i])))
+        rows = [futures[i].result() for i in range(len(cases))]
     wall = time.perf_counter() - start
-    rows: list[dict] = [{}] * len(cases)
-    for i, row in zip(order, done):
-        rows[i] = row
     for case, row in zip(cases, rows):
         row["name"] = name(case)
     return rows, wall, load
@@ -221,6 +289,8 @@ def main() -> None:
     ap.add_argument("--noise-seeds", type=int, default=5, help="runs of the noise condition, one per seed")
     ap.add_argument("--report-only", action="store_true", help="write the report again from the JSON")
     ap.add_argument("--only", metavar="CONDITION", help="run this condition alone and replace its rows in the JSON")
+    ap.add_argument("--fresh-build", action="store_true",
+                    help=f"build the generated solvers even when {BUILD_CACHE} has them built from the same sources")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     if args.only:
@@ -234,7 +304,9 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
         cases = matrix(Path(tmp), args.solver, args.duration, args.noise_seeds)
-        rows, wall, load = run_cases(cases, args.workers, previous_rows(RESULTS / "mpc_vs_pi.json"))
+        rows, wall, load = run_cases(cases, args.workers, previous_rows(RESULTS / "mpc_vs_pi.json"), keep=in_figure,
+                                     cache=None if args.fresh_build else BUILD_CACHE)
+        results = {(r["trajectory"], r["label"], r["name"]): r.pop("result") for r in rows if "result" in r}
         data = {"wall_time_s": wall, "workers": args.workers, "load_average": load, "date": str(datetime.date.today()),
                 "cpu": cpu_model(), "version": __version__, "casadi": casadi.__version__, "solver": args.solver,
                 "duration": args.duration, "noise_seeds": args.noise_seeds, "runs": len(rows)}
@@ -242,12 +314,21 @@ def main() -> None:
         text = report(rows, data, wall, load)
         (RESULTS / "mpc_vs_pi.md").write_text(text)
         print(text[: text.index("## lemniscate")], flush=True)
-        for traj, cond in (("lemniscate", "nominal"), ("fast_lemniscate", "nominal"), ("square", "force_pulse"),
-                           ("lemniscate", "mass+30%_inertia-20%")):
-            runs = {name(c): sweep.simulate_case(c) for c in cases if c.trajectory == traj and c.label == cond
-                    and c.seed == 0 and name(c) in ("mpc", "mpc-fast", "mpc-fast+rls", "pi")}
+        for traj, cond in FIGURES:  # the matrix's own runs
+            runs = {k: results[traj, cond, k] for k in FIGURE_CONTROLLERS if (traj, cond, k) in results}
             path = RESULTS / f"mpc_vs_pi_{traj}_{cond.replace('%', '').replace('+', '_')}.png"
             plotting.save_figure(plotting.comparison_figure(runs), path, dpi=70)
+
+
+#: The scenarios drawn (seed 0), and the controllers in each figure.
+FIGURES = (("lemniscate", "nominal"), ("fast_lemniscate", "nominal"), ("square", "force_pulse"),
+           ("lemniscate", "mass+30%_inertia-20%"))
+FIGURE_CONTROLLERS = ("mpc", "mpc-fast", "mpc-fast+rls", "pi")
+
+
+def in_figure(case: sweep.Case) -> bool:
+    """Whether the case's run is drawn (see FIGURES)."""
+    return case.seed == 0 and (case.trajectory, case.label) in FIGURES and name(case) in FIGURE_CONTROLLERS
 
 
 def rerun(args: argparse.Namespace) -> None:
@@ -257,7 +338,7 @@ def rerun(args: argparse.Namespace) -> None:
     data = json.loads(path.read_text())
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
         cases = [c for c in matrix(Path(tmp), args.solver, args.duration, args.noise_seeds) if c.label == args.only]
-        rows, wall, load = run_cases(cases, args.workers, data["rows"])
+        rows, wall, load = run_cases(cases, args.workers, data["rows"], cache=None if args.fresh_build else BUILD_CACHE)
     data["rows"] = [r for r in data["rows"] if r["label"] != args.only] + rows
     data.setdefault("reruns", []).append({"condition": args.only, "date": str(datetime.date.today()),
                                           "cpu": cpu_model(), "wall_time_s": wall, "load_average": load,

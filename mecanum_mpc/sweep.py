@@ -47,6 +47,7 @@ __all__ = [
     "build_controller",
     "build_reference",
     "run_case",
+    "case_row",
     "simulate_case",
     "case_size",
     "run",
@@ -428,10 +429,15 @@ def simulate_case(
 
 def run_case(case: Case) -> dict[str, Any]:
     """Run one case; its description merged with :func:`~mecanum_mpc.metrics.summarize`."""
+    return case_row(case, simulate_case(case))
+
+
+def case_row(case: Case, result: Any) -> dict[str, Any]:
+    """The row of :func:`run_case` for the case's run ``result`` (a :class:`~mecanum_mpc.sim.SimResult`)."""
     from .metrics import summarize
 
     row = case.describe()
-    row.update(summarize(simulate_case(case)))
+    row.update(summarize(result))
     row["controller"] = case.controller
     return row
 

@@ -167,16 +167,19 @@ class CascadedPI:
     # the law
     def command(self, x: np.ndarray, pose_ref: np.ndarray, vel_ref: np.ndarray) -> np.ndarray:
         """The pose loop: the global-frame velocity command [vgx, vgy, theta_dot] (3,) for the state x (6,)."""
-        ex = float(pose_ref[0] - x[0])
-        ey = float(pose_ref[1] - x[1])
-        eth = _wrap(float(pose_ref[2] - x[2]))
+        # on Python floats: the same arithmetic as on numpy scalars, without their cost
+        (xr, yr, thr), (X, Y, th) = np.asarray(pose_ref, dtype=float).tolist(), np.asarray(x[:3], dtype=float).tolist()
+        ex = xr - X
+        ey = yr - Y
+        eth = _wrap(thr - th)
         e = math.hypot(ex, ey)
         k = self._kp
         if e > self._d_lin:
             k = math.sqrt(2.0 * self._a * (e - 0.5 * self._d_lin)) / e
-        vgx = float(vel_ref[0]) + k * ex
-        vgy = float(vel_ref[1]) + k * ey
-        w = float(vel_ref[2]) + self._kth * eth
+        vx, vy, vw = np.asarray(vel_ref, dtype=float).tolist()
+        vgx = vx + k * ex
+        vgy = vy + k * ey
+        w = vw + self._kth * eth
         if self.pose_integral:
             vgx += self._kip * self._int_pos[0]
             vgy += self._kip * self._int_pos[1]

@@ -141,14 +141,14 @@ class WheelPI:
         if not self._n_is_sign:
             return np.clip(u, -tmax, tmax), True
         n = self._n
-        y = u * n  # a shift c n moves each u_i n_i to y_i + c
-        y_max, y_min = float(y.max()), float(y.min())
+        y = (u * n).tolist()  # a shift c n moves each u_i n_i to y_i + c
+        y_max, y_min = (math.nan, math.nan) if any(map(math.isnan, y)) else (max(y), min(y))  # numpy's NaN
         lo, hi = -tmax - y_min, tmax - y_max
         if lo <= hi:
             c = min(max(0.0, lo), hi)
-            return np.clip(u + c * n, -tmax, tmax), False
+            return _clip(u + c * n, tmax), False
         c = -0.5 * (y_max + y_min)
-        return np.clip(u + c * n, -tmax, tmax), True
+        return _clip(u + c * n, tmax), True
 
     def update(self, omega_ref: np.ndarray, omega: np.ndarray, u_ff: np.ndarray | None = None) -> np.ndarray:
         """One PI step: the torques (4,) N m for the wheel-speed references and measurements (4,) rad/s.
@@ -296,6 +296,13 @@ class GlobalSpeedController:
     def step(self, t: float, x: np.ndarray, reference: Any) -> ControlOutput:
         """Controller protocol for a global-frame velocity command (see the class)."""
         return _guarded(self, t, x, lambda xx: self.update(_velocity(reference, t, "velocity_global"), xx))
+
+
+def _clip(v: np.ndarray, bound: float) -> np.ndarray:
+    """``np.clip(v, -bound, bound)`` in place of the new array v, as two ufuncs (np.clip's own checks cost more than
+    its work on four entries)."""
+    np.maximum(v, -bound, out=v)
+    return np.minimum(v, bound, out=v)
 
 
 def _velocity(reference: Any, t: float, attribute: str) -> np.ndarray:
