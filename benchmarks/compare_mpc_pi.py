@@ -43,6 +43,7 @@ import hashlib
 import json
 import math
 import os
+import resource
 import shutil
 import subprocess
 import tempfile
@@ -240,10 +241,11 @@ def previous_rows(path: Path) -> list[dict]:
 
 def run_cases(cases: list[sweep.Case], workers: int, previous: list[dict] | None = None,
               keep: Callable[[sweep.Case], bool] | None = None, cache: Path | None = BUILD_CACHE,
-              ) -> tuple[list[dict], float, tuple[float, ...]]:
+              ) -> tuple[list[dict], float, tuple[float, ...], dict]:
     """Run ``cases`` on ``workers`` processes, longest first by ``previous`` (see :func:`longest_first`): the rows
     in the order of ``cases`` (each with its ``name``; with its SimResult as ``"result"`` where ``keep(case)``),
-    the wall time (s, the generated solvers' build included) and the load average at the start.
+    the wall time (s, the generated solvers' build included), the load average at the start and the build's
+    account (solvers built, taken from the cache, its wall and the compilers' CPU time, s).
 
     The cases that need no solver built go to the workers first; the generated solvers are built meanwhile (side
     by side, or taken from ``cache``: :func:`build_cached`), and their cases follow, so no core waits for the
@@ -258,8 +260,12 @@ def run_cases(cases: list[sweep.Case], workers: int, previous: list[dict] | None
     with ProcessPoolExecutor(workers) as pool:
         for i in first:
             futures[i] = pool.submit(timed_case, cases[i], bool(keep and keep(cases[i])))
+        built_at, compilers = time.perf_counter(), _children_cpu()
+        cached = sum(cache is not None and (cache / build_key(f) / "libmmpc.so").is_file() for f in to_build)
         with ThreadPoolExecutor(max(1, len(to_build))) as builders:
             list(builders.map(lambda folder: build_cached(folder, cache), to_build))
+        build = {"solvers": len(to_build), "from_cache": cached, "wall_s": time.perf_counter() - built_at,
+                 "cpu_s": _children_cpu() - compilers}
         for i in order:
             if i not in futures:
                 futures[i] = pool.submit(timed_case, cases[i], bool(keep and keep(cases[i])))
@@ -267,7 +273,13 @@ def run_cases(cases: list[sweep.Case], workers: int, previous: list[dict] | None
     wall = time.perf_counter() - start
     for case, row in zip(cases, rows):
         row["name"] = name(case)
-    return rows, wall, load
+    return rows, wall, load, build
+
+
+def _children_cpu() -> float:
+    """CPU time (s) of this process's finished children (the compilers; the workers finish only at the end)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def name(case: sweep.Case) -> str:
@@ -304,12 +316,12 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
         cases = matrix(Path(tmp), args.solver, args.duration, args.noise_seeds)
-        rows, wall, load = run_cases(cases, args.workers, previous_rows(RESULTS / "mpc_vs_pi.json"), keep=in_figure,
-                                     cache=None if args.fresh_build else BUILD_CACHE)
+        rows, wall, load, build = run_cases(cases, args.workers, previous_rows(RESULTS / "mpc_vs_pi.json"),
+                                            keep=in_figure, cache=None if args.fresh_build else BUILD_CACHE)
         results = {(r["trajectory"], r["label"], r["name"]): r.pop("result") for r in rows if "result" in r}
         data = {"wall_time_s": wall, "workers": args.workers, "load_average": load, "date": str(datetime.date.today()),
                 "cpu": cpu_model(), "version": __version__, "casadi": casadi.__version__, "solver": args.solver,
-                "duration": args.duration, "noise_seeds": args.noise_seeds, "runs": len(rows)}
+                "duration": args.duration, "noise_seeds": args.noise_seeds, "runs": len(rows), "build": build}
         (RESULTS / "mpc_vs_pi.json").write_text(json.dumps({**data, "rows": rows}, indent=1, default=str))
         text = report(rows, data, wall, load)
         (RESULTS / "mpc_vs_pi.md").write_text(text)
@@ -338,7 +350,8 @@ def rerun(args: argparse.Namespace) -> None:
     data = json.loads(path.read_text())
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
         cases = [c for c in matrix(Path(tmp), args.solver, args.duration, args.noise_seeds) if c.label == args.only]
-        rows, wall, load = run_cases(cases, args.workers, data["rows"], cache=None if args.fresh_build else BUILD_CACHE)
+        rows, wall, load, _ = run_cases(cases, args.workers, data["rows"],
+                                        cache=None if args.fresh_build else BUILD_CACHE)
     data["rows"] = [r for r in data["rows"] if r["label"] != args.only] + rows
     data.setdefault("reruns", []).append({"condition": args.only, "date": str(datetime.date.today()),
                                           "cpu": cpu_model(), "wall_time_s": wall, "load_average": load,
@@ -469,7 +482,7 @@ def report(rows: list[dict], run: dict, wall: float, load: tuple[float, ...]) ->
               "push it over; the PI only saturates torques; a budget-exhausted step is not a failure here, see "
               "below):", ""]
     lines += [f"- {n}" for n in notes] if notes else ["- No failures and no wheel-speed violations above 1e-3 rad/s."]
-    lines += ["", *budget_section(rows), "", *time_section(rows, wall, run.get("workers", 2)), ""]
+    lines += ["", *budget_section(rows), "", *time_section(rows, wall, run.get("workers", 2), run.get("build")), ""]
     for traj in sweep.TRAJECTORIES:
         lines += [f"## {traj}", "", f"(`{SEEDED_CONDITION}`: seed 0)", "", "| condition | ctrl | " + " | ".join(c[1] for c in COLUMNS) + " |",
                   "|---|---|" + "---|" * len(COLUMNS)]
@@ -504,14 +517,24 @@ def budget_section(rows: list[dict]) -> list[str]:
     return lines
 
 
-def time_section(rows: list[dict], wall: float, workers: int) -> list[str]:
-    """Where the matrix's time goes: each controller's runs, and the slowest runs (each run's own clocks)."""
+def time_section(rows: list[dict], wall: float, workers: int, build: dict | None = None) -> list[str]:
+    """Where the matrix's time goes: the solvers' build, each controller's runs, and the slowest runs (each run's
+    own clocks)."""
     if not all("case_cpu_s" in r for r in rows):
         return []
     cpu = sum(r["case_cpu_s"] for r in rows)
+    made = ""
+    if build is not None:
+        made = (f" The {build['solvers']} generated solvers were built during it, while the workers ran the cases that need none "
+                f"({build['from_cache']} taken from the build cache; {build['wall_s']:.1f} s of wall time, "
+                f"{build['cpu_s']:.1f} s of the compilers' CPU time).")
+        cpu_all = cpu + build["cpu_s"]
+    else:
+        cpu_all = cpu
     lines = ["## Where the time goes", "",
-             f"Wall time {wall:.1f} s on {workers} workers; the runs' CPU time adds up to {cpu:.1f} s "
-             f"({cpu / workers:.1f} s per worker: the wall time the matrix would take on {workers} idle cores). "
+             f"Wall time {wall:.1f} s on {workers} workers; the runs' CPU time adds up to {cpu:.1f} s.{made} All "
+             f"told {cpu_all:.1f} s of CPU, {cpu_all / workers:.1f} s per worker: the wall time the matrix would take "
+             f"on {workers} idle cores (the runs go longest first, so the workers finish together). "
              "By controller (CPU per control step: the whole run's CPU time over its steps, simulation included; "
              "solver median: the controller's own median step):", "",
              "| ctrl | runs | CPU [s] | share | CPU per run [s] | slowest run, CPU [s] | CPU per step [ms] | "
@@ -529,8 +552,8 @@ def time_section(rows: list[dict], wall: float, workers: int) -> list[str]:
              for c in COLUMN_ORDER if any(r["name"] == c for r in rows)}
     lines += ["", f"Each control step costs {min(steps.values()):.2f}–{max(steps.values()):.2f} ms of CPU, of which "
               "the controller's own step is a fraction (its median above): the rest is the simulation around it in "
-              "Python (the plant's RK4 substeps, the record), paid once per control step, so the runs at 100 and "
-              "200 Hz cost the most whatever their solver."]
+              "Python (the plant's RK4 substeps, evaluated in place, the checks and the record), paid once per "
+              "control step, so the runs at 100 and 200 Hz cost the most whatever their solver."]
     lines += ["", "The ten slowest runs:", "", "| trajectory | condition | ctrl | seed | CPU [s] | wall [s] |",
               "|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: -r["case_cpu_s"])[:10]:

@@ -72,8 +72,8 @@ def main() -> None:
         data = json.loads(path.read_text())
     else:
         with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_sensing_") as tmp:
-            rows, wall, load = run_cases(cases(Path(tmp), tuple(args.trajectories), args.duration), args.workers,
-                                         previous_rows(path))
+            rows, wall, load, _ = run_cases(cases(Path(tmp), tuple(args.trajectories), args.duration), args.workers,
+                                            previous_rows(path))
         data = {"wall_time_s": wall, "workers": args.workers, "load_average": load,
                 "date": str(datetime.date.today()), "cpu": cpu_model(), "version": __version__,
                 "casadi": casadi.__version__, "duration": args.duration, "trajectories": args.trajectories,
