@@ -184,7 +184,7 @@ def matrix(folder: Path, solver: str, duration: float, noise_seeds: int = 1) -> 
     slow = {g: generated(folder, SLOW_PROBLEM, g) if solver == "codegen" else solver
             for g in (None, DEFAULT_OBSERVER_GAIN)}
     fast = generated(folder, FAST_PROBLEM, FAST_GAIN, FAST_BUDGET)
-    cases = sweep.matrix(duration=duration, controllers=("mpc", "pi"))
+    cases = sweep.matrix(duration=duration, controllers=("mpc", "pi"), compiled_plant=True)
     out = []
     for c in cases:
         if c.controller == "pi":
@@ -253,9 +253,9 @@ def run_cases(cases: list[sweep.Case], workers: int, previous: list[dict] | None
     load = os.getloadavg()
     print(f"{len(cases)} runs on {workers} workers; CPU: {cpu_model()}; load {load[0]:.2f}", flush=True)
     order = longest_first(cases, previous or [])
+    start, cpu_start = time.perf_counter(), _children_cpu() + time.process_time()
     to_build = sorted({f for f in map(unbuilt, cases) if f is not None})
     first = [i for i in order if unbuilt(cases[i]) is None]
-    start = time.perf_counter()
     futures = {}
     with ProcessPoolExecutor(workers) as pool:
         for i in first:
@@ -271,6 +271,7 @@ def run_cases(cases: list[sweep.Case], workers: int, previous: list[dict] | None
                 futures[i] = pool.submit(timed_case, cases[i], bool(keep and keep(cases[i])))
         rows = [futures[i].result() for i in range(len(cases))]
     wall = time.perf_counter() - start
+    build["total_cpu_s"] = _children_cpu() + time.process_time() - cpu_start  # the workers have exited: counted
     for case, row in zip(cases, rows):
         row["name"] = name(case)
     return rows, wall, load, build
@@ -525,16 +526,19 @@ def time_section(rows: list[dict], wall: float, workers: int, build: dict | None
     cpu = sum(r["case_cpu_s"] for r in rows)
     made = ""
     if build is not None:
-        made = (f" The {build['solvers']} generated solvers were built during it, while the workers ran the cases that need none "
-                f"({build['from_cache']} taken from the build cache; {build['wall_s']:.1f} s of wall time, "
-                f"{build['cpu_s']:.1f} s of the compilers' CPU time).")
-        cpu_all = cpu + build["cpu_s"]
+        made = (f" The {build['solvers']} generated solvers were built during it, while the workers ran the cases "
+                f"that need none ({build['from_cache']} taken from the build cache; {build['wall_s']:.1f} s of wall "
+                f"time, {build['cpu_s']:.1f} s of the compilers' CPU time)")
+        made += "."
+        cpu_all = build.get("total_cpu_s", cpu + build["cpu_s"])
     else:
         cpu_all = cpu
     lines = ["## Where the time goes", "",
              f"Wall time {wall:.1f} s on {workers} workers; the runs' CPU time adds up to {cpu:.1f} s.{made} All "
-             f"told {cpu_all:.1f} s of CPU, {cpu_all / workers:.1f} s per worker: the wall time the matrix would take "
-             f"on {workers} idle cores (the runs go longest first, so the workers finish together). "
+             f"told {cpu_all:.1f} s of CPU (the workers' from start to exit, the compilers' of the solvers and of each "
+             f"worker's model plants, and this process's), {cpu_all / workers:.1f} s per worker: the wall time the "
+             f"matrix would take on {workers} idle cores (the runs go longest first, so the workers finish "
+             "together). "
              "By controller (CPU per control step: the whole run's CPU time over its steps, simulation included; "
              "solver median: the controller's own median step):", "",
              "| ctrl | runs | CPU [s] | share | CPU per run [s] | slowest run, CPU [s] | CPU per step [ms] | "

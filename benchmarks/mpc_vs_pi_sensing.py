@@ -52,7 +52,8 @@ def cases(folder: Path, trajectories: tuple[str, ...], duration: float) -> list[
     slow = generated(folder, SLOW_PROBLEM, None)
     fast = generated(folder, FAST_PROBLEM, FAST_GAIN, FAST_BUDGET)
     out = []
-    for c in sweep.matrix(trajectories, tuple(sweep.SENSING_CONDITIONS), ("mpc", "pi"), duration=duration):
+    for c in sweep.matrix(trajectories, tuple(sweep.SENSING_CONDITIONS), ("mpc", "pi"), duration=duration,
+                          compiled_plant=True):
         if c.controller == "pi":
             out.append(c)
         else:

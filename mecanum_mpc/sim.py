@@ -6,10 +6,13 @@ import dataclasses
 import logging
 import math
 import resource
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any, Protocol, overload, runtime_checkable
 
+import casadi as ca
 import numpy as np
 
 from . import kinematics
@@ -28,7 +31,7 @@ if TYPE_CHECKING:
     from .trajectory import Trajectory
 
 __all__ = ["simulate", "SimResult", "StepRecord", "force_pulse", "RunSize", "run_size", "check_run_size",
-           "memory_limit", "MAX_STEPS", "Plant", "ModelPlant", "register_plant", "make_plant", "plant_names"]
+           "memory_limit", "MAX_STEPS", "Plant", "ModelPlant", "compiled_step", "register_plant", "make_plant", "plant_names"]
 
 logger = logging.getLogger(__name__)
 
@@ -215,14 +218,41 @@ class Plant(Protocol):
     def wheel_speeds(self) -> np.ndarray: ...
 
 
-class ModelPlant:
-    """A :class:`~mecanum_mpc.model.MecanumModel` as a :class:`Plant`: ``substeps`` RK4 steps a control period."""
+#: The model plants' steps compiled to C, by the model's fingerprint, the period and the substeps (:func:`compiled_step`).
+_COMPILED: dict[tuple[str, float, int], Any] = {}
 
-    def __init__(self, model: MecanumModel, substeps: int = 10) -> None:
+
+def compiled_step(model: MecanumModel, dt: float, substeps: int) -> Any:
+    """The model plant's step ``model.discretize(dt, steps=substeps, disturbance=True)`` compiled to C: the same
+    operations in the same order (the same numbers, bit for bit), about twenty times faster than casadi's virtual
+    machine. Built once per process (a fraction of a second, in a temporary directory removed right after; the
+    library stays loaded); ValueError without a C compiler."""
+    key = (model.fingerprint(), float(dt), int(substeps))
+    if key not in _COMPILED:
+        from .control.nmpc._casadi import jit_options  # the NMPC's compiler options (and its error without one)
+
+        F = model.discretize(dt, steps=substeps, disturbance=True)
+        directory = tempfile.mkdtemp(prefix="mecanum_mpc_plant_")
+        try:
+            options = jit_options(directory)
+            options["jit_options"]["flags"] = ["-O1"]  # as fast as -O2 on this code, compiled in half the time
+            args = [F.sx_in(i) for i in range(F.n_in())]
+            _COMPILED[key] = ca.Function(F.name(), args, F.call(args), F.name_in(), F.name_out(), options)
+        finally:
+            shutil.rmtree(directory, ignore_errors=True)
+    return _COMPILED[key]
+
+
+class ModelPlant:
+    """A :class:`~mecanum_mpc.model.MecanumModel` as a :class:`Plant`: ``substeps`` RK4 steps a control period
+    (``compiled``: evaluated by :func:`compiled_step`, the same numbers faster)."""
+
+    def __init__(self, model: MecanumModel, substeps: int = 10, compiled: bool = False) -> None:
         self.model = model
         self.params = model.params
         self.name = model.variant.value
         self.substeps = integer(substeps, "substeps", 1)
+        self.compiled = bool(compiled)
         self._J = kinematics.inverse_kinematics_matrix(model.params)
         self._step: Any = None
         self._built: tuple[float, int] | None = None
@@ -234,7 +264,8 @@ class ModelPlant:
 
     def reset(self, x0: np.ndarray, dt: float) -> None:
         if self._built != (dt, self.substeps):  # built once per period and substeps, before the loop
-            F = self.model.discretize(dt, steps=self.substeps, disturbance=True)
+            F = (compiled_step(self.model, dt, self.substeps) if self.compiled
+                 else self.model.discretize(dt, steps=self.substeps, disturbance=True))
             self._step = bind(F, self._args, [self._next])  # (buffer, evaluate): the buffer must stay alive
             self._built = (dt, self.substeps)
         self._x = np.array(x0, dtype=float)
@@ -418,6 +449,7 @@ def simulate(
     max_memory: int | None = None,
     sensors: Sensors | None = None,
     estimator: Estimator | None = None,
+    compiled_plant: bool = False,
 ) -> SimResult:
     """Run ``controller`` in closed loop on ``plant`` along ``reference``.
 
@@ -473,6 +505,9 @@ def simulate(
         previous one and the torques applied since, and the controller gets its estimate instead of the true state
         (``noise_std`` must be 0: the sensors' own noise applies). The result keeps the true and the estimated
         state.
+    compiled_plant : bool
+        Evaluate a model plant's RK4 (a MecanumModel without sensors) compiled to C (:func:`compiled_step`: the same
+        states, bit for bit, about twenty times faster; needs a C compiler, ValueError without one).
 
     Raises
     ------
@@ -482,6 +517,8 @@ def simulate(
     """
     if not isinstance(controller, Controller):
         raise ValueError(f"controller={controller!r} does not implement reset/step/dt/model")
+    if not isinstance(compiled_plant, (bool, np.bool_)):
+        raise ValueError(f"compiled_plant={compiled_plant!r} must be a bool")
     ctrl_dt = positive(controller.dt, "controller.dt", "s")
     size = run_size(duration, dt, ctrl_dt, int(getattr(controller, "horizon", 0) or 0), keep_predictions)
     if isinstance(sensors, Sensors):  # the streams' readings, and the estimate and its covariance a step
@@ -521,7 +558,7 @@ def simulate(
     step_plant: ModelPlant | None = None
     if sensed is None and generic is None:
         assert isinstance(plant, MecanumModel)
-        step_plant = ModelPlant(plant, substeps)  # the same RK4, evaluated in place
+        step_plant = ModelPlant(plant, substeps, compiled_plant)  # the same RK4, evaluated in place
         step_plant.reset(x0, ctrl_dt)
     J = kinematics.inverse_kinematics_matrix(plant.params)
     rng = np.random.default_rng(seed)

@@ -177,6 +177,8 @@ class Case:
         The robot's sensors (:mod:`mecanum_mpc.sensing`); None: the controller is given the state.
     state_estimator : {"ekf", "mhe"} or None
         With ``sensors``: the controller runs on this estimator's estimate (:mod:`mecanum_mpc.estimation`).
+    compiled_plant : bool
+        A model plant's RK4 compiled to C (``simulate(..., compiled_plant=True)``: the same run, faster).
 
     ``plant_variant="slip"`` simulates a :class:`~mecanum_mpc.plants.SlipPlant` of the plant's parameters.
     """
@@ -207,6 +209,7 @@ class Case:
     pi_options: Options = Options()
     sensors: Sensors | None = None
     state_estimator: str | None = None
+    compiled_plant: bool = False
 
     def __post_init__(self) -> None:
         if self.controller not in ("mpc", "pi"):
@@ -424,6 +427,7 @@ def simulate_case(
         progress=progress,
         sensors=case.sensors,
         estimator=estimator,
+        compiled_plant=case.compiled_plant,
     )
 
 

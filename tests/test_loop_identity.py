@@ -117,3 +117,25 @@ def test_float_checks_are_numpys_reductions():
         with np.errstate(invalid="ignore"):
             assert all_within(a, 0.5) == bool(a.max() <= 0.5 and a.min() >= -0.5), entries
         assert all_finite(a) == bool(np.isfinite(a).all()), entries
+
+
+@pytest.mark.parametrize("variant", ["seed", "rigid_body"])
+def test_compiled_plant_is_the_plain_loop_bit_for_bit(variant):
+    # the plant's RK4 compiled to C against casadi's virtual machine called through Python each period
+    model = MecanumModel()
+    p = RobotParams()
+    plant = MecanumModel(p.replace(mass=1.3 * p.mass, inertia=0.8 * p.inertia), variant)
+    reference = trajectory.lemniscate()
+    x0 = reference.sample(0.0).state + np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
+    noise = np.array([0.005, 0.005, 0.005, 0.02, 0.02, 0.05])
+    pulse = force_pulse(0.5, 0.5, (6.0, -4.0, 0.3))
+    try:
+        fast = simulate(CascadedPI(model), reference, x0, duration=2.0, dt=0.005, plant=plant, substeps=SUBSTEPS,
+                        noise_std=noise, seed=3, disturbance=pulse, keep_predictions=False, compiled_plant=True)
+    except ValueError as exc:  # no C compiler on this machine
+        pytest.skip(str(exc))
+    xs, us = _plain_loop(CascadedPI(model), reference, x0, 2.0, plant, noise, 3, 0, pulse)
+    assert np.array_equal(fast.x, xs)
+    assert np.array_equal(fast.u, us)
+    with pytest.raises(ValueError, match="compiled_plant='yes' must be a bool"):
+        simulate(CascadedPI(model), reference, x0, duration=0.1, compiled_plant="yes")
