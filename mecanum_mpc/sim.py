@@ -218,20 +218,21 @@ class Plant(Protocol):
     def wheel_speeds(self) -> np.ndarray: ...
 
 
-#: The model plants' steps compiled to C, by the model's fingerprint, the period and the substeps (:func:`compiled_step`).
-_COMPILED: dict[tuple[str, float, int], Any] = {}
+#: The model plants' steps compiled to C, by the model's fingerprint and the substeps (:func:`compiled_step`).
+_COMPILED: dict[tuple[str, int], Any] = {}
 
 
-def compiled_step(model: MecanumModel, dt: float, substeps: int) -> Any:
-    """The model plant's step ``model.discretize(dt, steps=substeps, disturbance=True)`` compiled to C: the same
-    operations in the same order (the same numbers, bit for bit), about twenty times faster than casadi's virtual
-    machine. Built once per process (a fraction of a second, in a temporary directory removed right after; the
-    library stays loaded); ValueError without a C compiler."""
-    key = (model.fingerprint(), float(dt), int(substeps))
+def compiled_step(model: MecanumModel, substeps: int) -> Any:
+    """The model plant's step ``(x, u, d, h) -> x_next`` of ``model.discretize(None, steps=substeps,
+    disturbance=True)`` compiled to C, for any period h: the operations of ``discretize(h, ...)`` in the same order
+    (the same numbers, bit for bit), about twenty times faster than casadi's virtual machine. Built once per process
+    and model (a fraction of a second, in a temporary directory removed right after; the library stays loaded);
+    ValueError without a C compiler."""
+    key = (model.fingerprint(), int(substeps))
     if key not in _COMPILED:
         from .control.nmpc._casadi import jit_options  # the NMPC's compiler options (and its error without one)
 
-        F = model.discretize(dt, steps=substeps, disturbance=True)
+        F = model.discretize(None, steps=substeps, disturbance=True)
         directory = tempfile.mkdtemp(prefix="mecanum_mpc_plant_")
         try:
             options = jit_options(directory)
@@ -260,13 +261,17 @@ class ModelPlant:
         # the step's arguments and result, evaluated in place (a casadi call through Python converts every
         # argument: most of a step's cost)
         self._args = [np.zeros(6), np.zeros(4), np.zeros(3)]
+        self._h = np.zeros(1)  # the period, an argument of the compiled step
         self._next = np.zeros(6)
 
     def reset(self, x0: np.ndarray, dt: float) -> None:
         if self._built != (dt, self.substeps):  # built once per period and substeps, before the loop
-            F = (compiled_step(self.model, dt, self.substeps) if self.compiled
-                 else self.model.discretize(dt, steps=self.substeps, disturbance=True))
-            self._step = bind(F, self._args, [self._next])  # (buffer, evaluate): the buffer must stay alive
+            if self.compiled:
+                self._h[0] = dt
+                F, args = compiled_step(self.model, self.substeps), [*self._args, self._h]
+            else:
+                F, args = self.model.discretize(dt, steps=self.substeps, disturbance=True), self._args
+            self._step = bind(F, args, [self._next])  # (buffer, evaluate): the buffer must stay alive
             self._built = (dt, self.substeps)
         self._x = np.array(x0, dtype=float)
 
