@@ -26,6 +26,10 @@ row's budget-exhausted steps, the matrix's own wall time and where it goes: each
 writes the report again from the JSON, without running anything. The matrix's sensing axis (the controllers through
 the EKF under realistic sensors) is benchmarks/mpc_vs_pi_sensing.py, with its own results file.
 
+The runs go to the workers longest first (by each run's CPU time in the last results file); the generated solvers
+are built while the workers run the PI, or taken from ``BUILD_CACHE`` (a folder of the system's temporary
+directory) when a build of the same sources is there (``--fresh-build`` builds anyway).
+
     python benchmarks/compare_mpc_pi.py [--workers 2] [--duration 23] [--solver codegen|rti] [--noise-seeds 5]
     python benchmarks/compare_mpc_pi.py --report-only
 """
@@ -35,18 +39,24 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import hashlib
 import json
 import math
 import os
+import resource
+import shutil
+import subprocess
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 import casadi
 
 from mecanum_mpc import MecanumModel, __version__, codegen, plotting, sweep
 from mecanum_mpc._util import cpu_model
+from mecanum_mpc.codegen import layout
 from mecanum_mpc.control.nmpc import DEFAULT_OBSERVER_GAIN, TrackingOCP
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -114,11 +124,53 @@ def fmt(value, spec: str) -> str:
 
 def generated(folder: Path, problem: dict, gain: float | None, budget=None) -> str:
     """A generated solver of the default problem on ``problem``'s grid (TrackingOCP keywords) with an observer of
-    ``gain`` and a step ``budget``: its solver name. Built once here; each worker loads it once (sweep's cache)."""
+    ``gain`` and a step ``budget``: its solver name. Generated here and built once by :func:`run_cases` while the
+    workers run the cases that need no solver; each worker loads it once (sweep's cache)."""
     out = folder / f"N{problem['horizon']}_dt{problem['dt']:g}_g{gain}"
     codegen.generate(TrackingOCP(MecanumModel(), **problem), out, disturbance_observer=gain, budget=budget)
-    codegen.build(out)
     return f"codegen:{out}"
+
+
+#: Built solvers by the hash of their generated files and of the compiler (:func:`build_cached`): a rerun with the
+#: same sources skips the compiler. A folder of the system's temporary directory that only the benchmarks use.
+BUILD_CACHE = Path(tempfile.gettempdir()) / "mecanum_mpc_benchmarks" / "solvers"
+
+
+def build_key(folder: Path) -> str:
+    """The hash of everything a build of ``folder`` depends on: its files (names and bytes), the build flags and
+    the compiler's version text."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in folder.rglob("*") if p.is_file() and p.name != "libmmpc.so"):
+        h.update(str(f.relative_to(folder)).encode() + b"\0" + f.read_bytes() + b"\0")
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or ""
+    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout if cc else ""
+    h.update(" ".join(layout.CFLAGS).encode() + version.encode())
+    return h.hexdigest()[:24]
+
+
+def build_cached(folder: Path, cache: Path | None = BUILD_CACHE) -> None:
+    """``codegen.build(folder)``, or the library of an earlier build of the same sources from ``cache`` (None: always
+    build); a new build's library goes into the cache."""
+    if cache is None:
+        codegen.build(folder)
+        return
+    kept = cache / build_key(folder) / "libmmpc.so"
+    if kept.is_file():
+        shutil.copyfile(kept, folder / "libmmpc.so")
+        return
+    codegen.build(folder)
+    kept.parent.mkdir(parents=True, exist_ok=True)
+    staged = kept.with_name(f".libmmpc.so.{os.getpid()}")  # renamed when complete: never a truncated library
+    shutil.copyfile(folder / "libmmpc.so", staged)
+    os.replace(staged, kept)
+
+
+def unbuilt(case: sweep.Case) -> Path | None:
+    """The folder of the case's generated solver while it is not built yet, else None."""
+    if case.controller != "mpc" or not case.solver.startswith("codegen:"):
+        return None
+    folder = Path(case.solver.split(":", 1)[1])
+    return None if (folder / "libmmpc.so").exists() else folder
 
 
 def fast_case(case: sweep.Case, solver: str) -> sweep.Case:
@@ -132,7 +184,7 @@ def matrix(folder: Path, solver: str, duration: float, noise_seeds: int = 1) -> 
     slow = {g: generated(folder, SLOW_PROBLEM, g) if solver == "codegen" else solver
             for g in (None, DEFAULT_OBSERVER_GAIN)}
     fast = generated(folder, FAST_PROBLEM, FAST_GAIN, FAST_BUDGET)
-    cases = sweep.matrix(duration=duration, controllers=("mpc", "pi"))
+    cases = sweep.matrix(duration=duration, controllers=("mpc", "pi"), compiled_plant=True)
     out = []
     for c in cases:
         if c.controller == "pi":
@@ -147,26 +199,88 @@ def matrix(folder: Path, solver: str, duration: float, noise_seeds: int = 1) -> 
     return [dataclasses.replace(c, seed=k) for c in out for k in range(noise_seeds if c.label == SEEDED_CONDITION else 1)]
 
 
-def timed_case(case: sweep.Case) -> dict:
-    """``sweep.run_case`` with the case's own wall and CPU time (s, the worker process's), for the profile."""
+def timed_case(case: sweep.Case, keep: bool = False) -> dict:
+    """``sweep.run_case`` with the case's own wall and CPU time (s, the worker process's), for the profile; with
+    ``keep`` the run itself too (``"result"``: its SimResult, for the figures)."""
     wall, cpu = time.perf_counter(), time.process_time()
-    row = sweep.run_case(case)
+    result = sweep.simulate_case(case)
+    row = sweep.case_row(case, result)
     row["case_wall_s"], row["case_cpu_s"] = time.perf_counter() - wall, time.process_time() - cpu
+    if keep:
+        row["result"] = result
     return row
 
 
-def run_cases(cases: list[sweep.Case], workers: int) -> tuple[list[dict], float, tuple[float, ...]]:
-    """Run ``cases`` on ``workers`` processes: the rows (each with its ``name``), the wall time (s) and the load
-    average at the start."""
+def longest_first(cases: list[sweep.Case], previous: list[dict]) -> list[int]:
+    """The order to run ``cases`` in: the most CPU first, as each run took in ``previous`` (the rows of the last
+    results file, with their ``case_cpu_s``), so that no worker is left alone with a long run at the end. A run
+    the rows do not have costs its controller's mean there (or, for a controller they lack, goes first)."""
+    cost = {(r["trajectory"], r["label"], r["name"], r["seed"]): r["case_cpu_s"] for r in previous
+            if "case_cpu_s" in r and "name" in r}
+    by_name: dict[str, list[float]] = {}
+    for (_, _, n, _), c in cost.items():
+        by_name.setdefault(n, []).append(c)
+
+    def estimate(case: sweep.Case) -> float:
+        n = name(case)
+        known = cost.get((case.trajectory, case.label, n, case.seed))
+        if known is not None:
+            return known
+        return sum(by_name[n]) / len(by_name[n]) if n in by_name else math.inf
+
+    return sorted(range(len(cases)), key=lambda i: -estimate(cases[i]))
+
+
+def previous_rows(path: Path) -> list[dict]:
+    """The rows of an earlier results file (none when there is no readable one)."""
+    try:
+        return list(json.loads(path.read_text())["rows"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+
+
+def run_cases(cases: list[sweep.Case], workers: int, previous: list[dict] | None = None,
+              keep: Callable[[sweep.Case], bool] | None = None, cache: Path | None = BUILD_CACHE,
+              ) -> tuple[list[dict], float, tuple[float, ...], dict]:
+    """Run ``cases`` on ``workers`` processes, longest first by ``previous`` (see :func:`longest_first`): the rows
+    in the order of ``cases`` (each with its ``name``; with its SimResult as ``"result"`` where ``keep(case)``),
+    the wall time (s, the generated solvers' build included), the load average at the start and the build's
+    account (solvers built, taken from the cache, its wall and the compilers' CPU time, s).
+
+    The cases that need no solver built go to the workers first; the generated solvers are built meanwhile (side
+    by side, or taken from ``cache``: :func:`build_cached`), and their cases follow, so no core waits for the
+    compiler."""
     load = os.getloadavg()
     print(f"{len(cases)} runs on {workers} workers; CPU: {cpu_model()}; load {load[0]:.2f}", flush=True)
-    start = time.perf_counter()
+    order = longest_first(cases, previous or [])
+    start, cpu_start = time.perf_counter(), _children_cpu() + time.process_time()
+    to_build = sorted({f for f in map(unbuilt, cases) if f is not None})
+    first = [i for i in order if unbuilt(cases[i]) is None]
+    futures = {}
     with ProcessPoolExecutor(workers) as pool:
-        rows = sweep.run(cases, executor=pool, fn=timed_case)
+        for i in first:
+            futures[i] = pool.submit(timed_case, cases[i], bool(keep and keep(cases[i])))
+        built_at, compilers = time.perf_counter(), _children_cpu()
+        cached = sum(cache is not None and (cache / build_key(f) / "libmmpc.so").is_file() for f in to_build)
+        with ThreadPoolExecutor(max(1, len(to_build))) as builders:
+            list(builders.map(lambda folder: build_cached(folder, cache), to_build))
+        build = {"solvers": len(to_build), "from_cache": cached, "wall_s": time.perf_counter() - built_at,
+                 "cpu_s": _children_cpu() - compilers}
+        for i in order:
+            if i not in futures:
+                futures[i] = pool.submit(timed_case, cases[i], bool(keep and keep(cases[i])))
+        rows = [futures[i].result() for i in range(len(cases))]
     wall = time.perf_counter() - start
+    build["total_cpu_s"] = _children_cpu() + time.process_time() - cpu_start  # the workers have exited: counted
     for case, row in zip(cases, rows):
         row["name"] = name(case)
-    return rows, wall, load
+    return rows, wall, load, build
+
+
+def _children_cpu() -> float:
+    """CPU time (s) of this process's finished children (the compilers; the workers finish only at the end)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def name(case: sweep.Case) -> str:
@@ -188,6 +302,8 @@ def main() -> None:
     ap.add_argument("--noise-seeds", type=int, default=5, help="runs of the noise condition, one per seed")
     ap.add_argument("--report-only", action="store_true", help="write the report again from the JSON")
     ap.add_argument("--only", metavar="CONDITION", help="run this condition alone and replace its rows in the JSON")
+    ap.add_argument("--fresh-build", action="store_true",
+                    help=f"build the generated solvers even when {BUILD_CACHE} has them built from the same sources")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     if args.only:
@@ -201,20 +317,31 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
         cases = matrix(Path(tmp), args.solver, args.duration, args.noise_seeds)
-        rows, wall, load = run_cases(cases, args.workers)
+        rows, wall, load, build = run_cases(cases, args.workers, previous_rows(RESULTS / "mpc_vs_pi.json"),
+                                            keep=in_figure, cache=None if args.fresh_build else BUILD_CACHE)
+        results = {(r["trajectory"], r["label"], r["name"]): r.pop("result") for r in rows if "result" in r}
         data = {"wall_time_s": wall, "workers": args.workers, "load_average": load, "date": str(datetime.date.today()),
                 "cpu": cpu_model(), "version": __version__, "casadi": casadi.__version__, "solver": args.solver,
-                "duration": args.duration, "noise_seeds": args.noise_seeds, "runs": len(rows)}
+                "duration": args.duration, "noise_seeds": args.noise_seeds, "runs": len(rows), "build": build}
         (RESULTS / "mpc_vs_pi.json").write_text(json.dumps({**data, "rows": rows}, indent=1, default=str))
         text = report(rows, data, wall, load)
         (RESULTS / "mpc_vs_pi.md").write_text(text)
         print(text[: text.index("## lemniscate")], flush=True)
-        for traj, cond in (("lemniscate", "nominal"), ("fast_lemniscate", "nominal"), ("square", "force_pulse"),
-                           ("lemniscate", "mass+30%_inertia-20%")):
-            runs = {name(c): sweep.simulate_case(c) for c in cases if c.trajectory == traj and c.label == cond
-                    and c.seed == 0 and name(c) in ("mpc", "mpc-fast", "mpc-fast+rls", "pi")}
+        for traj, cond in FIGURES:  # the matrix's own runs
+            runs = {k: results[traj, cond, k] for k in FIGURE_CONTROLLERS if (traj, cond, k) in results}
             path = RESULTS / f"mpc_vs_pi_{traj}_{cond.replace('%', '').replace('+', '_')}.png"
             plotting.save_figure(plotting.comparison_figure(runs), path, dpi=70)
+
+
+#: The scenarios drawn (seed 0), and the controllers in each figure.
+FIGURES = (("lemniscate", "nominal"), ("fast_lemniscate", "nominal"), ("square", "force_pulse"),
+           ("lemniscate", "mass+30%_inertia-20%"))
+FIGURE_CONTROLLERS = ("mpc", "mpc-fast", "mpc-fast+rls", "pi")
+
+
+def in_figure(case: sweep.Case) -> bool:
+    """Whether the case's run is drawn (see FIGURES)."""
+    return case.seed == 0 and (case.trajectory, case.label) in FIGURES and name(case) in FIGURE_CONTROLLERS
 
 
 def rerun(args: argparse.Namespace) -> None:
@@ -224,7 +351,8 @@ def rerun(args: argparse.Namespace) -> None:
     data = json.loads(path.read_text())
     with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_") as tmp:
         cases = [c for c in matrix(Path(tmp), args.solver, args.duration, args.noise_seeds) if c.label == args.only]
-        rows, wall, load = run_cases(cases, args.workers)
+        rows, wall, load, _ = run_cases(cases, args.workers, data["rows"],
+                                        cache=None if args.fresh_build else BUILD_CACHE)
     data["rows"] = [r for r in data["rows"] if r["label"] != args.only] + rows
     data.setdefault("reruns", []).append({"condition": args.only, "date": str(datetime.date.today()),
                                           "cpu": cpu_model(), "wall_time_s": wall, "load_average": load,
@@ -355,7 +483,7 @@ def report(rows: list[dict], run: dict, wall: float, load: tuple[float, ...]) ->
               "push it over; the PI only saturates torques; a budget-exhausted step is not a failure here, see "
               "below):", ""]
     lines += [f"- {n}" for n in notes] if notes else ["- No failures and no wheel-speed violations above 1e-3 rad/s."]
-    lines += ["", *budget_section(rows), "", *time_section(rows, wall, run.get("workers", 2)), ""]
+    lines += ["", *budget_section(rows), "", *time_section(rows, wall, run.get("workers", 2), run.get("build")), ""]
     for traj in sweep.TRAJECTORIES:
         lines += [f"## {traj}", "", f"(`{SEEDED_CONDITION}`: seed 0)", "", "| condition | ctrl | " + " | ".join(c[1] for c in COLUMNS) + " |",
                   "|---|---|" + "---|" * len(COLUMNS)]
@@ -390,14 +518,27 @@ def budget_section(rows: list[dict]) -> list[str]:
     return lines
 
 
-def time_section(rows: list[dict], wall: float, workers: int) -> list[str]:
-    """Where the matrix's time goes: each controller's runs, and the slowest runs (each run's own clocks)."""
+def time_section(rows: list[dict], wall: float, workers: int, build: dict | None = None) -> list[str]:
+    """Where the matrix's time goes: the solvers' build, each controller's runs, and the slowest runs (each run's
+    own clocks)."""
     if not all("case_cpu_s" in r for r in rows):
         return []
     cpu = sum(r["case_cpu_s"] for r in rows)
+    made = ""
+    if build is not None:
+        made = (f" The {build['solvers']} generated solvers were built during it, while the workers ran the cases "
+                f"that need none ({build['from_cache']} taken from the build cache; {build['wall_s']:.1f} s of wall "
+                f"time, {build['cpu_s']:.1f} s of the compilers' CPU time)")
+        made += "."
+        cpu_all = build.get("total_cpu_s", cpu + build["cpu_s"])
+    else:
+        cpu_all = cpu
     lines = ["## Where the time goes", "",
-             f"Wall time {wall:.1f} s on {workers} workers; the runs' CPU time adds up to {cpu:.1f} s "
-             f"({cpu / workers:.1f} s per worker: the wall time the matrix would take on {workers} idle cores). "
+             f"Wall time {wall:.1f} s on {workers} workers; the runs' CPU time adds up to {cpu:.1f} s.{made} All "
+             f"told {cpu_all:.1f} s of CPU (the workers' from start to exit, the compilers' of the solvers and of each "
+             f"worker's model plants, and this process's), {cpu_all / workers:.1f} s per worker: the wall time the "
+             f"matrix would take on {workers} idle cores (the runs go longest first, so the workers finish "
+             "together). "
              "By controller (CPU per control step: the whole run's CPU time over its steps, simulation included; "
              "solver median: the controller's own median step):", "",
              "| ctrl | runs | CPU [s] | share | CPU per run [s] | slowest run, CPU [s] | CPU per step [ms] | "
@@ -415,8 +556,8 @@ def time_section(rows: list[dict], wall: float, workers: int) -> list[str]:
              for c in COLUMN_ORDER if any(r["name"] == c for r in rows)}
     lines += ["", f"Each control step costs {min(steps.values()):.2f}–{max(steps.values()):.2f} ms of CPU, of which "
               "the controller's own step is a fraction (its median above): the rest is the simulation around it in "
-              "Python (the plant's RK4 substeps, the record), paid once per control step, so the runs at 100 and "
-              "200 Hz cost the most whatever their solver."]
+              "Python (the plant's RK4 substeps, evaluated in place, the checks and the record), paid once per "
+              "control step, so the runs at 100 and 200 Hz cost the most whatever their solver."]
     lines += ["", "The ten slowest runs:", "", "| trajectory | condition | ctrl | seed | CPU [s] | wall [s] |",
               "|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: -r["case_cpu_s"])[:10]:

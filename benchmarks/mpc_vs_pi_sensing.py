@@ -35,6 +35,7 @@ from compare_mpc_pi import (
     TIE_RATIO,
     fast_case,
     generated,
+    previous_rows,
     run_cases,
 )
 from mecanum_mpc import __version__, sweep
@@ -51,7 +52,8 @@ def cases(folder: Path, trajectories: tuple[str, ...], duration: float) -> list[
     slow = generated(folder, SLOW_PROBLEM, None)
     fast = generated(folder, FAST_PROBLEM, FAST_GAIN, FAST_BUDGET)
     out = []
-    for c in sweep.matrix(trajectories, tuple(sweep.SENSING_CONDITIONS), ("mpc", "pi"), duration=duration):
+    for c in sweep.matrix(trajectories, tuple(sweep.SENSING_CONDITIONS), ("mpc", "pi"), duration=duration,
+                          compiled_plant=True):
         if c.controller == "pi":
             out.append(c)
         else:
@@ -71,7 +73,8 @@ def main() -> None:
         data = json.loads(path.read_text())
     else:
         with tempfile.TemporaryDirectory(prefix="mpc_vs_pi_sensing_") as tmp:
-            rows, wall, load = run_cases(cases(Path(tmp), tuple(args.trajectories), args.duration), args.workers)
+            rows, wall, load, _ = run_cases(cases(Path(tmp), tuple(args.trajectories), args.duration), args.workers,
+                                            previous_rows(path))
         data = {"wall_time_s": wall, "workers": args.workers, "load_average": load,
                 "date": str(datetime.date.today()), "cpu": cpu_model(), "version": __version__,
                 "casadi": casadi.__version__, "duration": args.duration, "trajectories": args.trajectories,

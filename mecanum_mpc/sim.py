@@ -6,14 +6,17 @@ import dataclasses
 import logging
 import math
 import resource
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any, Protocol, overload, runtime_checkable
 
+import casadi as ca
 import numpy as np
 
 from . import kinematics
-from ._util import bind, integer, nonnegative, positive
+from ._util import all_finite, bind, integer, nonnegative, positive
 from .control.base import Controller, StepInfo, check_plausible, implausible, state_limits
 from .estimation import Estimator
 from .model import MecanumModel
@@ -28,7 +31,7 @@ if TYPE_CHECKING:
     from .trajectory import Trajectory
 
 __all__ = ["simulate", "SimResult", "StepRecord", "force_pulse", "RunSize", "run_size", "check_run_size",
-           "memory_limit", "MAX_STEPS", "Plant", "ModelPlant", "register_plant", "make_plant", "plant_names"]
+           "memory_limit", "MAX_STEPS", "Plant", "ModelPlant", "compiled_step", "register_plant", "make_plant", "plant_names"]
 
 logger = logging.getLogger(__name__)
 
@@ -215,14 +218,42 @@ class Plant(Protocol):
     def wheel_speeds(self) -> np.ndarray: ...
 
 
-class ModelPlant:
-    """A :class:`~mecanum_mpc.model.MecanumModel` as a :class:`Plant`: ``substeps`` RK4 steps a control period."""
+#: The model plants' steps compiled to C, by the model's fingerprint and the substeps (:func:`compiled_step`).
+_COMPILED: dict[tuple[str, int], Any] = {}
 
-    def __init__(self, model: MecanumModel, substeps: int = 10) -> None:
+
+def compiled_step(model: MecanumModel, substeps: int) -> Any:
+    """The model plant's step ``(x, u, d, h) -> x_next`` of ``model.discretize(None, steps=substeps,
+    disturbance=True)`` compiled to C, for any period h: the operations of ``discretize(h, ...)`` in the same order
+    (the same numbers, bit for bit), about twenty times faster than casadi's virtual machine. Built once per process
+    and model (a fraction of a second, in a temporary directory removed right after; the library stays loaded);
+    ValueError without a C compiler."""
+    key = (model.fingerprint(), int(substeps))
+    if key not in _COMPILED:
+        from .control.nmpc._casadi import jit_options  # the NMPC's compiler options (and its error without one)
+
+        F = model.discretize(None, steps=substeps, disturbance=True)
+        directory = tempfile.mkdtemp(prefix="mecanum_mpc_plant_")
+        try:
+            options = jit_options(directory)
+            options["jit_options"]["flags"] = ["-O1"]  # as fast as -O2 on this code, compiled in half the time
+            args = [F.sx_in(i) for i in range(F.n_in())]
+            _COMPILED[key] = ca.Function(F.name(), args, F.call(args), F.name_in(), F.name_out(), options)
+        finally:
+            shutil.rmtree(directory, ignore_errors=True)
+    return _COMPILED[key]
+
+
+class ModelPlant:
+    """A :class:`~mecanum_mpc.model.MecanumModel` as a :class:`Plant`: ``substeps`` RK4 steps a control period
+    (``compiled``: evaluated by :func:`compiled_step`, the same numbers faster)."""
+
+    def __init__(self, model: MecanumModel, substeps: int = 10, compiled: bool = False) -> None:
         self.model = model
         self.params = model.params
         self.name = model.variant.value
         self.substeps = integer(substeps, "substeps", 1)
+        self.compiled = bool(compiled)
         self._J = kinematics.inverse_kinematics_matrix(model.params)
         self._step: Any = None
         self._built: tuple[float, int] | None = None
@@ -230,12 +261,17 @@ class ModelPlant:
         # the step's arguments and result, evaluated in place (a casadi call through Python converts every
         # argument: most of a step's cost)
         self._args = [np.zeros(6), np.zeros(4), np.zeros(3)]
+        self._h = np.zeros(1)  # the period, an argument of the compiled step
         self._next = np.zeros(6)
 
     def reset(self, x0: np.ndarray, dt: float) -> None:
         if self._built != (dt, self.substeps):  # built once per period and substeps, before the loop
-            F = self.model.discretize(dt, steps=self.substeps, disturbance=True)
-            self._step = bind(F, self._args, [self._next])  # (buffer, evaluate): the buffer must stay alive
+            if self.compiled:
+                self._h[0] = dt
+                F, args = compiled_step(self.model, self.substeps), [*self._args, self._h]
+            else:
+                F, args = self.model.discretize(dt, steps=self.substeps, disturbance=True), self._args
+            self._step = bind(F, args, [self._next])  # (buffer, evaluate): the buffer must stay alive
             self._built = (dt, self.substeps)
         self._x = np.array(x0, dtype=float)
 
@@ -418,6 +454,7 @@ def simulate(
     max_memory: int | None = None,
     sensors: Sensors | None = None,
     estimator: Estimator | None = None,
+    compiled_plant: bool = False,
 ) -> SimResult:
     """Run ``controller`` in closed loop on ``plant`` along ``reference``.
 
@@ -473,6 +510,9 @@ def simulate(
         previous one and the torques applied since, and the controller gets its estimate instead of the true state
         (``noise_std`` must be 0: the sensors' own noise applies). The result keeps the true and the estimated
         state.
+    compiled_plant : bool
+        Evaluate a model plant's RK4 (a MecanumModel without sensors) compiled to C (:func:`compiled_step`: the same
+        states, bit for bit, about twenty times faster; needs a C compiler, ValueError without one).
 
     Raises
     ------
@@ -482,6 +522,8 @@ def simulate(
     """
     if not isinstance(controller, Controller):
         raise ValueError(f"controller={controller!r} does not implement reset/step/dt/model")
+    if not isinstance(compiled_plant, (bool, np.bool_)):
+        raise ValueError(f"compiled_plant={compiled_plant!r} must be a bool")
     ctrl_dt = positive(controller.dt, "controller.dt", "s")
     size = run_size(duration, dt, ctrl_dt, int(getattr(controller, "horizon", 0) or 0), keep_predictions)
     if isinstance(sensors, Sensors):  # the streams' readings, and the estimate and its covariance a step
@@ -521,7 +563,7 @@ def simulate(
     step_plant: ModelPlant | None = None
     if sensed is None and generic is None:
         assert isinstance(plant, MecanumModel)
-        step_plant = ModelPlant(plant, substeps)  # the same RK4, evaluated in place
+        step_plant = ModelPlant(plant, substeps, compiled_plant)  # the same RK4, evaluated in place
         step_plant.reset(x0, ctrl_dt)
     J = kinematics.inverse_kinematics_matrix(plant.params)
     rng = np.random.default_rng(seed)
@@ -559,9 +601,15 @@ def simulate(
     if estimator is not None:
         estimator.reset(x0, 0.0)
     x = x0.copy()
+    noisy = bool(np.any(noise))
+    checked = measurement is not None or estimated is not None  # else x_meas is x, a (6,) array
+    step = controller.step
     for j in range(m):
         t = float(t_u[j])
-        w_u[j] = _wheels(J, x, sensed, generic)
+        if step_plant is not None:
+            np.matmul(J, x[3:6], out=w_u[j])
+        else:
+            w_u[j] = _wheels(J, x, sensed, generic)
         if j % ratio == 0:
             x_rec[j // ratio] = x
             w_rec[j // ratio] = w_u[j]
@@ -570,20 +618,23 @@ def simulate(
             x_meas = estimated.record(j, x, estimator.update(t, sensed.delivered(t, t_u[j - 1] if j else None,
                                                                                   u_app[j - 1] if j else None)))
         else:
-            x_meas = x + noise * rng.standard_normal(6) if np.any(noise) else x.copy()
+            x_meas = x + noise * rng.standard_normal(6) if noisy else x.copy()
         if measurement is not None:
             x_meas = np.asarray(measurement(t, x_meas), dtype=float)
-        x_seen[j] = x_meas if np.shape(x_meas) == (6,) else np.nan  # a bad hook: the controller says so
+        if checked:
+            x_seen[j] = x_meas if np.shape(x_meas) == (6,) else np.nan  # a bad hook: the controller says so
+        else:
+            x_seen[j] = x_meas
         started = time.perf_counter()
         if estimated is not None and wheel_loops:  # the PI's wheel loops on the encoders' speeds
             assert sensed is not None
             pi_step: Any = controller.step
             out = pi_step(t, x_meas, reference, wheel_speeds=sensed.encoder_speeds(J @ x_meas[3:6]))
         else:
-            out = controller.step(t, x_meas, reference)
+            out = step(t, x_meas, reference)
         step_time[j] = time.perf_counter() - started
         u = np.asarray(out.u, dtype=float).ravel()
-        if u.shape != (4,) or not np.all(np.isfinite(u)):
+        if u.shape != (4,) or not all_finite(u):
             raise RuntimeError(f"controller {type(controller).__name__} returned u={u!r} at t={t}: need 4 finite torques")
         u_cmd[j] = u
         record.record(j, out.info)
@@ -599,7 +650,7 @@ def simulate(
         else:
             assert sensed is not None
             x = sensed.advance(t, ctrl_dt, u, d)
-        if not np.all(np.isfinite(x)):
+        if not all_finite(x):
             raise RuntimeError(f"the plant state became non-finite at t={t + ctrl_dt}: {x.tolist()}")
         if j + 1 >= next_report:
             assert progress is not None

@@ -47,6 +47,7 @@ __all__ = [
     "build_controller",
     "build_reference",
     "run_case",
+    "case_row",
     "simulate_case",
     "case_size",
     "run",
@@ -176,6 +177,8 @@ class Case:
         The robot's sensors (:mod:`mecanum_mpc.sensing`); None: the controller is given the state.
     state_estimator : {"ekf", "mhe"} or None
         With ``sensors``: the controller runs on this estimator's estimate (:mod:`mecanum_mpc.estimation`).
+    compiled_plant : bool
+        A model plant's RK4 compiled to C (``simulate(..., compiled_plant=True)``: the same run, faster).
 
     ``plant_variant="slip"`` simulates a :class:`~mecanum_mpc.plants.SlipPlant` of the plant's parameters.
     """
@@ -206,6 +209,7 @@ class Case:
     pi_options: Options = Options()
     sensors: Sensors | None = None
     state_estimator: str | None = None
+    compiled_plant: bool = False
 
     def __post_init__(self) -> None:
         if self.controller not in ("mpc", "pi"):
@@ -423,15 +427,21 @@ def simulate_case(
         progress=progress,
         sensors=case.sensors,
         estimator=estimator,
+        compiled_plant=case.compiled_plant,
     )
 
 
 def run_case(case: Case) -> dict[str, Any]:
     """Run one case; its description merged with :func:`~mecanum_mpc.metrics.summarize`."""
+    return case_row(case, simulate_case(case))
+
+
+def case_row(case: Case, result: Any) -> dict[str, Any]:
+    """The row of :func:`run_case` for the case's run ``result`` (a :class:`~mecanum_mpc.sim.SimResult`)."""
     from .metrics import summarize
 
     row = case.describe()
-    row.update(summarize(simulate_case(case)))
+    row.update(summarize(result))
     row["controller"] = case.controller
     return row
 

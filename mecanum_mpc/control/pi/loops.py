@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -17,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ... import kinematics
-from ..._util import Choice, positive
+from ..._util import Choice, all_finite, all_within, positive
 from ..base import STEP_FAILURES, ControlOutput, StepInfo, check_state, clamp_torques
 from .gains import PIGains, default_gains, wheel_modes
 
@@ -135,19 +136,19 @@ class WheelPI:
         torque within the limit, or, if none does, the one that minimizes the peak torque before clipping.
         """
         tmax = self.torque_max
-        if u.max() <= tmax and u.min() >= -tmax:
+        if all_within(u, tmax):
             return u, False
         if not self._n_is_sign:
             return np.clip(u, -tmax, tmax), True
         n = self._n
-        y = u * n  # a shift c n moves each u_i n_i to y_i + c
-        y_max, y_min = float(y.max()), float(y.min())
+        y = (u * n).tolist()  # a shift c n moves each u_i n_i to y_i + c
+        y_max, y_min = (math.nan, math.nan) if any(map(math.isnan, y)) else (max(y), min(y))  # numpy's NaN
         lo, hi = -tmax - y_min, tmax - y_max
         if lo <= hi:
             c = min(max(0.0, lo), hi)
-            return np.clip(u + c * n, -tmax, tmax), False
+            return _clip(u + c * n, tmax), False
         c = -0.5 * (y_max + y_min)
-        return np.clip(u + c * n, -tmax, tmax), True
+        return _clip(u + c * n, tmax), True
 
     def update(self, omega_ref: np.ndarray, omega: np.ndarray, u_ff: np.ndarray | None = None) -> np.ndarray:
         """One PI step: the torques (4,) N m for the wheel-speed references and measurements (4,) rad/s.
@@ -234,7 +235,8 @@ class RobotSpeedController:
         omega_ref = self.J @ v_body
         self.scale = 1.0
         if self.limit_wheel_speed:
-            peak = max(float(omega_ref.max()), -float(omega_ref.min()))
+            w = omega_ref.tolist()
+            peak = math.nan if any(map(math.isnan, w)) else max(max(w), -min(w))  # NaN as numpy's max gives
             if peak > self.wheel_speed_max:
                 self.scale = self.wheel_speed_max / peak
                 omega_ref *= self.scale
@@ -296,6 +298,13 @@ class GlobalSpeedController:
         return _guarded(self, t, x, lambda xx: self.update(_velocity(reference, t, "velocity_global"), xx))
 
 
+def _clip(v: np.ndarray, bound: float) -> np.ndarray:
+    """``np.clip(v, -bound, bound)`` in place of the new array v, as two ufuncs (np.clip's own checks cost more than
+    its work on four entries)."""
+    np.maximum(v, -bound, out=v)
+    return np.minimum(v, bound, out=v)
+
+
 def _velocity(reference: Any, t: float, attribute: str) -> np.ndarray:
     if hasattr(reference, "sample"):
         return np.asarray(getattr(reference.sample(float(t)), attribute), dtype=float)
@@ -319,7 +328,7 @@ def _guarded(controller: Any, t: float, x: Any, law: Callable[[np.ndarray], np.n
     start = time.perf_counter()
     xx = _measurement(x)
     try:
-        if not np.isfinite(xx).all():
+        if not all_finite(xx):
             return _fallback(start, "invalid measurement")
         u = law(xx)
     except STEP_FAILURES as exc:  # a numerical failure is a failed step; anything else is a bug and propagates
@@ -331,7 +340,7 @@ def _guarded(controller: Any, t: float, x: Any, law: Callable[[np.ndarray], np.n
 def _output(start: float, u: np.ndarray, torque_max: float) -> ControlOutput:
     """The step's ControlOutput; the final clamp only acts on torques the saturation did not bound (NaN)."""
     clamped = False
-    if not (u.max() <= torque_max and u.min() >= -torque_max):
+    if not all_within(u, torque_max):
         u, clamped = clamp_torques(u, torque_max)
     return ControlOutput(u, StepInfo(True, "ok", 0, time.perf_counter() - start, clamped=clamped))
 
