@@ -10,7 +10,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.stats import chi2
 
 from .._util import nonnegative, positive, real
 from ..model import MecanumModel
@@ -154,7 +153,12 @@ class EKF:
         self.max_gated = int(max_gated)
         gate = real(gate, "gate", low=0.0, low_open=True, allow_inf=True)
         self.gate_probability = float(gate)
-        self.gate = math.inf if gate >= 1.0 else float(chi2.ppf(gate, 3))
+        if gate < 1.0:
+            from scipy.stats import chi2  # here, not at import: scipy.stats costs every process a second to load
+
+            self.gate = float(chi2.ppf(gate, 3))
+        else:
+            self.gate = math.inf
         init = np.asarray(initial_std, dtype=float)
         if init.shape != (6,) or not np.all(np.isfinite(init)) or np.any(init <= 0):
             raise ValueError(f"initial_std={initial_std!r} must be 6 positive numbers")
