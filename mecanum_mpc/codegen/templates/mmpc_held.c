@@ -277,7 +277,7 @@ static int stage_policy(mmpc_held *h, int k, const row *rows, int n, const doubl
 int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const signed char *hu, signed char *hw,
                     double *mu_u, double *mu_w, int *release)
 {
-    double P[NZ * NZ], p[NZ], At[NZ * NZ], Bt[NU * NZ], PA[NZ * NZ], PB[NZ * NU], Pb[NZ], Q2[NU * NU];
+    double P[NZ * NZ], p[NZ], At[NZ * NZ], PA[NZ * NZ], Pb[NZ], Q2[NU * NU];
     double Huxt[NZ * NU], Kt[NZ * NU], HK[NU * NZ], Hk[NU];
     row rows[HELD_ROWS], moved[HELD_ROWS], next[HELD_ROWS];
     int k, i, j, l, split, nmoved = 0, nnext = 0;
@@ -285,7 +285,7 @@ int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const
     memcpy(P, s->QzN, sizeof(P));
     memcpy(p, s->qz + NH * NZ, sizeof(p));
     for (k = NH - 1; k >= 0; k--) {
-        const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *b = s->bz + k * NZ;
+        const double *A = s->Az + k * NZ * NZ;
         double *Huu = h->Huu + k * NU * NU, *Hux = h->Hux + k * NU * NZ, *gu = h->gu + k * NU;
         const double *K = h->K + k * NU * NZ, *kf = h->kff + k * NU;
         int n = own_rows(s, k, hu, hw, rows);
@@ -302,24 +302,8 @@ int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const
             return split == -3 ? 3 : 0;
         memcpy(next, moved, (size_t)nmoved * sizeof(row));
         nnext = nmoved;
-        /* the Q-function: Huu = Rz + B'PB, Hux = Sz + B'PA, gu = rz + B'(Pb + p) */
         mmpc_transpose(NZ, NZ, A, At);
-        mmpc_transpose(NZ, NU, B, Bt);
-        memset(PA, 0, sizeof(PA));
-        mmpc_gemm_acc(NZ, NZ, NZ, P, A, PA);
-        memset(PB, 0, sizeof(PB));
-        mmpc_gemm_acc(NZ, NU, NZ, P, B, PB);
-        memcpy(Pb, p, sizeof(Pb));
-        mmpc_gemm_acc(NZ, 1, NZ, P, b, Pb);
-        memcpy(Huu, s->Rzk + k * NU * NU, NU * NU * sizeof(double));
-        mmpc_gemm_acc(NU, NU, NZ, Bt, PB, Huu);
-        memcpy(Hux, s->Sz, NU * NZ * sizeof(double));
-        mmpc_gemm_acc(NU, NZ, NZ, Bt, PA, Hux);
-        memcpy(gu, s->rz + k * NU, NU * sizeof(double));
-        mmpc_gemm_acc(NU, 1, NZ, Bt, Pb, gu);
-        for (j = 0; j < NU; j++)
-            for (i = j + 1; i < NU; i++)
-                Huu[i + NU * j] = Huu[j + NU * i] = 0.5 * (Huu[i + NU * j] + Huu[j + NU * i]);
+        mmpc_stage_q(s, k, P, p, PA, Pb, Huu, Hux, gu);
         if (!stage_policy(h, k, rows, h->nrows[k], Q2))
             return 0;
         if (k > 0) {

@@ -63,38 +63,46 @@ void mmpc_transpose(int m, int n, const double *A, double *T)
             T[j + n * i] = A[i + m * j];
 }
 
+void mmpc_stage_q(const mmpc_solver *s, int k, const double *P, const double *p, double *PA, double *Pb,
+                  double *Huu, double *Hux, double *gu)
+{
+    const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *b = s->bz + k * NZ;
+    double Bt[NU * NZ], PB[NZ * NU];
+    int i, j;
+    mmpc_transpose(NZ, NU, B, Bt);
+    memset(PA, 0, NZ * NZ * sizeof(double));
+    mmpc_gemm_acc(NZ, NZ, NZ, P, A, PA);
+    memset(PB, 0, sizeof(PB));
+    mmpc_gemm_acc(NZ, NU, NZ, P, B, PB);
+    memcpy(Pb, p, NZ * sizeof(double));
+    mmpc_gemm_acc(NZ, 1, NZ, P, b, Pb);
+    memcpy(Huu, s->Rzk + k * NU * NU, NU * NU * sizeof(double));
+    mmpc_gemm_acc(NU, NU, NZ, Bt, PB, Huu);
+    memcpy(Hux, s->Sz, NU * NZ * sizeof(double));
+    mmpc_gemm_acc(NU, NZ, NZ, Bt, PA, Hux);
+    memcpy(gu, s->rz + k * NU, NU * sizeof(double));
+    mmpc_gemm_acc(NU, 1, NZ, Bt, Pb, gu);
+    for (j = 0; j < NU; j++) /* symmetrize */
+        for (i = j + 1; i < NU; i++)
+            Huu[i + NU * j] = Huu[j + NU * i] = 0.5 * (Huu[i + NU * j] + Huu[j + NU * i]);
+}
+
 /* Riccati recursion of the QP without inequalities, and its solution from z0. 0 if Huu is not positive. */
 int mmpc_riccati_solve(mmpc_riccati *q, const mmpc_solver *s)
 {
     double P[NZ * NZ], p[NZ];
     double At[NZ * NZ], Bt[NU * NZ], Huxt[NZ * NU], Lit[NU * NU], Hinv[NU * NU];
-    double PA[NZ * NZ], PB[NZ * NU], Pb[NZ], Huu[NU * NU], Hux[NU * NZ], gu[NU];
+    double PA[NZ * NZ], Pb[NZ], Huu[NU * NU], Hux[NU * NZ], gu[NU];
     int k, i, j;
     memcpy(P, s->QzN, sizeof(P));
     memcpy(p, s->qz + NH * NZ, sizeof(p));
     for (k = NH - 1; k >= 0; k--) {
-        const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU, *b = s->bz + k * NZ;
+        const double *A = s->Az + k * NZ * NZ, *B = s->Bz + k * NZ * NU;
         double *Li = q->Li + k * NU * NU, *K = q->K + k * NU * NZ, *kf = q->kff + k * NU;
         double *Acl = q->Acl + k * NZ * NZ;
         mmpc_transpose(NZ, NZ, A, At);
         mmpc_transpose(NZ, NU, B, Bt);
-        /* PA = P A, PB = P B, Pb = P b + p */
-        memset(PA, 0, sizeof(PA));
-        mmpc_gemm_acc(NZ, NZ, NZ, P, A, PA);
-        memset(PB, 0, sizeof(PB));
-        mmpc_gemm_acc(NZ, NU, NZ, P, B, PB);
-        memcpy(Pb, p, sizeof(Pb));
-        mmpc_gemm_acc(NZ, 1, NZ, P, b, Pb);
-        /* Huu = Rz + B' P B, Hux = Sz + B' P A, gu = rz + B' Pb (rz: the input reference's gradient) */
-        memcpy(Huu, s->Rzk + k * NU * NU, sizeof(Huu));
-        mmpc_gemm_acc(NU, NU, NZ, Bt, PB, Huu);
-        memcpy(Hux, s->Sz, sizeof(Hux));
-        mmpc_gemm_acc(NU, NZ, NZ, Bt, PA, Hux);
-        memcpy(gu, s->rz + k * NU, sizeof(gu));
-        mmpc_gemm_acc(NU, 1, NZ, Bt, Pb, gu);
-        for (j = 0; j < NU; j++) /* symmetrize */
-            for (i = j + 1; i < NU; i++)
-                Huu[i + NU * j] = Huu[j + NU * i] = 0.5 * (Huu[i + NU * j] + Huu[j + NU * i]);
+        mmpc_stage_q(s, k, P, p, PA, Pb, Huu, Hux, gu);
         if (!mmpc_chol_inv_nu(Huu, Li))
             return 0;
         /* Huu^-1 = Li' Li; K = -Huu^-1 Hux, kff = -Huu^-1 gu */

@@ -35,6 +35,11 @@ void mmpc_riccati_row(const mmpc_riccati *q, const mmpc_solver *s, int type, int
 /* The trajectory of the LDP point y (NY): usol = uu + du, zsol = zu + dz. */
 void mmpc_riccati_primal(mmpc_riccati *q, const mmpc_solver *s, const double *y);
 
+/* Stage k's Q-function from the value function (P, p) of stage k + 1: Huu = Rz + B'PB (symmetrized),
+ * Hux = Sz + B'PA, gu = rz + B'(Pb + p); PA = P A and Pb = P b + p come out too (the value update takes them). */
+void mmpc_stage_q(const mmpc_solver *s, int k, const double *P, const double *p, double *PA, double *Pb,
+                  double *Huu, double *Hux, double *gu);
+
 /* The small dense kernels the recursions share (column-major): C (m x n) += A (m x p) B (p x n); T = A' for A
  * (m x n); Li = L^-1 for the Cholesky factor L of an NU x NU matrix (0 if it is not positive definite). */
 void mmpc_gemm_acc(int m, int n, int p, const double *A, const double *B, double *C);
