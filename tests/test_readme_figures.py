@@ -233,28 +233,27 @@ def test_the_where_each_wins_bullets_are_the_results_file():
         fast, slow = _settled(t, "noise", "mpc-fast"), _settled(t, "noise", "mpc")
         others = [_settled(t, "noise", k) for k in ("mpc", "mpc+obs", "pi")]
         assert (max(fast, slow) <= 1.1 * min(fast, slow)) if t == "fast_lemniscate" else fast < min(others), t
-    # "The fast MPC ... settles lowest of all on the circle and the s-curve, about twice as high as the PI on the
-    # square and two and a half times on the lemniscate, and loses the fast lemniscate: there ... the step budget
-    # runs out on seven steps in ten"
-    assert ("settles lowest of all on the circle and the s-curve, about twice as high as the PI on the square and two "
-            "and a half times on the lemniscate, and loses the fast lemniscate") in text
-    assert "the step budget runs out on seven steps in ten" in text
+    # "The fast MPC ... settles lowest of all on the circle, a third higher than the PI on the s-curve, two and a
+    # half times as high on the square and three times on the lemniscate, and loses the fast lemniscate: there ...
+    # the step budget runs out on about half its steps"
+    assert ("settles lowest of all on the circle, a third higher than the PI on the s-curve, two and a half times as "
+            "high on the square and three times on the lemniscate, and loses the fast lemniscate") in text
+    assert "the step budget runs out on about half its steps" in text
     delay = "delay_0.05s"
-    for t in ("circle", "s_curve"):
-        assert _settled(t, delay, "mpc-fast") < min(_settled(t, delay, k) for k in ("mpc", "mpc+obs", "pi")), t
-    for t, low, high in (("square", 1.5, 2.2), ("lemniscate", 2.2, 2.8)):
+    assert _settled("circle", delay, "mpc-fast") < min(_settled("circle", delay, k) for k in ("mpc", "mpc+obs", "pi"))
+    for t, low, high in (("s_curve", 1.2, 1.5), ("square", 2.2, 2.8), ("lemniscate", 2.7, 3.2)):
         assert low <= _settled(t, delay, "mpc-fast") / _settled(t, delay, "pi") <= high, t
     fast = _settled("fast_lemniscate", delay, "mpc-fast")  # lost: tenths of a metre, a multiple of the others'
     assert fast > 0.1 and fast > 2 * max(_settled("fast_lemniscate", delay, k) for k in ("mpc", "pi")), fast
     row = _results_row("mpc_vs_pi.md", f"| fast_lemniscate | {delay} | mpc-fast | 0 |")
-    assert 0.65 <= int(row[4]) / int(row[6]) <= 0.75, row  # over budget, of the run's steps: seven in ten
+    assert 0.4 <= int(row[4]) / int(row[6]) <= 0.6, row  # over budget, of the run's steps: about half
 
 
 def test_every_figure_of_the_matrix_prose_is_pinned():
     # the numbers of the MPC-vs-PI section outside its table, each pinned above or a setting of the matrix that
     # benchmarks/compare_mpc_pi.py states in the results file
     settings = {"5", "7", "30", "20", "0.05", "23", "1", "100", "27", "4", "72", "0.13", "0.5", "200", "03"}
-    pinned = {"30", "12", "6", "15", "4", "11", "1", "3", "10",  # the win counts
+    pinned = {"30", "12", "6", "14", "4", "1", "3", "10",  # the win counts
               "1.11", "1.00", "0.99"}  # the sensing bullet's: tests/test_matrix_sensing.py
     prose = "\n".join(line for line in MATRIX_SECTION.splitlines() if not line.startswith("|"))
     prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)", "", prose)
