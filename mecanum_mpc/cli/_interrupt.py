@@ -9,7 +9,9 @@ the main thread to stop (``_thread.interrupt_main``) every :data:`REDELIVER_EVER
 thread's handler raises KeyboardInterrupt where Python code runs, and lets a call into CasADi finish first
 (for up to :data:`CASADI_GRACE` s; after that it raises there too, and whatever CasADi makes of that, the next
 delivery outside it stops the command). Inside :func:`deferred` (the renames that put a command's outputs in
-place) the stop waits for the end of the block.
+place) the stop waits for the end of the block. A KeyboardInterrupt can also be lost where Python swallows an
+exception (a weakref callback inside importlib, say): until :func:`finish` says the command is reporting its
+interrupt, the watcher delivers again once :data:`LOST_AFTER` s have passed since the last raise.
 
 Standard library only: it is installed before numpy, CasADi or OSQP are imported, so that their threads
 inherit the blocked signal.
@@ -27,19 +29,23 @@ import time
 from types import FrameType
 from typing import Iterator
 
-__all__ = ["handled", "deferred", "interrupted", "finish", "REDELIVER_EVERY", "CASADI_GRACE"]
+__all__ = ["handled", "deferred", "interrupted", "finish", "REDELIVER_EVERY", "CASADI_GRACE", "LOST_AFTER"]
 
 #: How often the watcher asks the main thread to stop, s.
 REDELIVER_EVERY = 0.02
 #: How long a call into CasADi may run on after Ctrl-C before the stop is raised inside it, s.
 CASADI_GRACE = 0.5
+#: How long after a raise without :func:`finish` the stop counts as lost and is delivered again, s.
+LOST_AFTER = 0.25
 
 
 class _State:
     def __init__(self) -> None:
         self.depth = 0
         self.since: float | None = None  # monotonic time of the first Ctrl-C
-        self.stopped = False  # a KeyboardInterrupt was raised where Python runs: no more deliveries
+        self.stopped = False  # a KeyboardInterrupt was raised where Python runs: no more deliveries for a while
+        self.raised_at = 0.0  # monotonic time of that raise
+        self.finished = False  # the command reports its interrupt (finish): no more deliveries
         self.deferring = 0
         self.quit = threading.Event()
         self.watcher: threading.Thread | None = None
@@ -68,21 +74,24 @@ def _handler(signum: int, frame: FrameType | None) -> None:
     """The main thread's SIGINT handler: raise, unless a CasADi call (within its grace), a deferred block or the
     handling of an exception runs."""
     _note()
-    if _state.deferring or _state.stopped or sys.exc_info()[0] is not None:
+    if _state.deferring or _state.finished or sys.exc_info()[0] is not None:
         return  # an exception is being handled (cleaning up after the stop, say): the next delivery decides
+    if _state.stopped and time.monotonic() - _state.raised_at < LOST_AFTER:
+        return
     assert _state.since is not None
     inside = _in_casadi(frame)
     if inside and time.monotonic() - _state.since < CASADI_GRACE:
         return
     if not inside:
-        _state.stopped = True
+        _state.stopped, _state.raised_at = True, time.monotonic()
     raise KeyboardInterrupt
 
 
 def _watch() -> None:
     """Receive SIGINT (blocked everywhere else) and ask the main thread to stop until it has."""
     while not _state.quit.is_set():
-        if _state.since is None or _state.stopped:
+        if _state.since is None or _state.finished or (
+                _state.stopped and time.monotonic() - _state.raised_at < LOST_AFTER):
             got = signal.sigtimedwait({signal.SIGINT}, 0.1)
             if got is not None:
                 _note()
@@ -99,7 +108,7 @@ def handled() -> Iterator[None]:
         yield
         return
     _state.depth = 1
-    _state.since, _state.stopped, _state.deferring = None, False, 0
+    _state.since, _state.stopped, _state.deferring, _state.finished = None, False, 0, False
     _state.quit.clear()
     previous = signal.signal(signal.SIGINT, _handler)
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
@@ -119,7 +128,7 @@ def handled() -> Iterator[None]:
 
 def finish() -> None:
     """The command is stopping (its interrupt is being reported): no further KeyboardInterrupt."""
-    _state.stopped = True
+    _state.stopped = _state.finished = True
 
 
 @contextlib.contextmanager
@@ -131,5 +140,5 @@ def deferred() -> Iterator[None]:
     finally:
         _state.deferring -= 1
     if not _state.deferring and _state.since is not None and not _state.stopped:
-        _state.stopped = True
+        _state.stopped, _state.raised_at = True, time.monotonic()
         raise KeyboardInterrupt
