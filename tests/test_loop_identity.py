@@ -2,6 +2,7 @@
 Python floats) against the loop written plainly: the same states and inputs, bit for bit."""
 
 import itertools
+import shutil
 
 import numpy as np
 import pytest
@@ -129,11 +130,10 @@ def test_compiled_plant_is_the_plain_loop_bit_for_bit(variant):
     x0 = reference.sample(0.0).state + np.array([0.3, -0.3, 0.2, 0.0, 0.0, 0.0])
     noise = np.array([0.005, 0.005, 0.005, 0.02, 0.02, 0.05])
     pulse = force_pulse(0.5, 0.5, (6.0, -4.0, 0.3))
-    try:
-        fast = simulate(CascadedPI(model), reference, x0, duration=2.0, dt=0.005, plant=plant, substeps=SUBSTEPS,
-                        noise_std=noise, seed=3, disturbance=pulse, keep_predictions=False, compiled_plant=True)
-    except ValueError as exc:  # no C compiler on this machine
-        pytest.skip(str(exc))
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("the compiled plant needs a C compiler (cc or gcc)")
+    fast = simulate(CascadedPI(model), reference, x0, duration=2.0, dt=0.005, plant=plant, substeps=SUBSTEPS,
+                    noise_std=noise, seed=3, disturbance=pulse, keep_predictions=False, compiled_plant=True)
     xs, us = _plain_loop(CascadedPI(model), reference, x0, 2.0, plant, noise, 3, 0, pulse)
     assert np.array_equal(fast.x, xs)
     assert np.array_equal(fast.u, us)
