@@ -265,3 +265,30 @@ def test_warm_start_solves_the_start_before_the_loop(built: Path, ocp: TrackingO
     py = NMPC(ocp, solver="rti", qp_solver="daqp", rti_iterations=2)
     py.reset(x0)
     assert np.max(np.abs(py.step(0.0, x0, REF).u - warm.u)) < PARITY_LOOP
+
+
+@needs_cc
+def test_one_qp_iteration_a_step_recovers_on_the_preview_grid(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """The 100 Hz controller with its 1 s preview (27 intervals) and a budget of one QP iteration a step: at most one
+    held-row solve, whatever the machine. A step the budget cuts returns the held iteration's iterate, its torques
+    clipped to the limits and its states rolled out through the step's dynamics (an iterate holds rows that may
+    conflict, and its plan can be far out: the loop lost the reference when it was returned as it is), and the
+    next step goes on from the rows it would hold next. From 1 m and 2 m offsets every step keeps to the budget
+    and the torque limits, none of the cut ones is a success, and the controller is within 1 mm of the reference
+    in time: 1.5 times what the 20 Hz N = 20 controller takes (1.4 s and 1.9 s), with no wheel-speed excess over
+    1 %."""
+    model = MecanumModel()
+    out = tmp_path_factory.mktemp("preview") / "p100"
+    codegen.generate(TrackingOCP(model, **codegen.preview_problem(0.01, 1.0)), out)
+    codegen.build(out)
+    cg = codegen.load(out)
+    cg.set_budget(StepBudget(iterations=1))
+    for offset, limit in ((1.0, 1.5 * 1.4), (2.0, 1.5 * 1.9)):
+        res = simulate(cg, REF, start(offset), duration=4.0, dt=0.05)
+        _check_budget_run(res, cg.params.torque_max)
+        assert all(n <= 1 for n in res.info.iterations)
+        assert set(res.info.status) <= {"success", BUDGET_STATUS}
+        err = metrics.position_errors(res)
+        within = res.t[np.flatnonzero(err >= 1e-3)[-1] + 1]  # within 1 mm from here on
+        assert within <= limit + 1e-9, (offset, within)
+        assert metrics.summarize(res)["wheel_speed_violation"] <= 0.01 * cg.params.wheel_speed_max

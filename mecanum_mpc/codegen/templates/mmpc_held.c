@@ -289,8 +289,10 @@ int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const
         double *Huu = h->Huu + k * NU * NU, *Hux = h->Hux + k * NU * NZ, *gu = h->gu + k * NU;
         const double *K = h->K + k * NU * NZ, *kf = h->kff + k * NU;
         int n = own_rows(s, k, hu, hw, rows);
-        if (n + nnext > HELD_ROWS)
-            return 0;
+        if (n + nnext > HELD_ROWS) { /* the rows moved through stage k + 1 pile up: its torques span its inputs */
+            *release = k + 1;
+            return 4;
+        }
         memcpy(rows + n, next, (size_t)nnext * sizeof(row));
         h->nrows[k] = n + nnext;
         h->nown[k] = n;

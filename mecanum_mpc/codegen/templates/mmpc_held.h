@@ -9,7 +9,9 @@
 
 #include "mmpc_riccati.h"
 
-#define HELD_ROWS (NU + 2 * NW) /* rows a stage may carry: its torques, its wheel rows, rows moved from the next */
+/* rows a stage may carry: its torques and wheel rows, and those moved from the next stage (a degenerate working
+ * set, as an active-set solver leaves at a vertex, can chain them over several stages) */
+#define HELD_ROWS (NU + 2 * NW + NZ)
 
 typedef struct {
     double K[NH * NU * NZ], kff[NH * NU];               /* the policy u_k = K_k z_k + kff_k */
@@ -29,8 +31,9 @@ typedef struct {
  * ric->usol, ric->zsol. mu_u, mu_w get the held rows' multipliers (>= 0 where the limit holds the optimum back;
  * 0 for free rows). A held wheel row that the others imply (it becomes a condition on z_0, which z_0 meets) is
  * released in hw. Returns 1; 3 when z_0 violates that condition: the torques held at the wheel row's stage leave
- * it no room (*release: its index in hw), and the caller releases some; 0 when a stage carries too many rows or a
- * reduced Huu_k is not positive. */
+ * it no room (*release: its index in hw), and the caller releases some; 4 when the rows moved back through stage
+ * *release (whose held torques span its inputs) overflow the stage before, and the caller releases its torques; 0
+ * when a dependent row finds no room or a reduced Huu_k is not positive. */
 int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const signed char *hu, signed char *hw,
                     double *mu_u, double *mu_w, int *release);
 

@@ -45,6 +45,9 @@
 #define MMPC_HELD_ITER 5 /* the held-row iteration's solves before it hands the step to DAQP */
 #endif
 #define HELD_DUAL_TOL 1e-9 /* a held row's multiplier this far below 0 releases it */
+#define HELD_DAQP 0   /* held_solve: the step goes to DAQP */
+#define HELD_SOLVED 1 /* held_solve: the QP's optimum */
+#define HELD_CUT 2    /* held_solve: the budget ran out; the last iterate */
 #ifndef MMPC_WARM_FRACTION
 #define MMPC_WARM_FRACTION 0.8 /* the share of the time left that factoring the warm rows may take */
 #endif
@@ -87,9 +90,12 @@ struct mmpc_route {
     double est_factor;
     double est_iter; /* what one DAQP iteration costs, s: the largest seen, decaying */
     double est_held; /* what one held-row solve costs, s: the largest seen, decaying */
+    double est_ric;  /* what the unconstrained recursion costs, s: the largest seen, decaying */
+    int have_iterate; /* the held-row iteration has an iterate in usol, zsol (held_solve) */
     /* the held-row iteration: its recursion, the rows it holds at a limit (+1 upper, -1 lower), their multipliers */
     mmpc_held held;
     signed char held_u[NH * NU], held_w[(NH + 1) * NW];
+    signed char warm_u[NH * NU], warm_w[(NH + 1) * NW]; /* the step's warm rows (warm_rows) */
     double mu_u[NH * NU], mu_w[(NH + 1) * NW];
     DAQPProblem dq;
     DAQPWorkspace dw;
@@ -419,11 +425,10 @@ static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
         /* the step's budget covers every round: what is left of it caps this solve, the deadline is checked
          * before it (usol, zsol keep the last completed round's trajectory, or the unconstrained optimum) */
         left = mmpc_budget_iterations_left(s, *iters);
-        /* a new round only when its set-up (the largest seen, in thread CPU time: what the work costs without
-         * preemption) fits before the deadline; the step's first round always runs, so that every step makes
-         * progress */
-        if (q->rounds > 0 && s->budget_time > 0.0 &&
-            s->budget_time - (mmpc_clock_s() - s->t_start) <= q->est_setup[soft])
+        /* a round only when its set-up (the largest seen, in thread CPU time: what the work costs without
+         * preemption) fits before the deadline; a step cut before its first round hands its successor the
+         * unconstrained optimum's start (mmpc_route_solve), which the held rows then work from */
+        if (s->budget_time > 0.0 && s->budget_time - (mmpc_clock_s() - s->t_start) <= q->est_setup[soft])
             return OUT_OF_BUDGET;
         if (left <= 0)
             return OUT_OF_BUDGET;
@@ -479,14 +484,16 @@ static void residuals(const mmpc_solver *s, const double *u, const double *z, do
     res[3] = 0.0;
 }
 
-/* The last step's active rows, one period later, as the candidates' warm start: new interval k takes the
- * active torque rows of old interval warm_u_map[k], new node k the wheel rows of old node warm_w_map[k] (the
- * tables the guess's shift uses). On a uniform grid every row moves one stage earlier; on a blocked grid a long
- * interval keeps its rows, since one period later it still holds the same input. */
-static void warm_shifted(mmpc_route *q, const mmpc_solver *s)
+/* The last step's active rows as marks (+1 upper, -1 lower) in warm_u, warm_w: the warm start of the held rows
+ * and of DAQP's candidates. With mmpc_warm_start (same_time) they belong to this solve's own stages. Otherwise one
+ * period later: new interval k takes the active torque rows of old interval warm_u_map[k], new node k the wheel
+ * rows of old node warm_w_map[k] (the tables the guess's shift uses). On a uniform grid every row moves one stage
+ * earlier; on a blocked grid a long interval keeps its rows, since one period later it still holds the same input.
+ * Returns how many rows are marked. */
+static int warm_rows(mmpc_route *q)
 {
     signed char old_u[NH * NU], old_w[(NH + 1) * NW];
-    int i, k, c;
+    int i, k, n = 0;
     memset(old_u, 0, sizeof(old_u));
     memset(old_w, 0, sizeof(old_w));
     for (i = 0; i < q->warm_n; i++) {
@@ -496,17 +503,40 @@ static void warm_shifted(mmpc_route *q, const mmpc_solver *s)
         else
             old_w[q->warm_stage[i] * NW + q->warm_idx[i]] = a;
     }
+    if (q->same_time) {
+        memcpy(q->warm_u, old_u, sizeof(old_u));
+        memcpy(q->warm_w, old_w, sizeof(old_w));
+        return q->warm_n;
+    }
+    memset(q->warm_u, 0, sizeof(q->warm_u));
+    memset(q->warm_w, 0, sizeof(q->warm_w));
     for (k = 0; k < NH; k++)
         for (i = 0; i < NU && warm_u_map[k] >= 0; i++)
-            if (old_u[warm_u_map[k] * NU + i] && q->ncand < MCAND) {
-                c = add_candidate(q, s, ROW_U, k, i);
-                q->act[c] = old_u[warm_u_map[k] * NU + i];
-            }
+            if ((q->warm_u[k * NU + i] = old_u[warm_u_map[k] * NU + i]) != 0)
+                n++;
     for (k = 1; k <= NH; k++)
         for (i = 0; i < NW && warm_w_map[k] >= 1; i++)
-            if (old_w[warm_w_map[k] * NW + i] && q->ncand < MCAND) {
+            if ((q->warm_w[k * NW + i] = old_w[warm_w_map[k] * NW + i]) != 0)
+                n++;
+    return n;
+}
+
+/* DAQP's candidates from the warm rows (warm_u, warm_w), active on their side. */
+static void warm_candidates(mmpc_route *q, const mmpc_solver *s)
+{
+    const signed char *hu = q->warm_u, *hw = q->warm_w;
+    int i, k, c;
+    for (k = 0; k < NH; k++)
+        for (i = 0; i < NU; i++)
+            if (hu[k * NU + i] && q->ncand < MCAND) {
+                c = add_candidate(q, s, ROW_U, k, i);
+                q->act[c] = hu[k * NU + i];
+            }
+    for (k = 1; k <= NH; k++)
+        for (i = 0; i < NW; i++)
+            if (hw[k * NW + i] && q->ncand < MCAND) {
                 c = add_candidate(q, s, ROW_W, k, i);
-                q->act[c] = old_w[warm_w_map[k] * NW + i];
+                q->act[c] = hw[k * NW + i];
             }
 }
 
@@ -532,28 +562,25 @@ static void release_pushing(mmpc_route *q, const mmpc_solver *s, int w)
 }
 
 /* The step's QP by a primal-dual active-set iteration (Hintermueller, Ito, Kunisch) on the rows held at a limit,
- * each iterate one Riccati recursion on the free input directions (mmpc_riccati_held: linear in N, no dense
+ * each iterate one Riccati recursion on the free input directions (mmpc_held_solve: linear in N, no dense
  * factorization), started from the warm rows. A held row whose multiplier is negative is released, a free one
  * beyond its limit is held; when nothing changes the iterate satisfies every row with multipliers of the right
  * sign: the QP's KKT point, the optimum DAQP would find (the QP is strictly convex; a wheel row's multiplier
- * within the slack's L1 weight keeps its slack at 0). Returns 1 then (the plan in usol, zsol), 0 when the step
- * goes to DAQP: a stage holding more rows than inputs, no settling within MMPC_HELD_ITER solves, a wheel row that
- * needs its slack, or the budget (with a deadline, a solve starts only when its cost, the largest seen, fits);
- * DAQP starts from the same warm rows. */
-static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters)
+ * within the slack's L1 weight keeps its slack at 0). at_hand: no warm rows, and the unconstrained optimum (the
+ * first iterate) is in ric.uu, zu. Returns HELD_SOLVED then (the plan in usol, zsol); HELD_CUT when the budget
+ * stops it after an iterate (with a deadline, a solve starts only when its cost, the largest seen, fits): the
+ * last iterate in usol, zsol, the rows it would hold next in held_u, held_w, for the next step to go on from;
+ * HELD_DAQP when the step goes to DAQP: no settling within MMPC_HELD_ITER solves, a wheel row that needs its
+ * slack, a solve that fails (a reduced Huu_k not positive), or the budget before any iterate. Rows that leave a
+ * stage no room are released as they show (the torques that push a held wheel past its limit; those of a stage
+ * whose dependent rows pile up on the stages before). */
+static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters, int at_hand)
 {
     const double tu = s->p[6] + 1e-9 * (1.0 + s->p[6]), tw = s->p[7] + 1e-9 * (1.0 + s->p[7]);
-    int c, it, k, i, changed, at_hand, flag, release = -1;
-    memset(q->held_u, 0, sizeof(q->held_u));
-    memset(q->held_w, 0, sizeof(q->held_w));
-    for (c = 0; c < q->ncand; c++) {
-        if (q->cand_type[c] == ROW_U)
-            q->held_u[q->cand_stage[c] * NU + q->cand_idx[c]] = (signed char)q->act[c];
-        else
-            q->held_w[q->cand_stage[c] * NW + q->cand_idx[c]] = (signed char)q->act[c];
-    }
-    /* nothing held: the first iterate is the unconstrained optimum, at hand without a solve */
-    at_hand = q->ncand == 0;
+    int it, k, i, changed, flag, release = -1;
+    q->have_iterate = at_hand;
+    memcpy(q->held_u, q->warm_u, sizeof(q->held_u));
+    memcpy(q->held_w, q->warm_w, sizeof(q->held_w));
     if (at_hand) {
         memcpy(q->ric.usol, q->ric.uu, sizeof(q->ric.usol));
         memcpy(q->ric.zsol, q->ric.zu, sizeof(q->ric.zsol));
@@ -563,9 +590,11 @@ static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters)
     for (it = 0;; at_hand = 0) {
         if (!at_hand) {
             double t0 = mmpc_cpu_clock_s();
-            if (it == MMPC_HELD_ITER || mmpc_budget_iterations_left(s, *iters) <= 0 ||
+            if (it == MMPC_HELD_ITER)
+                return HELD_DAQP;
+            if (mmpc_budget_iterations_left(s, *iters) <= 0 ||
                 (s->budget_time > 0.0 && s->budget_time - (mmpc_clock_s() - s->t_start) < q->est_held))
-                return 0;
+                return q->have_iterate ? HELD_CUT : HELD_DAQP;
             flag = mmpc_held_solve(&q->held, &q->ric, s, q->held_u, q->held_w, q->mu_u, q->mu_w, &release);
             if (mmpc_cpu_clock_s() - t0 > q->est_held)
                 q->est_held = mmpc_cpu_clock_s() - t0;
@@ -575,8 +604,14 @@ static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters)
                 release_pushing(q, s, release);
                 continue;
             }
+            if (flag == 4) { /* rows moved back through stage `release` pile up: release its torques */
+                for (i = 0; i < NU; i++)
+                    q->held_u[release * NU + i] = 0;
+                continue;
+            }
             if (flag != 1)
-                return 0;
+                return HELD_DAQP;
+            q->have_iterate = 1;
         }
         changed = 0;
         for (i = 0; i < NH * NU; i++) {
@@ -603,11 +638,62 @@ static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters)
             }
         if (!changed)
             break;
+        /* a stage holding more rows than inputs (its torques and the wheel rows of its next node) is degenerate:
+         * an optimum does not need it, and the rows it moves to the stages before pile up; the torques that push
+         * a held wheel past its limit are released, so that the wheel row holds instead */
+        for (k = 0; k < NH; k++) {
+            int n = 0;
+            for (i = 0; i < NU; i++)
+                n += q->held_u[k * NU + i] != 0;
+            for (i = 0; i < NW; i++)
+                n += q->held_w[(k + 1) * NW + i] != 0;
+            for (i = 0; i < NW && n > NU; i++)
+                if (q->held_w[(k + 1) * NW + i])
+                    release_pushing(q, s, (k + 1) * NW + i);
+        }
     }
     for (i = 0; i < (NH + 1) * NW; i++)
         if (q->held_w[i] && q->mu_w[i] > MMPC_SLACK_L1 * (1.0 - 1e-9))
-            return 0;
-    return 1;
+            return HELD_DAQP;
+    return HELD_SOLVED;
+}
+
+/* The unconstrained recursion (mmpc_riccati_solve), its cost measured for est_ric. */
+static int riccati_timed(mmpc_route *q, const mmpc_solver *s)
+{
+    double t0 = mmpc_cpu_clock_s();
+    int ok = mmpc_riccati_solve(&q->ric, s);
+    if (mmpc_cpu_clock_s() - t0 > q->est_ric)
+        q->est_ric = mmpc_cpu_clock_s() - t0;
+    return ok;
+}
+
+/* Whether the budget leaves DAQP room for a round: an iteration, and with a deadline the time for the
+ * unconstrained recursion (unless done) and a round's set-up, at the largest costs seen. */
+static int daqp_fits(const mmpc_route *q, const mmpc_solver *s, int iters, int have_ric)
+{
+    if (mmpc_budget_iterations_left(s, iters) <= 0)
+        return 0;
+    return s->budget_time <= 0.0 ||
+           s->budget_time - (mmpc_clock_s() - s->t_start) > (have_ric ? 0.0 : q->est_ric) + q->est_setup[0];
+}
+
+/* A cut iterate's plan made safe: its torques within the limits and its states their trajectory from z0 through
+ * the step's dynamics (an iterate holds rows at limits that may conflict, and its plan can be far out). */
+static void clip_and_roll(mmpc_route *q, const mmpc_solver *s)
+{
+    int k, i;
+    for (i = 0; i < NH * NU; i++) {
+        double u = q->ric.usol[i];
+        q->ric.usol[i] = u > s->p[6] ? s->p[6] : (u < -s->p[6] ? -s->p[6] : u);
+    }
+    memcpy(q->ric.zsol, s->z0, sizeof(s->z0));
+    for (k = 0; k < NH; k++) {
+        double *zn = q->ric.zsol + (k + 1) * NZ;
+        memcpy(zn, s->bz + k * NZ, NZ * sizeof(double));
+        mmpc_gemm_acc(NZ, 1, NZ, s->Az + k * NZ * NZ, q->ric.zsol + k * NZ, zn);
+        mmpc_gemm_acc(NZ, 1, NU, s->Bz + k * NZ * NU, q->ric.usol + k * NU, zn);
+    }
 }
 
 /* The plan from the route's solution (usol, zsol), its residuals, and the step's status. */
@@ -625,41 +711,39 @@ static int finish(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info 
 /* ---------------------------------------------------------------------------------------------- */
 /* the route interface (mmpc_internal.h) */
 
-/* The step's QP: Riccati, the candidate rows, the hard LDP, the soft one when the exact-penalty check asks for
- * it. On success the plan is in s->xbar/ubar and the slacks in s->slack; the active rows warm-start the next. */
+/* The step's QP: the held-row iteration from the warm rows (from the unconstrained optimum when there are none),
+ * then, when it does not settle and the budget leaves room, the candidate rows, the hard LDP and the soft one when
+ * the exact-penalty check asks for it. On success the plan is in s->xbar/ubar and the slacks in s->slack; the active
+ * rows warm-start the next. When the budget cuts the step: the held iteration's last iterate or DAQP's best (a
+ * primal-feasible trajectory, the last completed round's, the unconstrained optimum), torques within the limits. */
 int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info *info)
 {
-    int i, flag, iters = 0, soft = 0, need_soft = 0, have_feasible = 0, budget = 0;
+    int i, flag, iters = 0, soft = 0, need_soft = 0, have_feasible = 0, budget = 0, nwarm, held, have_ric = 0;
     q->rounds = 0;
     q->est_setup[0] *= 0.95; /* costs seen long ago count less: the estimate follows the machine */
     q->est_setup[1] *= 0.95;
     q->est_factor *= 0.95;
     q->est_iter *= 0.95;
     q->est_held *= 0.95;
-    if (!mmpc_riccati_solve(&q->ric, s))
-        return MMPC_QP_NAN;
-    /* candidates: the previous active rows (shifted one stage), then what the unconstrained optimum violates */
-    q->ncand = 0;
-    q->nwheel = 0;
-    for (i = 0; i < NH * NU; i++)
-        q->cand_of_u[i] = -1;
-    for (i = 0; i < (NH + 1) * NW; i++)
-        q->cand_of_w[i] = -1;
+    q->est_ric *= 0.95;
     soft = MMPC_SOFT && q->soft_hint;
-    if (q->same_time) {
-        for (i = 0; i < q->warm_n; i++) {
-            int c = add_candidate(q, s, q->warm_type[i], q->warm_stage[i], q->warm_idx[i]);
-            q->act[c] = q->warm_lower[i] ? -1 : 1;
-        }
-    } else {
-        warm_shifted(q, s);
-    }
+    nwarm = warm_rows(q);
     q->same_time = 0;
-    if (!soft && held_solve(q, s, &iters)) {
+    /* the unconstrained optimum: the held rows' first iterate when there are no warm rows, and DAQP's variables */
+    if ((soft || nwarm == 0) && !(have_ric = riccati_timed(q, s)))
+        return MMPC_QP_NAN;
+    held = soft ? HELD_DAQP : held_solve(q, s, &iters, nwarm == 0);
+    /* the held rows did not settle: DAQP solves the step when the budget leaves it room, else the step ends with
+     * the held iteration's last iterate, as when the budget stops the iteration itself */
+    if (held == HELD_DAQP && !soft && q->have_iterate && !daqp_fits(q, s, iters, have_ric))
+        held = HELD_CUT;
+    if (held != HELD_DAQP) {
+        if (held == HELD_CUT)
+            clip_and_roll(q, s);
         if (!mmpc_all_finite(q->ric.usol, NH * NU) || !mmpc_all_finite(q->ric.zsol, (NH + 1) * NZ))
             return MMPC_QP_NAN;
         info->iterations += iters;
-        info->qp_status = 1;
+        info->qp_status = held == HELD_SOLVED ? 1 : OUT_OF_BUDGET;
         info->qp_soft = 0;
         info->qp_rounds = 0;
         info->max_slack = 0.0;
@@ -677,8 +761,33 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
             q->warm_lower[q->warm_n] = h < 0;
             q->warm_n++;
         }
-        return finish(q, s, x_hat, info, 0);
+        return finish(q, s, x_hat, info, held == HELD_CUT);
     }
+    if (!have_ric && !riccati_timed(q, s))
+        return MMPC_QP_NAN;
+    if (!daqp_fits(q, s, iters, 1)) {
+        /* no room for a round (nor its candidate rows): the unconstrained optimum, its torques within the limits;
+         * the next step starts from it, its held rows from what it violates */
+        memcpy(q->ric.usol, q->ric.uu, sizeof(q->ric.usol));
+        clip_and_roll(q, s);
+        info->iterations += iters;
+        info->qp_status = OUT_OF_BUDGET;
+        info->qp_soft = soft;
+        info->qp_rounds = 0;
+        info->max_slack = 0.0;
+        memset(s->slack, 0, sizeof(s->slack));
+        q->warm_n = 0;
+        q->soft_hint = 0;
+        return finish(q, s, x_hat, info, 1);
+    }
+    /* DAQP's candidates: the warm rows, then what the unconstrained optimum violates */
+    q->ncand = 0;
+    q->nwheel = 0;
+    for (i = 0; i < NH * NU; i++)
+        q->cand_of_u[i] = -1;
+    for (i = 0; i < (NH + 1) * NW; i++)
+        q->cand_of_w[i] = -1;
+    warm_candidates(q, s);
     flag = add_violated(q, s, q->ric.uu, q->ric.zu, soft) == NO_ROOM ? NO_ROOM : ldp_solve(q, s, soft, &iters);
     if (MMPC_SOFT && !soft) {
         /* exact penalty: with hard rows feasible and every wheel-row multiplier <= rho1 the slacks are 0 */
@@ -711,6 +820,8 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         if (have_feasible) {
             memcpy(q->ric.usol, q->feas_u, sizeof(q->feas_u));
             memcpy(q->ric.zsol, q->feas_z, sizeof(q->feas_z));
+        } else if (q->rounds == 0) {
+            clip_and_roll(q, s); /* the unconstrained optimum, its torques within the limits */
         }
         q->soft_hint = soft;
     } else if (flag <= 0) {
@@ -741,9 +852,10 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
                 if (sl > 0.0)
                     q->soft_hint = 1;
             }
-    /* the active rows, for the next step's warm start */
+    /* the active rows, for the next step's warm start; a step cut before any DAQP round, whose held rows gave no
+     * iterate either, made no progress from its warm rows: the next starts from the unconstrained optimum */
     q->warm_n = 0;
-    for (i = 0; i < q->ncand; i++) {
+    for (i = 0; i < q->ncand && !(budget && q->rounds == 0); i++) {
         if (!q->act[i])
             continue;
         q->warm_type[q->warm_n] = q->cand_type[i];

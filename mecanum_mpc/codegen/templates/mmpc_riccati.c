@@ -41,28 +41,6 @@ int mmpc_chol_inv_nu(const double *H, double *Li)
     return 1;
 }
 
-/* C (m x n) += A (m x p) B (p x n), column-major, written as column updates (axpy) that the compiler can
- * vectorize; the sizes are compile-time constants at every call. */
-void mmpc_gemm_acc(int m, int n, int p, const double *A, const double *B, double *C)
-{
-    int i, j, l;
-    for (j = 0; j < n; j++)
-        for (l = 0; l < p; l++) {
-            const double b = B[l + p * j];
-            for (i = 0; i < m; i++)
-                C[i + m * j] += A[i + m * l] * b;
-        }
-}
-
-/* T (n x m) = A' for A (m x n) */
-void mmpc_transpose(int m, int n, const double *A, double *T)
-{
-    int i, j;
-    for (j = 0; j < n; j++)
-        for (i = 0; i < m; i++)
-            T[j + n * i] = A[i + m * j];
-}
-
 void mmpc_stage_q(const mmpc_solver *s, int k, const double *P, const double *p, double *PA, double *Pb,
                   double *Huu, double *Hux, double *gu)
 {

@@ -40,10 +40,29 @@ void mmpc_riccati_primal(mmpc_riccati *q, const mmpc_solver *s, const double *y)
 void mmpc_stage_q(const mmpc_solver *s, int k, const double *P, const double *p, double *PA, double *Pb,
                   double *Huu, double *Hux, double *gu);
 
-/* The small dense kernels the recursions share (column-major): C (m x n) += A (m x p) B (p x n); T = A' for A
- * (m x n); Li = L^-1 for the Cholesky factor L of an NU x NU matrix (0 if it is not positive definite). */
-void mmpc_gemm_acc(int m, int n, int p, const double *A, const double *B, double *C);
-void mmpc_transpose(int m, int n, const double *A, double *T);
+/* The small dense kernels the recursions share (column-major): C (m x n) += A (m x p) B (p x n), written as
+ * column updates (axpy) that the compiler can vectorize; T = A' for A (m x n). Inline, so that every call, whose
+ * sizes are compile-time constants, is specialized to them (unrolled) in each file that uses it. */
+static inline void mmpc_gemm_acc(int m, int n, int p, const double *A, const double *B, double *C)
+{
+    int i, j, l;
+    for (j = 0; j < n; j++)
+        for (l = 0; l < p; l++) {
+            const double b = B[l + p * j];
+            for (i = 0; i < m; i++)
+                C[i + m * j] += A[i + m * l] * b;
+        }
+}
+
+static inline void mmpc_transpose(int m, int n, const double *A, double *T)
+{
+    int i, j;
+    for (j = 0; j < n; j++)
+        for (i = 0; i < m; i++)
+            T[j + n * i] = A[i + m * j];
+}
+
+/* Li = L^-1 for the Cholesky factor L of an NU x NU matrix (0 if it is not positive definite). */
 int mmpc_chol_inv_nu(const double *H, double *Li);
 
 #endif
