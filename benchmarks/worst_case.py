@@ -8,9 +8,10 @@ Controllers (all generated "daqp" route, default problem with the input referenc
 - ``200Hz``: dt = 0.005 s, 1 s preview (``preview_grid(0.005, 1.0)``);
 - ``100Hz-uniform``: N = 100, dt = 0.01 s (the uniform 1 s horizon, for comparison; ``--uniform``).
 
-Each runs with no budget, with the budget ``--budget-fraction`` of its period as a deadline (and an
-iteration budget of ``--budget-iterations``), and with a tight deadline of ``--tight-deadline`` seconds (a few
-times the median step: the quasi-fixed step time's cost in tracking). The stress set, on the lemniscate: offset starts of 0.5, 1 and
+Each runs with no budget; with the budget ``--budget-fraction`` of its period as a deadline (and an iteration
+budget of ``--budget-iterations``); with a tight deadline of ``--tight-factor`` times the median step of its
+unbounded runs, measured first in the same run (the quasi-fixed step time, and its cost in tracking); and with
+one QP iteration a step (``one``: at most one held-row solve or DAQP iteration, whatever the machine). The stress set, on the lemniscate: offset starts of 0.5, 1 and
 2 m (and 0.2 rad) at rest; a start moving at 2.4 m/s (above the wheel-speed limit's 2 m/s) from the 0.3 m
 offset; a 1 m jump of the reference at t = 10 s; the plant applying the torques 0.05 s late (uncompensated).
 
@@ -22,7 +23,7 @@ preview sees it) and the largest wheel-speed excess over the limit (%).
 Writes ``benchmarks/results/worst_case.md`` and ``worst_case.json`` next to this script. Usage::
 
     python benchmarks/worst_case.py [--duration 20] [--budget-fraction 0.4] [--budget-iterations 400]
-                                    [--tight-deadline 0.0003] [--route daqp|hpipm] [--conditions A,B]
+                                    [--tight-factor 2] [--route daqp|hpipm] [--conditions A,B]
                                     [--uniform] [--only 100Hz,200Hz]
 """
 
@@ -161,7 +162,8 @@ def main() -> None:
     ap.add_argument("--only", default="", help="comma-separated controller names")
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--budget-only", action="store_true")
-    ap.add_argument("--tight-deadline", type=float, default=3e-4, help="the tight budget's deadline, s (0: none)")
+    ap.add_argument("--tight-factor", type=float, default=2.0,
+                    help="the tight budget's deadline over the unbounded runs' median step (0: no tight budget)")
     ap.add_argument("--route", default="daqp", choices=("daqp", "hpipm"), help="the generated QP route")
     ap.add_argument("--conditions", default="", help="comma-separated condition names (default: all)")
     args = ap.parse_args()
@@ -174,18 +176,25 @@ def main() -> None:
         ocps = {k: v for k, v in ocps.items() if k in args.only.split(",")}
     print(f"CPU: {cpu_model()} ({platform.machine()}), load {LOAD[0]:.2f}", flush=True)
     rows: dict[str, Any] = {}
+    tight_deadlines: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, ocp in ocps.items():
             out = codegen.generate(ocp, Path(tmp) / name, qp_solver=args.route)
             codegen.build(out)
             cg = codegen.load(out)
-            budgets = {"none": StepBudget(),
-                       "budget": StepBudget(args.budget_iterations, args.budget_fraction * ocp.dt)}
-            if args.tight_deadline > 0:
-                budgets["tight"] = StepBudget(None, args.tight_deadline)
+            budgets: dict[str, StepBudget | None] = {
+                "none": StepBudget(), "budget": StepBudget(args.budget_iterations, args.budget_fraction * ocp.dt)}
+            if args.tight_factor > 0:
+                budgets["tight"] = None  # set from the unbounded runs' median below
+            budgets["one"] = StepBudget(1, None)
             if args.budget_only:
                 del budgets["none"]
             for bname, budget in budgets.items():
+                if budget is None:
+                    free = [rows[f"{name}|none|{c}"]["cpu_all_ms"] for c in conds if f"{name}|none|{c}" in rows]
+                    median_s = float(np.median(np.concatenate(free))) * 1e-3 if free else 1e-4
+                    budget = StepBudget(None, args.tight_factor * median_s)
+                    tight_deadlines[name] = budget.deadline
                 cg.set_budget(budget)
                 for cname, cond in conds.items():
                     t0 = time.perf_counter()
@@ -202,7 +211,8 @@ def main() -> None:
         return
     meta = {"cpu": cpu_model(), "machine": platform.machine(), "load": LOAD[0], "date": time.strftime("%Y-%m-%d"),
             "duration": args.duration, "budget_fraction": args.budget_fraction,
-            "budget_iterations": args.budget_iterations, "tight_deadline": args.tight_deadline, "route": args.route,
+            "budget_iterations": args.budget_iterations, "tight_factor": args.tight_factor,
+            "tight_deadline_s": tight_deadlines, "route": args.route,
             "grids": {k: {"horizon": v.horizon, "dt": v.dt, "preview": v.preview} for k, v in ocps.items()}}
     RESULTS.mkdir(exist_ok=True)
     stripped = {k: {f: v for f, v in r.items() if f != "cpu_all_ms"} for k, r in rows.items()}  # per-step times: md only
@@ -219,7 +229,10 @@ def report(meta: dict[str, Any], rows: dict[str, Any]) -> str:
         f"when it started; {meta['duration']:g} s runs. Times in ms: the step's own clock (wall) and its thread "
         "CPU time (cpu). Budget: a deadline of "
         f"{meta['budget_fraction']:g} x the period and {meta['budget_iterations']} QP iterations per step; tight: a "
-        f"deadline of {meta.get('tight_deadline', 0) * 1e3:g} ms. QP route: {meta.get('route', 'daqp')}.",
+        f"deadline of {meta['tight_factor']:g} x the median step of the unbounded runs ("
+        + ", ".join(f"{k} {v * 1e3:.3f} ms" for k, v in meta["tight_deadline_s"].items())
+        + "); one: one QP iteration per step (one held-row solve or one DAQP iteration). "
+        f"QP route: {meta.get('route', 'daqp')}.",
         "",
         "Grids: " + "; ".join(f"{k} N = {v['horizon']}, dt = {v['dt']:g} s, preview {v['preview']:g} s"
                                for k, v in meta["grids"].items()) + ".",

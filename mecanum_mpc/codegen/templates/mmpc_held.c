@@ -220,6 +220,18 @@ static int stage_policy(mmpc_held *h, int k, const row *rows, int n, const doubl
         }
     if (nf == 0)
         return 1;
+    if (r == 0) { /* no row: the plain Riccati policy, K = -Huu^-1 Hux, kff = -Huu^-1 gu */
+        if (!mmpc_chol_inv_nu(Huu, Li))
+            return 0;
+        mmpc_transpose(NU, NU, Li, Lt);
+        memset(Hinv, 0, sizeof(Hinv));
+        mmpc_gemm_acc(NU, NU, NU, Lt, Li, Hinv);
+        for (i = 0; i < NU * NU; i++)
+            Hinv[i] = -Hinv[i];
+        mmpc_gemm_acc(NU, NZ, NU, Hinv, Hux, K);
+        mmpc_gemm_acc(NU, 1, NU, Hinv, gu, kf);
+        return 1;
+    }
     /* Hw = Q2' Huu Q2 (the identity outside its nf x nf block, for the NU x NU Cholesky); w = -Hw^-1 Q2' (Hz z + ge)
      * with Hz = Hux + Huu K_p, ge = gu + Huu kff_p */
     memcpy(Hz, Hux, sizeof(Hz));
@@ -299,7 +311,7 @@ int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const
         for (i = 0; i < n + nnext; i++)
             h->id[k * HELD_ROWS + i] = rows[i].id;
         nmoved = 0;
-        split = split_rows(h, k, rows, n + nnext, Q2, moved, &nmoved, s, release);
+        split = n + nnext == 0 ? (h->nind[k] = 0) : split_rows(h, k, rows, n + nnext, Q2, moved, &nmoved, s, release);
         if (split < 0)
             return split == -3 ? 3 : 0;
         memcpy(next, moved, (size_t)nmoved * sizeof(row));
@@ -309,24 +321,27 @@ int mmpc_held_solve(mmpc_held *h, mmpc_riccati *ric, const mmpc_solver *s, const
         if (!stage_policy(h, k, rows, h->nrows[k], Q2))
             return 0;
         if (k > 0) {
-            /* P <- Qz + A'PA + Hux'K + K'(Hux + Huu K), p <- qz + A'Pb + Hux'kff + K'(Huu kff + gu) */
+            /* P <- Qz + A'PA + Hux'K + K'(Hux + Huu K), p <- qz + A'Pb + Hux'kff + K'(Huu kff + gu); with no row
+             * the policy is the stationary one, Hux + Huu K = 0 and Huu kff + gu = 0, and the last terms vanish */
             mmpc_transpose(NU, NZ, Hux, Huxt);
-            mmpc_transpose(NU, NZ, K, Kt);
-            memcpy(HK, Hux, sizeof(HK));
-            mmpc_gemm_acc(NU, NZ, NU, Huu, K, HK);
             memcpy(P, s->Qzk + k * NZ * NZ, sizeof(P));
             mmpc_gemm_acc(NZ, NZ, NZ, At, PA, P);
             mmpc_gemm_acc(NZ, NZ, NU, Huxt, K, P);
-            mmpc_gemm_acc(NZ, NZ, NU, Kt, HK, P);
-            for (j = 0; j < NZ; j++)
-                for (i = j + 1; i < NZ; i++)
-                    P[i + NZ * j] = P[j + NZ * i] = 0.5 * (P[i + NZ * j] + P[j + NZ * i]);
-            memcpy(Hk, gu, sizeof(Hk));
-            mmpc_gemm_acc(NU, 1, NU, Huu, kf, Hk);
             memcpy(p, s->qz + k * NZ, sizeof(p));
             mmpc_gemm_acc(NZ, 1, NZ, At, Pb, p);
             mmpc_gemm_acc(NZ, 1, NU, Huxt, kf, p);
-            mmpc_gemm_acc(NZ, 1, NU, Kt, Hk, p);
+            if (h->nrows[k] > 0) {
+                mmpc_transpose(NU, NZ, K, Kt);
+                memcpy(HK, Hux, sizeof(HK));
+                mmpc_gemm_acc(NU, NZ, NU, Huu, K, HK);
+                mmpc_gemm_acc(NZ, NZ, NU, Kt, HK, P);
+                memcpy(Hk, gu, sizeof(Hk));
+                mmpc_gemm_acc(NU, 1, NU, Huu, kf, Hk);
+                mmpc_gemm_acc(NZ, 1, NU, Kt, Hk, p);
+            }
+            for (j = 0; j < NZ; j++)
+                for (i = j + 1; i < NZ; i++)
+                    P[i + NZ * j] = P[j + NZ * i] = 0.5 * (P[i + NZ * j] + P[j + NZ * i]);
         }
     }
     /* forward; the multipliers: Huu u + Hux z + gu + D_ind' nu_ind + sum over the dependent rows d nu = 0, where a

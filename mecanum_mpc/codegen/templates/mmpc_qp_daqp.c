@@ -299,19 +299,22 @@ static int deadline_chunk(const mmpc_route *q, const mmpc_solver *s)
     return left > q->est_iter ? (int)(left / q->est_iter) : 1;
 }
 
-/* With a deadline: keep at most the warm rows whose factorization (est_factor w^2 (n + w)) fits in MMPC_WARM_FRACTION of the
- * time left, the earliest stages' first (they shape the input applied now); the others start inactive, and
- * DAQP adds back those it needs one iteration at a time, with the clock read between chunks. The slack bounds
- * (soft: the first nwheel rows) always stay. Returns the active rows kept. */
-static int cap_warm_rows(mmpc_route *q, const mmpc_solver *s, int soft, int n, int m, int nact)
+/* With a budget: keep at most the warm rows whose factorization (est_factor w^2 (n + w)) fits in
+ * MMPC_WARM_FRACTION of the time left, and no more than the iterations left (factoring a warm row costs about what
+ * the iteration adding it would), the earliest stages' first (they shape the input applied now); the others start
+ * inactive, and DAQP adds back those it needs one iteration at a time, with the clock read between chunks. The
+ * slack bounds (soft: the first nwheel rows) always stay. Returns the active rows kept. */
+static int cap_warm_rows(mmpc_route *q, const mmpc_solver *s, int soft, int n, int nact, int iter_left)
 {
     double left = MMPC_WARM_FRACTION * (s->budget_time - (mmpc_clock_s() - s->t_start));
     int keep = 0, j, stage, fixed = soft ? q->nwheel : 0;
-    (void)m;
-    if (q->est_factor <= 0.0)
-        return nact;
-    while (keep < nact && q->est_factor * (keep + 1.0) * (keep + 1.0) * (n + keep + 1.0) <= left)
-        keep++;
+    if (s->budget_time > 0.0 && q->est_factor > 0.0)
+        while (keep < nact && q->est_factor * (keep + 1.0) * (keep + 1.0) * (n + keep + 1.0) <= left)
+            keep++;
+    else
+        keep = nact;
+    if (s->budget_iter > 0 && keep > fixed + iter_left) /* a warm row costs about what an iteration adding it does */
+        keep = fixed + iter_left;
     if (keep < fixed)
         keep = fixed;
     if (keep >= nact)
@@ -363,8 +366,8 @@ static int daqp_round(mmpc_route *q, const mmpc_solver *s, int soft, int left, i
             q->dw.sense[r] |= ACTIVE | (q->act[c] > 0 ? 0 : LOWER);
         nact++;
     }
-    if (nact > 0 && s->budget_time > 0.0)
-        nact = cap_warm_rows(q, s, soft, n, m, nact);
+    if (nact > 0 && (s->budget_time > 0.0 || s->budget_iter > 0))
+        nact = cap_warm_rows(q, s, soft, n, nact, left);
     if (nact > 0) {
         double t_f = mmpc_cpu_clock_s(), work = (double)nact * nact * (n + nact);
         if (activate_constraints(&q->dw) < 0) {
