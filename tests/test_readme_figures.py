@@ -234,19 +234,21 @@ def test_the_where_each_wins_bullets_are_the_results_file():
         others = [_settled(t, "noise", k) for k in ("mpc", "mpc+obs", "pi")]
         assert (max(fast, slow) <= 1.1 * min(fast, slow)) if t == "fast_lemniscate" else fast < min(others), t
     # "The fast MPC ... settles lowest of all on the circle, a third higher than the PI on the s-curve, two and a
-    # half times as high on the square and three times on the lemniscate, and loses the fast lemniscate: there ...
-    # the step budget runs out on about half its steps"
+    # half times as high on the square and three times on the lemniscate, and loses the fast lemniscate (three
+    # times the PI's error): there ... the step budget runs out on two steps in five"
     assert ("settles lowest of all on the circle, a third higher than the PI on the s-curve, two and a half times as "
-            "high on the square and three times on the lemniscate, and loses the fast lemniscate") in text
-    assert "the step budget runs out on about half its steps" in text
+            "high on the square and three times on the lemniscate, and loses the fast lemniscate (three times the "
+            "PI's error)") in text
+    assert "the step budget runs out on two steps in five" in text
     delay = "delay_0.05s"
     assert _settled("circle", delay, "mpc-fast") < min(_settled("circle", delay, k) for k in ("mpc", "mpc+obs", "pi"))
     for t, low, high in (("s_curve", 1.2, 1.5), ("square", 2.2, 2.8), ("lemniscate", 2.7, 3.2)):
         assert low <= _settled(t, delay, "mpc-fast") / _settled(t, delay, "pi") <= high, t
     fast = _settled("fast_lemniscate", delay, "mpc-fast")  # lost: tenths of a metre, a multiple of the others'
     assert fast > 0.1 and fast > 2 * max(_settled("fast_lemniscate", delay, k) for k in ("mpc", "pi")), fast
+    assert 2.7 <= fast / _settled("fast_lemniscate", delay, "pi") <= 3.3, fast
     row = _results_row("mpc_vs_pi.md", f"| fast_lemniscate | {delay} | mpc-fast | 0 |")
-    assert 0.4 <= int(row[4]) / int(row[6]) <= 0.6, row  # over budget, of the run's steps: about half
+    assert 0.35 <= int(row[4]) / int(row[6]) <= 0.45, row  # over budget, of the run's steps: two in five
 
 
 def test_every_figure_of_the_matrix_prose_is_pinned():
