@@ -61,7 +61,8 @@ from mecanum_mpc.control.nmpc import DEFAULT_OBSERVER_GAIN, TrackingOCP
 
 RESULTS = Path(__file__).resolve().parent / "results"
 # 100 Hz with a 1 s preview on the default non-uniform grid and the default step budget: the solver
-# `mecanum-mpc codegen --dt 0.01 --preview 1.0` generates (a deadline of DEADLINE_FRACTION of the period)
+# `mecanum-mpc codegen --dt 0.01 --preview 1.0` generates (PREVIEW_ITERATIONS QP iterations a step and a deadline
+# of DEADLINE_FRACTION of the period)
 FAST_DT, FAST_PREVIEW = 0.01, 1.0
 FAST_PROBLEM = codegen.preview_problem(FAST_DT, FAST_PREVIEW)
 FAST_N = FAST_PROBLEM["horizon"]
@@ -402,7 +403,8 @@ def report(rows: list[dict], run: dict, wall: float, load: tuple[float, ...]) ->
         f"- `mpc-fast`: the generated solver at {1 / FAST_DT:.0f} Hz, dt = {FAST_DT} s, with a {FAST_PREVIEW:g} s "
         f"preview on the default non-uniform grid ({FAST_N} intervals: "
         + ", ".join(f"{n} x {h:g}" for h, n in _runs(FAST_PROBLEM["intervals"])) + " s) and the default step budget "
-        f"(a deadline of {FAST_BUDGET.deadline * 1e3:g} ms on the step's own clock): the solver "
+        f"({FAST_BUDGET.iterations} QP iteration a step, a deadline of {FAST_BUDGET.deadline * 1e3:g} ms on the "
+        "step's own clock): the solver "
         f"`mecanum-mpc codegen --dt {FAST_DT:g} --preview {FAST_PREVIEW:g}` generates. With the input reference and "
         f"the disturbance observer (gain {FAST_GAIN}: the gain is per step, the observer's time constant "
         "-dt / ln(1 - g); this one keeps the 20 Hz default's, 72 ms, and with it the same noise gain, which grows "

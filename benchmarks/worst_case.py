@@ -11,7 +11,8 @@ Controllers (all generated "daqp" route, default problem with the input referenc
 Each runs with no budget; with the budget ``--budget-fraction`` of its period as a deadline (and an iteration
 budget of ``--budget-iterations``); with a tight deadline of ``--tight-factor`` times the median step of its
 unbounded runs, measured first in the same run (the quasi-fixed step time, and its cost in tracking); and with
-one QP iteration a step (``one``: at most one held-row solve or DAQP iteration, whatever the machine). The stress set, on the lemniscate: offset starts of 0.5, 1 and
+one QP iteration a step and the same deadline (``one``: at most one held-row solve or DAQP iteration, whatever the
+machine; the budget ``codegen --preview`` sets). The stress set, on the lemniscate: offset starts of 0.5, 1 and
 2 m (and 0.2 rad) at rest; a start moving at 2.4 m/s (above the wheel-speed limit's 2 m/s) from the 0.3 m
 offset; a 1 m jump of the reference at t = 10 s; the plant applying the torques 0.05 s late (uncompensated).
 
@@ -186,7 +187,7 @@ def main() -> None:
                 "none": StepBudget(), "budget": StepBudget(args.budget_iterations, args.budget_fraction * ocp.dt)}
             if args.tight_factor > 0:
                 budgets["tight"] = None  # set from the unbounded runs' median below
-            budgets["one"] = StepBudget(1, None)
+            budgets["one"] = StepBudget(1, args.budget_fraction * ocp.dt)
             if args.budget_only:
                 del budgets["none"]
             for bname, budget in budgets.items():
@@ -231,7 +232,8 @@ def report(meta: dict[str, Any], rows: dict[str, Any]) -> str:
         f"{meta['budget_fraction']:g} x the period and {meta['budget_iterations']} QP iterations per step; tight: a "
         f"deadline of {meta['tight_factor']:g} x the median step of the unbounded runs ("
         + ", ".join(f"{k} {v * 1e3:.3f} ms" for k, v in meta["tight_deadline_s"].items())
-        + "); one: one QP iteration per step (one held-row solve or one DAQP iteration). "
+        + "); one: one QP iteration per step (one held-row solve or one DAQP iteration) and the same deadline as "
+        "budget, the default of `codegen --preview`. "
         f"QP route: {meta.get('route', 'daqp')}.",
         "",
         "Grids: " + "; ".join(f"{k} N = {v['horizon']}, dt = {v['dt']:g} s, preview {v['preview']:g} s"

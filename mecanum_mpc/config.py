@@ -487,7 +487,7 @@ def default_toml() -> str:
                      "# (codegen --preview); default: none, the uniform grid of [ocp] horizon.",
                      "# preview =    (default: none)",
                      "# budget: the step's bound, a table [codegen.budget] of iterations (QP iterations over the step)",
-                     "# and deadline (s on the step's clock); default: none (with a preview, a deadline of 0.4 dt).",
+                     "# and deadline (s on the step's clock); default: none (with a preview, 1 and 0.4 dt).",
                      "# [codegen.budget]",
                      "# qp_options: the route's options, a table [codegen.qp_options]; default: none",
                      "# [codegen.qp_options]"]

@@ -12,9 +12,9 @@ from mecanum_mpc.control.nmpc import preview_grid
 
 
 def test_the_budget_defaults_to_a_fraction_of_the_period_and_takes_what_is_given():
-    assert codegen.preview_budget(0.01) == StepBudget(iterations=None, deadline=0.4 * 0.01)
+    assert codegen.preview_budget(0.01) == StepBudget(iterations=1, deadline=0.4 * 0.01)
     assert codegen.preview_budget(0.005, iterations=300) == StepBudget(iterations=300, deadline=0.002)
-    assert codegen.preview_budget(0.01, deadline=None) == StepBudget()  # given: none
+    assert codegen.preview_budget(0.01, iterations=None, deadline=None) == StepBudget()  # given: none
     with pytest.raises(ValueError, match=r"\['deadlin'\] are not among: iterations, deadline"):
         codegen.preview_budget(0.01, deadlin=0.003)
 

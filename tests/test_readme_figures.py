@@ -262,7 +262,7 @@ def test_every_figure_of_the_matrix_prose_is_pinned():
     numbers = set(re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e-?\d+)?", prose))
     assert numbers <= settings | pinned, numbers - settings - pinned
     for setting in ("N = 20, dt = 0.05 s", "100 Hz, dt = 0.01 s, with a 1 s preview", "(27 intervals:",
-                    "(a deadline of 4 ms", "`mecanum-mpc codegen --dt 0.01 --preview 1`", "23 s", "end at 20 s", "t >= 5 s", "at 200 Hz",
+                    "(1 QP iteration a step, a deadline of 4 ms", "`mecanum-mpc codegen --dt 0.01 --preview 1`", "23 s", "end at 20 s", "t >= 5 s", "at 200 Hz",
                     "'mass', 1.3), ('inertia', 0.8)", "'delay': 0.05"):
         assert setting in MATRIX, setting
 

@@ -34,8 +34,8 @@ def add_parser(sub: Any) -> None:
                     "0.01 or 0.005 with a longer horizon for 100-200 Hz)")
     cg.add_argument("--preview", type=positive_float("preview"), default=None,
                     help="look this far ahead, s, on the default non-uniform grid: --dt intervals first, longer ones "
-                    "later (e.g. --dt 0.01 --preview 1.0: 27 intervals); with it, a step deadline of 0.4 dt unless "
-                    "--budget-time says otherwise. Without it, --horizon intervals of --dt")
+                    "later (e.g. --dt 0.01 --preview 1.0: 27 intervals); with it, one QP iteration a step and a deadline of "
+                    "0.4 dt unless --budget-iterations, --budget-time say otherwise. Without it, --horizon intervals of --dt")
     cg.add_argument("--route", choices=("daqp", "hpipm"), default=None,
                     help="the QP route (default daqp; overrides the config's [codegen] route)")
     cg.add_argument("--qp-option", action="append", default=[], metavar="KEY=VALUE",
@@ -113,8 +113,10 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--preview {preview!r}: {exc}") from None
     ocp = config.tracking_ocp(MecanumModel(load_params(args.params)), **{k: v for k, v in flags.items() if v is not None})
     budget = dict(settings.get("budget", {}))
-    if preview is not None and "deadline" not in budget:
-        budget["deadline"] = preview_budget(ocp.dt).deadline
+    if preview is not None:  # the preview solver's budget where the config file does not set one
+        default = preview_budget(ocp.dt)
+        budget.setdefault("deadline", default.deadline)
+        budget.setdefault("iterations", default.iterations)
     if args.budget_iterations is not None:
         budget["iterations"] = args.budget_iterations or None
     if args.budget_time is not None:

@@ -14,7 +14,7 @@ from .generate import DEFAULT_QP_OPTIONS, HPIPM_MODES, PLANT_SUBSTEPS, generate
 from .layout import CFLAGS, EXAMPLE_NAME, LIBRARY_NAME, MANIFEST_NAME, QP_SOLVERS, STATUS_TEXT, casadi_paths
 from .est_loader import CompiledEKF, load_estimator
 from .loader import CompiledNMPC, load
-from .preview import DEADLINE_FRACTION, preview_budget, preview_problem
+from .preview import DEADLINE_FRACTION, PREVIEW_ITERATIONS, preview_budget, preview_problem
 
 __all__ = [
     "QP_SOLVERS",
@@ -35,6 +35,7 @@ __all__ = [
     "PLANT_SUBSTEPS",
     "CFLAGS",
     "DEADLINE_FRACTION",
+    "PREVIEW_ITERATIONS",
     "preview_problem",
     "preview_budget",
 ]

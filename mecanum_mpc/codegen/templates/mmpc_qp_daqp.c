@@ -48,6 +48,7 @@
 #define HELD_DAQP 0   /* held_solve: the step goes to DAQP */
 #define HELD_SOLVED 1 /* held_solve: the QP's optimum */
 #define HELD_CUT 2    /* held_solve: the budget ran out; the last iterate */
+#define HELD_SOFT 3   /* held_solve: the hard problem's optimum, but a wheel row needs its slack */
 #ifndef MMPC_WARM_FRACTION
 #define MMPC_WARM_FRACTION 0.8 /* the share of the time left that factoring the warm rows may take */
 #endif
@@ -74,12 +75,13 @@ struct mmpc_route {
     int row_of_cand[MCAND];
     double v[NV_MAX + 1], lam[MDQ_MAX + 1], y[NY];
     int ny_eff; /* LDP variables y that DAQP sees (the stages up to the last candidate row's) */
-    int soft_hint; /* the previous step needed slacks: start with them */
     /* the previous step's active rows, for the warm start */
     int warm_n;
     int warm_type[MCAND], warm_stage[MCAND], warm_idx[MCAND], warm_lower[MCAND];
     /* a primal-feasible solution of the step (the hard rows' optimum when the soft problem is solved next) */
     double feas_u[NH * NU], feas_z[(NH + 1) * NZ];
+    /* the held-row iteration's last iterate when it hands the step to DAQP: a cut DAQP solve falls back on it */
+    double iter_u[NH * NU], iter_z[(NH + 1) * NZ];
     int rounds;    /* DAQP solves of the step */
     int same_time; /* the warm rows belong to the next solve's own stages (mmpc_warm_start) */
     /* what a round's set-up (assembly, the warm working set's factorization) costs on this machine, s: the
@@ -428,10 +430,11 @@ static int ldp_solve(mmpc_route *q, const mmpc_solver *s, int soft, int *iters)
         /* the step's budget covers every round: what is left of it caps this solve, the deadline is checked
          * before it (usol, zsol keep the last completed round's trajectory, or the unconstrained optimum) */
         left = mmpc_budget_iterations_left(s, *iters);
-        /* a round only when its set-up (the largest seen, in thread CPU time: what the work costs without
-         * preemption) fits before the deadline; a step cut before its first round hands its successor the
-         * unconstrained optimum's start (mmpc_route_solve), which the held rows then work from */
-        if (s->budget_time > 0.0 && s->budget_time - (mmpc_clock_s() - s->t_start) <= q->est_setup[soft])
+        /* a new round only when its set-up (the largest seen, in thread CPU time: what the work costs without
+         * preemption) fits before the deadline; the step's first round always runs when the held rows gave no
+         * iterate (mmpc_route_solve), so that every step makes progress, its warm rows cut to what fits */
+        if (q->rounds > 0 && s->budget_time > 0.0 &&
+            s->budget_time - (mmpc_clock_s() - s->t_start) <= q->est_setup[soft])
             return OUT_OF_BUDGET;
         if (left <= 0)
             return OUT_OF_BUDGET;
@@ -573,8 +576,10 @@ static void release_pushing(mmpc_route *q, const mmpc_solver *s, int w)
  * first iterate) is in ric.uu, zu. Returns HELD_SOLVED then (the plan in usol, zsol); HELD_CUT when the budget
  * stops it after an iterate (with a deadline, a solve starts only when its cost, the largest seen, fits): the
  * last iterate in usol, zsol, the rows it would hold next in held_u, held_w, for the next step to go on from;
- * HELD_DAQP when the step goes to DAQP: no settling within MMPC_HELD_ITER solves, a wheel row that needs its
- * slack, a solve that fails (a reduced Huu_k not positive), or the budget before any iterate. Rows that leave a
+ * HELD_SOFT when it settles on the hard problem's optimum but a wheel row needs its slack (that optimum is
+ * primal feasible: the soft problem's DAQP solve starts from its rows and falls back on it); HELD_DAQP when the
+ * step goes to DAQP: no settling within MMPC_HELD_ITER solves, a solve that fails (a reduced Huu_k not positive),
+ * or the budget before any iterate. Rows that leave a
  * stage no room are released as they show (the torques that push a held wheel past its limit; those of a stage
  * whose dependent rows pile up on the stages before). */
 static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters, int at_hand)
@@ -657,7 +662,7 @@ static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters, int at_hand)
     }
     for (i = 0; i < (NH + 1) * NW; i++)
         if (q->held_w[i] && q->mu_w[i] > MMPC_SLACK_L1 * (1.0 - 1e-9))
-            return HELD_DAQP;
+            return HELD_SOFT;
     return HELD_SOLVED;
 }
 
@@ -673,12 +678,12 @@ static int riccati_timed(mmpc_route *q, const mmpc_solver *s)
 
 /* Whether the budget leaves DAQP room for a round: an iteration, and with a deadline the time for the
  * unconstrained recursion (unless done) and a round's set-up, at the largest costs seen. */
-static int daqp_fits(const mmpc_route *q, const mmpc_solver *s, int iters, int have_ric)
+static int daqp_fits(const mmpc_route *q, const mmpc_solver *s, int iters, int have_ric, int soft)
 {
     if (mmpc_budget_iterations_left(s, iters) <= 0)
         return 0;
     return s->budget_time <= 0.0 ||
-           s->budget_time - (mmpc_clock_s() - s->t_start) > (have_ric ? 0.0 : q->est_ric) + q->est_setup[0];
+           s->budget_time - (mmpc_clock_s() - s->t_start) > (have_ric ? 0.0 : q->est_ric) + q->est_setup[soft];
 }
 
 /* A cut iterate's plan made safe: its torques within the limits and its states their trajectory from z0 through
@@ -722,6 +727,7 @@ static int finish(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info 
 int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_info *info)
 {
     int i, flag, iters = 0, soft = 0, need_soft = 0, have_feasible = 0, budget = 0, nwarm, held, have_ric = 0;
+    int have_iterate;
     q->rounds = 0;
     q->est_setup[0] *= 0.95; /* costs seen long ago count less: the estimate follows the machine */
     q->est_setup[1] *= 0.95;
@@ -729,17 +735,32 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     q->est_iter *= 0.95;
     q->est_held *= 0.95;
     q->est_ric *= 0.95;
-    soft = MMPC_SOFT && q->soft_hint;
     nwarm = warm_rows(q);
     q->same_time = 0;
     /* the unconstrained optimum: the held rows' first iterate when there are no warm rows, and DAQP's variables */
-    if ((soft || nwarm == 0) && !(have_ric = riccati_timed(q, s)))
+    if (nwarm == 0 && !(have_ric = riccati_timed(q, s)))
         return MMPC_QP_NAN;
-    held = soft ? HELD_DAQP : held_solve(q, s, &iters, nwarm == 0);
+    held = held_solve(q, s, &iters, nwarm == 0);
+    if (held == HELD_SOFT) {
+        /* the hard problem's optimum, primal feasible with every slack 0: the soft LDP starts from its rows, and
+         * a cut step returns it */
+        memcpy(q->feas_u, q->ric.usol, sizeof(q->feas_u));
+        memcpy(q->feas_z, q->ric.zsol, sizeof(q->feas_z));
+        memcpy(q->warm_u, q->held_u, sizeof(q->warm_u));
+        memcpy(q->warm_w, q->held_w, sizeof(q->warm_w));
+        have_feasible = 1;
+        soft = 1;
+        held = daqp_fits(q, s, iters, have_ric, 1) ? HELD_DAQP : HELD_CUT;
+    }
     /* the held rows did not settle: DAQP solves the step when the budget leaves it room, else the step ends with
      * the held iteration's last iterate, as when the budget stops the iteration itself */
-    if (held == HELD_DAQP && !soft && q->have_iterate && !daqp_fits(q, s, iters, have_ric))
+    if (held == HELD_DAQP && !soft && q->have_iterate && !daqp_fits(q, s, iters, have_ric, 0))
         held = HELD_CUT;
+    have_iterate = held == HELD_DAQP && q->have_iterate;
+    if (have_iterate) {
+        memcpy(q->iter_u, q->ric.usol, sizeof(q->iter_u));
+        memcpy(q->iter_z, q->ric.zsol, sizeof(q->iter_z));
+    }
     if (held != HELD_DAQP) {
         if (held == HELD_CUT)
             clip_and_roll(q, s);
@@ -751,7 +772,6 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         info->qp_rounds = 0;
         info->max_slack = 0.0;
         memset(s->slack, 0, sizeof(s->slack));
-        q->soft_hint = 0;
         q->warm_n = 0;
         for (i = 0; i < NH * NU + (NH + 1) * NW; i++) {
             const int w = i >= NH * NU, j = w ? i - NH * NU : i;
@@ -768,9 +788,9 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     }
     if (!have_ric && !riccati_timed(q, s))
         return MMPC_QP_NAN;
-    if (!daqp_fits(q, s, iters, 1)) {
-        /* no room for a round (nor its candidate rows): the unconstrained optimum, its torques within the limits;
-         * the next step starts from it, its held rows from what it violates */
+    if (mmpc_budget_iterations_left(s, iters) <= 0) {
+        /* no iteration left for a round (nor its candidate rows): the unconstrained optimum, its torques within the
+         * limits; the next step starts from it, its held rows from what it violates */
         memcpy(q->ric.usol, q->ric.uu, sizeof(q->ric.usol));
         clip_and_roll(q, s);
         info->iterations += iters;
@@ -780,7 +800,6 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         info->max_slack = 0.0;
         memset(s->slack, 0, sizeof(s->slack));
         q->warm_n = 0;
-        q->soft_hint = 0;
         return finish(q, s, x_hat, info, 1);
     }
     /* DAQP's candidates: the warm rows, then what the unconstrained optimum violates */
@@ -823,13 +842,15 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
         if (have_feasible) {
             memcpy(q->ric.usol, q->feas_u, sizeof(q->feas_u));
             memcpy(q->ric.zsol, q->feas_z, sizeof(q->feas_z));
-        } else if (q->rounds == 0) {
-            clip_and_roll(q, s); /* the unconstrained optimum, its torques within the limits */
+        } else {
+            /* the held iteration's iterate (closer to the optimum than a round over a subset of the rows, which
+             * can break the others far), else the last round's or the unconstrained optimum; torques clipped */
+            if (have_iterate)
+                memcpy(q->ric.usol, q->iter_u, sizeof(q->iter_u));
+            clip_and_roll(q, s);
         }
-        q->soft_hint = soft;
     } else if (flag <= 0) {
         q->warm_n = 0;
-        q->soft_hint = 0;
         if (flag == -1)
             return MMPC_QP_INFEASIBLE;
         if (flag == NO_ROOM)
@@ -841,8 +862,6 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     /* slacks (soft): s = sigma / sqrt(2 rho2) - rho1 / (2 rho2) >= 0 */
     memset(s->slack, 0, sizeof(s->slack));
     info->max_slack = 0.0;
-    if (!budget)
-        q->soft_hint = 0;
     if (soft && !budget)
         for (i = 0; i < q->ncand; i++)
             if (q->cand_type[i] == ROW_W) {
@@ -852,8 +871,6 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
                 s->slack[(q->cand_stage[i] - 1) * NW + q->cand_idx[i]] = sl;
                 if (sl > info->max_slack)
                     info->max_slack = sl;
-                if (sl > 0.0)
-                    q->soft_hint = 1;
             }
     /* the active rows, for the next step's warm start; a step cut before any DAQP round, whose held rows gave no
      * iterate either, made no progress from its warm rows: the next starts from the unconstrained optimum */
@@ -909,5 +926,4 @@ void mmpc_route_same_time(mmpc_route *q) { q->same_time = 1; }
 void mmpc_route_step_failed(mmpc_route *q)
 {
     q->warm_n = 0;
-    q->soft_hint = 0;
 }
