@@ -66,8 +66,8 @@ def test_the_matrix_states_both_controllers_within_twice_the_ekf_error():
     got = {k: _ratios(f"realistic_sensing, {k}, tracking over the EKF's own error")["lemniscate"]
            for k in ("mpc", "mpc-fast", "pi")}
     assert all(q <= 2 for q in got.values()), got
-    assert "1.11 for `mpc`, 1.00 for `mpc-fast`, 0.99 for the PI, all within twice it" in BULLET
-    assert (f"{got['mpc']:.2f}", f"{got['mpc-fast']:.2f}", f"{got['pi']:.2f}") == ("1.11", "1.00", "0.99")
+    assert "1.10 for `mpc`, 1.00 for `mpc-fast`, 0.99 for the PI, all within twice it" in BULLET
+    assert (f"{got['mpc']:.2f}", f"{got['mpc-fast']:.2f}", f"{got['pi']:.2f}") == ("1.10", "1.00", "0.99")
     # the ratio column is the quotient of the two error columns (an independent recount)
     for (t, c, k), r in _table().items():
         if r["EKF [mm]"] != "n/a":
@@ -85,35 +85,30 @@ def test_the_readme_sensing_bullet_is_the_results_file():
     through = _ratios("mpc, through the EKF"), _ratios("mpc-fast, through the EKF"), _ratios("pi, through the EKF")
     assert "thousands to tens of thousands of times its full-state error" in BULLET
     assert min(r["lemniscate"] for r in through) >= 1000 and 10000 <= max(r["lemniscate"] for r in through) < 1e5
-    # "On the square the 20 Hz MPC, about sixfold, as with the full state ... about five times the estimate's (the
-    # PI's thirty times), and the sensing changes it by a few per cent at most; the 100 Hz MPC's error doubles
-    # through the EKF, still less than half the PI's"
-    assert "On the square the 20 Hz MPC, about sixfold, as with the full state" in BULLET
+    # "On the square the MPCs (the 20 Hz and the 100 Hz tied), about sixfold, as with the full state ... about five
+    # times the estimate's (the PI's thirty times), and the sensing changes it by a few per cent at most"
+    assert "On the square the MPCs (the 20 Hz and the 100 Hz tied), about sixfold, as with the full state" in BULLET
     assert 5 <= 1 / _ratios("realistic_sensing, mpc / pi")["square"] <= 7
+    assert 5 <= 1 / _ratios("realistic_sensing, mpc-fast / pi")["square"] <= 7
+    slow, quick = (float(table["square", "realistic_sensing", k]["tracking [mm]"]) for k in ("mpc", "mpc-fast"))
+    assert max(slow, quick) <= 1.1 * min(slow, quick)  # tied
     assert 4 <= _ratios("realistic_sensing, mpc, tracking over")["square"] <= 6
     assert "about five times the estimate's (the PI's thirty times)" in BULLET
     assert 25 <= _ratios("realistic_sensing, pi, tracking over")["square"] <= 35
     assert "the sensing changes it by a few per cent at most" in BULLET
-    assert all(0.95 <= r["square"] <= 1.05 for r in (through[0], through[2]))  # mpc, pi
-    assert "the 100 Hz MPC's error doubles through the EKF, still less than half the PI's" in BULLET
-    assert 1.8 <= through[1]["square"] <= 2.5 and _ratios("realistic_sensing, mpc-fast / pi")["square"] < 0.5
-    # "On the slip plant the 20 Hz MPC: the PI's error is about six times its own on the lemniscate and five times
-    # on the square"; "The 100 Hz MPC lost the slipping lemniscate in this run, on a loaded machine (its step budget
-    # ran out at almost every step and it ended about a tenth of a metre off; the deadline is on the wall clock), and
-    # settles between the two on the slipping square. There the EKF also underrates its own error (mean NEES in the
-    # hundreds to thousands)"
-    assert "the PI's error is about six times its own on the lemniscate and five times on the square" in BULLET
+    assert all(0.95 <= r["square"] <= 1.05 for r in through)
+    # "On the slip plant the MPCs: the PI's error is about six times the 20 Hz MPC's on the lemniscate and five
+    # times on the square ...; the 100 Hz MPC settles lowest on the slipping lemniscate, at the estimate's own
+    # error, and between the two on the slipping square. There the EKF also underrates its own error (mean NEES in
+    # the hundreds to thousands)"
+    assert "the PI's error is about six times the 20 Hz MPC's on the lemniscate and five times on the square" in BULLET
     slip = _ratios("realistic_sensing_slip, mpc / pi")
     assert 5.5 <= 1 / slip["lemniscate"] <= 6.5 and 4.5 <= 1 / slip["square"] <= 5.5, slip
     fast = _ratios("realistic_sensing_slip, mpc-fast / pi")
+    assert "the 100 Hz MPC settles lowest on the slipping lemniscate, at the estimate's own error, and between the two" in BULLET
+    assert fast["lemniscate"] < slip["lemniscate"], (fast, slip)  # lowest
+    assert float(table["lemniscate", "realistic_sensing_slip", "mpc-fast"]["tracking / EKF"]) <= 1.1
     assert slip["square"] < fast["square"] < 1, (fast, slip)  # between the two
-    row = table["lemniscate", "realistic_sensing_slip", "mpc-fast"]
-    steps = float(re.search(r"(\d+(?:\.\d+)?) s from the default start", RESULTS).group(1)) / 0.01  # at 100 Hz
-    assert "lost the slipping lemniscate in this run, on a loaded machine (its step budget ran out at almost" in BULLET
-    assert int(row["over budget"]) >= 0.95 * steps, row
-    assert "about a tenth of a metre off; the deadline is on the wall clock), and settles between the two" in BULLET
-    assert float(re.search(r"load average (\d+(?:\.\d+)?) at the start", RESULTS).group(1)) >= 4  # 2 cores
-    assert 70 <= float(row["tracking [mm]"]) <= 150 and fast["lemniscate"] > 10, row
     assert "mean NEES in the hundreds to thousands" in BULLET
     assert all(100 <= float(table["square", "realistic_sensing_slip", k]["mean NEES"]) <= 9999
                for k in ("mpc", "mpc-fast", "pi"))

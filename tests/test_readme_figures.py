@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mecanum_mpc import MecanumModel, TrackingOCP, metrics, sweep, trajectory
+from mecanum_mpc import MecanumModel, TrackingOCP, codegen, metrics, sweep, trajectory
+from mecanum_mpc.control.base import StepBudget
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text(encoding="utf-8")
@@ -205,8 +206,10 @@ def test_the_observer_figures_are_the_results_file():
     factor = _settled("lemniscate", "rigid_body_plant", "mpc") / _settled("lemniscate", "rigid_body_plant", "mpc+obs")
     assert abs(factor / 20 - 1) <= 0.1, factor
     assert "`mpc-fast`: the generated solver at 100 Hz with a 1 s preview on the default grid (27 intervals) and the " \
-           "default step budget, a 4 ms deadline (what `codegen --dt 0.01 --preview 1.0` generates), with the " \
-           "observer at the same 72 ms time constant (gain 0.13)" in re.sub(r"\n\s*", " ", MATRIX_SECTION)
+           "default step budget, one QP iteration a step and a 4 ms deadline (what `codegen --dt 0.01 --preview 1.0` " \
+           "generates), with the observer at the same 72 ms time constant (gain 0.13)" in re.sub(r"\n\s*", " ",
+                                                                                               MATRIX_SECTION)
+    assert codegen.preview_budget(0.01) == StepBudget(iterations=1, deadline=0.004)
     assert round(1 - 0.5 ** (0.01 / 0.05), 2) == 0.13 and round(-0.05 / math.log(1 - 0.5) * 1e3) == 72
     assert "gain 0.13" in MATRIX and "(gain 0.5)" in MATRIX
 
@@ -227,36 +230,45 @@ def test_the_where_each_wins_bullets_are_the_results_file():
         pi = _settled(t, heavy, "pi")
         assert 5 <= pi / _settled(t, heavy, "mpc+rls") <= 7.5 and pi / _settled(t, heavy, "mpc-fast+rls") >= 100, t
         assert min(_settled(t, heavy, k) for k in ("mpc", "mpc+obs", "mpc-fast")) > pi, t
-    # "Measurement noise: the fast MPC (on the fast lemniscate tied with the 20 Hz one)"
-    assert "**Measurement noise**: the fast MPC (on the fast lemniscate tied with the 20 Hz one)" in text
+    # "Measurement noise: the fast MPC (on the square tied with the 20 Hz one, which is lowest on the fast
+    # lemniscate)"
+    assert ("**Measurement noise**: the fast MPC (on the square tied with the 20 Hz one, which is lowest on the fast "
+            "lemniscate)") in text
     for t in sweep.TRAJECTORIES:
         fast, slow = _settled(t, "noise", "mpc-fast"), _settled(t, "noise", "mpc")
         others = [_settled(t, "noise", k) for k in ("mpc", "mpc+obs", "pi")]
-        assert (max(fast, slow) <= 1.1 * min(fast, slow)) if t == "fast_lemniscate" else fast < min(others), t
-    # "The fast MPC ... settles lowest of all on the circle, a third higher than the PI on the s-curve, two and a
-    # half times as high on the square and three times on the lemniscate, and loses the fast lemniscate (three
-    # times the PI's error): there ... the step budget runs out on two steps in five"
-    assert ("settles lowest of all on the circle, a third higher than the PI on the s-curve, two and a half times as "
-            "high on the square and three times on the lemniscate, and loses the fast lemniscate (three times the "
-            "PI's error)") in text
-    assert "the step budget runs out on two steps in five" in text
+        if t == "square":
+            assert max(fast, slow) <= 1.1 * min(fast, slow) and min(fast, slow) < min(others[1:]), t
+        elif t == "fast_lemniscate":
+            assert slow < min(fast, *others[1:]), t
+        else:
+            assert fast < min(others), t
+    # "The fast MPC ... settles lowest on the circle and on the s-curve (there tied with the 20 Hz MPC), ties the PI
+    # on the lemniscate, and settles a tenth above the PI on the square and three tenths above it on the fast
+    # lemniscate: its QPs stay hard, and its one QP iteration a step runs out on four steps in five and more there"
+    assert ("settles lowest on the circle and on the s-curve (there tied with the 20 Hz MPC), ties the PI on the "
+            "lemniscate, and settles a tenth above the PI on the square and three tenths above it on the fast "
+            "lemniscate") in text
+    assert "its one QP iteration a step runs out on four steps in five and more there" in text
     delay = "delay_0.05s"
-    assert _settled("circle", delay, "mpc-fast") < min(_settled("circle", delay, k) for k in ("mpc", "mpc+obs", "pi"))
-    for t, low, high in (("s_curve", 1.2, 1.5), ("square", 2.2, 2.8), ("lemniscate", 2.7, 3.2)):
+    others = ("mpc", "mpc+obs", "pi")
+    assert _settled("circle", delay, "mpc-fast") < min(_settled("circle", delay, k) for k in others)
+    fast, slow = _settled("s_curve", delay, "mpc-fast"), _settled("s_curve", delay, "mpc")
+    assert max(fast, slow) <= 1.1 * min(fast, slow) and min(fast, slow) < min(_settled("s_curve", delay, k)
+                                                                                for k in others[1:])
+    for t, low, high in (("lemniscate", 0.9, 1.1), ("square", 1.05, 1.15), ("fast_lemniscate", 1.25, 1.35)):
         assert low <= _settled(t, delay, "mpc-fast") / _settled(t, delay, "pi") <= high, t
-    fast = _settled("fast_lemniscate", delay, "mpc-fast")  # lost: tenths of a metre, a multiple of the others'
-    assert fast > 0.1 and fast > 2 * max(_settled("fast_lemniscate", delay, k) for k in ("mpc", "pi")), fast
-    assert 2.7 <= fast / _settled("fast_lemniscate", delay, "pi") <= 3.3, fast
-    row = _results_row("mpc_vs_pi.md", f"| fast_lemniscate | {delay} | mpc-fast | 0 |")
-    assert 0.35 <= int(row[4]) / int(row[6]) <= 0.45, row  # over budget, of the run's steps: two in five
+    for t in ("square", "fast_lemniscate"):
+        row = _results_row("mpc_vs_pi.md", f"| {t} | {delay} | mpc-fast | 0 |")
+        assert int(row[4]) >= 0.75 * int(row[6]), row  # over budget, of the run's steps: four in five and more
 
 
 def test_every_figure_of_the_matrix_prose_is_pinned():
     # the numbers of the MPC-vs-PI section outside its table, each pinned above or a setting of the matrix that
     # benchmarks/compare_mpc_pi.py states in the results file
     settings = {"5", "7", "30", "20", "0.05", "23", "1", "100", "27", "4", "72", "0.13", "0.5", "200", "03"}
-    pinned = {"30", "12", "6", "14", "4", "1", "3", "10",  # the win counts
-              "1.11", "1.00", "0.99"}  # the sensing bullet's: tests/test_matrix_sensing.py
+    pinned = {"30", "12", "6", "15", "5", "1", "3", "10",  # the win counts
+              "1.10", "1.00", "0.99"}  # the sensing bullet's: tests/test_matrix_sensing.py
     prose = "\n".join(line for line in MATRIX_SECTION.splitlines() if not line.startswith("|"))
     prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)", "", prose)
     numbers = set(re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e-?\d+)?", prose))
