@@ -156,6 +156,18 @@ def test_a_controller_that_fails_every_step_ends_the_run_with_status_3(tmp_path)
     assert data["failures"] == data["steps"] == 20
 
 
+def test_a_run_whose_budget_runs_out_every_step_is_written_not_ended_with_status_3(tmp_path):
+    # a step whose budget ran out applied its best input (budget_exhausted): degraded, not failed
+    config = tmp_path / "budget.toml"
+    config.write_text("[solver.budget]\niterations = 1\n")  # one OSQP iteration a step: every step is cut
+    out = tmp_path / "run.json"
+    r = cli("track", "--config", str(config), "--duration", "1", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert data["steps_over_budget"] == data["failures"] == data["steps"] == 20
+    assert "budget_exhausted 20" in r.stderr
+
+
 def test_ctrl_c_ends_a_run_with_status_130_and_writes_nothing(tmp_path):
     import signal
 

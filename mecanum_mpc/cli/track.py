@@ -28,6 +28,7 @@ from ._common import (
     progress_bar,
     write_json,
 )
+from ..control.base import BUDGET_STATUS
 from . import _scenario
 from ._report import format_header, format_table, format_verdict, run_metadata, run_warnings
 
@@ -339,7 +340,9 @@ def run(args: argparse.Namespace, controllers: Sequence[str]) -> int:
             with progress_bar(args, f"{case.controller} run") as bar:
                 res = simulate_case(case, keep_predictions=_keeps_predictions(args, case), progress=bar)
             logger.info("%s ran in %.1f s", case.controller, time.perf_counter() - start)
-            if res.failures == res.t_u.size and res.t_u.size and not args.keep_going:
+            # a step whose budget ran out applied its best input: a degraded step, not a failed one
+            failed = res.failures - res.info.status_counts().get(BUDGET_STATUS, 0)
+            if failed == res.t_u.size and res.t_u.size and not args.keep_going:
                 counts = ", ".join(f"{status}: {n}" for status, n in res.info.status_counts().items())
                 raise RunFailed(f"the {case.controller} failed every one of its {res.t_u.size} control steps "
                                 f"({counts}); nothing written (--keep-going writes the results anyway)")
