@@ -80,8 +80,9 @@ struct mmpc_route {
     int warm_type[MCAND], warm_stage[MCAND], warm_idx[MCAND], warm_lower[MCAND];
     /* a primal-feasible solution of the step (the hard rows' optimum when the soft problem is solved next) */
     double feas_u[NH * NU], feas_z[(NH + 1) * NZ];
-    /* the held-row iteration's last iterate when it hands the step to DAQP: a cut DAQP solve falls back on it */
-    double iter_u[NH * NU], iter_z[(NH + 1) * NZ];
+    /* the held-row iteration's last iterate's inputs when it hands the step to DAQP: a cut DAQP solve falls back
+     * on them (clip_and_roll rebuilds the states) */
+    double iter_u[NH * NU];
     int rounds;    /* DAQP solves of the step */
     int same_time; /* the warm rows belong to the next solve's own stages (mmpc_warm_start) */
     /* what a round's set-up (assembly, the warm working set's factorization) costs on this machine, s: the
@@ -757,10 +758,8 @@ int mmpc_route_solve(mmpc_route *q, mmpc_solver *s, const double *x_hat, mmpc_in
     if (held == HELD_DAQP && !soft && q->have_iterate && !daqp_fits(q, s, iters, have_ric, 0))
         held = HELD_CUT;
     have_iterate = held == HELD_DAQP && q->have_iterate;
-    if (have_iterate) {
+    if (have_iterate)
         memcpy(q->iter_u, q->ric.usol, sizeof(q->iter_u));
-        memcpy(q->iter_z, q->ric.zsol, sizeof(q->iter_z));
-    }
     if (held != HELD_DAQP) {
         if (held == HELD_CUT)
             clip_and_roll(q, s);
