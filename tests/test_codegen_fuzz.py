@@ -69,8 +69,8 @@ def fuzz_binary(tmp_path_factory):
         if name not in built:
             folder = tmp_path_factory.mktemp(f"fuzz_{name}") / "solver"
             codegen.generate(TrackingOCP(MecanumModel(), horizon=10), folder, **CONFIGS[name])
-            sources = [str(folder / f) for f in ("mmpc_solver.c", "mmpc_qp_daqp.c", "mmpc_riccati.c", "mmpc_held.c",
-                                                  "mmpc_model.c")]
+            sources = [str(folder / f) for f in ("mmpc_solver.c", "mmpc_qp_daqp.c", "mmpc_ldp.c", "mmpc_riccati.c",
+                                                  "mmpc_held.c", "mmpc_model.c")]
             binary = folder / "fuzz_mmpc"
             cmd = [GCC, "-std=c99", *SANITIZE, "-I", str(folder), "-I", str(folder / "qp" / "include"), "-o",
                    str(binary), str(DRIVER), *sources, str(folder / "qp" / "lib" / "libdaqpstat.a"), "-lm"]

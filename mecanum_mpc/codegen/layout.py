@@ -104,7 +104,7 @@ ROUTES: dict[QPRoute, Route] = {
             "slack per wheel row (sigma = sqrt(2 slack_l2) (s + slack_l1 / (2 slack_l2)) in the LDP)"
         ),
         rebuild="build DAQP for it (static, double precision; its headers under include/daqp/)",
-        helpers=("mmpc_riccati.c", "mmpc_riccati.h", "mmpc_held.c", "mmpc_held.h"),
+        helpers=("mmpc_ldp.c", "mmpc_daqp.h", "mmpc_riccati.c", "mmpc_riccati.h", "mmpc_held.c", "mmpc_held.h"),
     ),
     QPRoute.HPIPM: Route(
         source="mmpc_qp_hpipm.c",

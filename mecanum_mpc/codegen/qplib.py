@@ -260,7 +260,9 @@ def _read(route: Route, qp_solver: QPRoute, target: Target, source: _Source) -> 
                              f"target={target.value!r} ({machine_name(machine)})")
         files[route.folder_path(name)] = data
         libraries[route.folder_path(name)] = hashlib.sha256(data).hexdigest()
-    roots = [inc for inc in _LOCAL_INCLUDE.findall(render(route.source)) if not inc.startswith("mmpc_")]
+    # the library's headers the route's files include (its source, or a private header of its helpers)
+    included = (inc for name in (route.source, *route.helpers) for inc in _LOCAL_INCLUDE.findall(render(name)))
+    roots = list(dict.fromkeys(inc for inc in included if not inc.startswith("mmpc_")))
     headers = _headers(source, roots)
     absent = [name for name in roots if name not in headers]
     if absent:
