@@ -34,8 +34,9 @@ def add_parser(sub: Any) -> None:
                     "0.01 or 0.005 with a longer horizon for 100-200 Hz)")
     cg.add_argument("--preview", type=positive_float("preview"), default=None,
                     help="look this far ahead, s, on the default non-uniform grid: --dt intervals first, longer ones "
-                    "later (e.g. --dt 0.01 --preview 1.0: 27 intervals); with it, one QP iteration a step and a deadline of "
-                    "0.4 dt unless --budget-iterations, --budget-time say otherwise. Without it, --horizon intervals of --dt")
+                    "later (e.g. --dt 0.01 --preview 1.0: 27 intervals); with it, one QP iteration a step and a "
+                    "deadline of 0.4 dt unless --budget-iterations, --budget-time say otherwise. Without it, "
+                    "--horizon intervals of --dt")
     cg.add_argument("--route", choices=("daqp", "hpipm"), default=None,
                     help="the QP route (default daqp; overrides the config's [codegen] route)")
     cg.add_argument("--qp-option", action="append", default=[], metavar="KEY=VALUE",

@@ -69,6 +69,23 @@ static int own_rows(const mmpc_solver *s, int k, const signed char *hu, const si
     return n;
 }
 
+/* v less its projection on the first n columns of Q (NU x NU, orthonormal), Gram-Schmidt twice; beta (if not
+ * NULL) accumulates the coefficients. */
+static void orthogonalize(const double *Q, int n, double *v, double *beta)
+{
+    int pass, i, m;
+    for (pass = 0; pass < 2; pass++)
+        for (i = 0; i < n; i++) {
+            double dot = 0.0;
+            for (m = 0; m < NU; m++)
+                dot += Q[m + NU * i] * v[m];
+            for (m = 0; m < NU; m++)
+                v[m] -= dot * Q[m + NU * i];
+            if (beta != NULL)
+                beta[i] += dot;
+        }
+}
+
 /* Gram-Schmidt (twice) of the rows' input directions: the independent ones give Q1 (NU x nind) and R (D' = Q1 R);
  * each dependent one its combination alpha of the independent ones and, less that combination, the state row it
  * becomes (c, e into moved, for the stage before). Q2 completes Q1 to a basis. Returns nind; -1 when a dependent
@@ -79,7 +96,7 @@ static int split_rows(mmpc_held *h, int k, const row *rows, int n, double *Q2, r
                       const mmpc_solver *s, int *release)
 {
     double *Q1 = h->Q1 + k * NU * NU, *R = h->R + k * NU * NU, Q[NU * NU], v[NU], beta[NU], c[NZ];
-    int ind[NU], nind = 0, j, i, m, pass;
+    int ind[NU], nind = 0, j, i, m;
     memset(R, 0, NU * NU * sizeof(double));
     for (j = 0; j < n; j++) {
         double nrm = 0.0, scale = 0.0;
@@ -87,15 +104,7 @@ static int split_rows(mmpc_held *h, int k, const row *rows, int n, double *Q2, r
         memset(beta, 0, sizeof(beta));
         for (i = 0; i < NU; i++)
             scale += v[i] * v[i];
-        for (pass = 0; pass < 2; pass++)
-            for (i = 0; i < nind; i++) {
-                double dot = 0.0;
-                for (m = 0; m < NU; m++)
-                    dot += Q[m + NU * i] * v[m];
-                for (m = 0; m < NU; m++)
-                    v[m] -= dot * Q[m + NU * i];
-                beta[i] += dot;
-            }
+        orthogonalize(Q, nind, v, beta);
         for (i = 0; i < NU; i++)
             nrm += v[i] * v[i];
         if (nind < NU && nrm > DEPENDENT * scale && nrm > 0.0) {
@@ -162,14 +171,7 @@ static int split_rows(mmpc_held *h, int k, const row *rows, int n, double *Q2, r
         }
         memset(v, 0, sizeof(v));
         v[pick] = 1.0;
-        for (pass = 0; pass < 2; pass++)
-            for (i = 0; i < j; i++) {
-                double dot = 0.0;
-                for (m = 0; m < NU; m++)
-                    dot += Q[m + NU * i] * v[m];
-                for (m = 0; m < NU; m++)
-                    v[m] -= dot * Q[m + NU * i];
-            }
+        orthogonalize(Q, j, v, NULL);
         for (m = 0; m < NU; m++)
             nrm += v[m] * v[m];
         nrm = sqrt(nrm);
@@ -220,18 +222,8 @@ static int stage_policy(mmpc_held *h, int k, const row *rows, int n, const doubl
         }
     if (nf == 0)
         return 1;
-    if (r == 0) { /* no row: the plain Riccati policy, K = -Huu^-1 Hux, kff = -Huu^-1 gu */
-        if (!mmpc_chol_inv_nu(Huu, Li))
-            return 0;
-        mmpc_transpose(NU, NU, Li, Lt);
-        memset(Hinv, 0, sizeof(Hinv));
-        mmpc_gemm_acc(NU, NU, NU, Lt, Li, Hinv);
-        for (i = 0; i < NU * NU; i++)
-            Hinv[i] = -Hinv[i];
-        mmpc_gemm_acc(NU, NZ, NU, Hinv, Hux, K);
-        mmpc_gemm_acc(NU, 1, NU, Hinv, gu, kf);
-        return 1;
-    }
+    if (r == 0) /* no row: the plain Riccati policy */
+        return mmpc_lq_policy(Huu, Hux, gu, Li, K, kf);
     /* Hw = Q2' Huu Q2 (the identity outside its nf x nf block, for the NU x NU Cholesky); w = -Hw^-1 Q2' (Hz z + ge)
      * with Hz = Hux + Huu K_p, ge = gu + Huu kff_p */
     memcpy(Hz, Hux, sizeof(Hz));

@@ -81,6 +81,22 @@ static void release_pushing(mmpc_route *q, const mmpc_solver *s, int w)
             q->held_u[k * NU + j] = 0;
 }
 
+/* The active-set update of one row held at side *h (+1, -1; 0: free) with multiplier mu, at value v against
+ * limit +-lim: a held row whose multiplier is negative is released, a free one beyond its limit held. Returns
+ * whether it changed. */
+static int update_row(signed char *h, double mu, double v, double lim)
+{
+    if (*h != 0 && mu < -HELD_DUAL_TOL) {
+        *h = 0;
+        return 1;
+    }
+    if (*h == 0 && fabs(v) > lim) {
+        *h = v > 0.0 ? 1 : -1;
+        return 1;
+    }
+    return 0;
+}
+
 /* The step's QP by a primal-dual active-set iteration (Hintermueller, Ito, Kunisch) on the rows held at a limit,
  * each iterate one Riccati recursion on the free input directions (mmpc_held_solve: linear in N, no dense
  * factorization), started from the warm rows. A held row whose multiplier is negative is released, a free one
@@ -136,28 +152,12 @@ static int held_solve(mmpc_route *q, mmpc_solver *s, int *iters, int at_hand)
             q->have_iterate = 1;
         }
         changed = 0;
-        for (i = 0; i < NH * NU; i++) {
-            const double u = q->ric.usol[i];
-            if (q->held_u[i] != 0 && q->mu_u[i] < -HELD_DUAL_TOL) {
-                q->held_u[i] = 0;
-                changed = 1;
-            } else if (q->held_u[i] == 0 && fabs(u) > tu) {
-                q->held_u[i] = u > 0.0 ? 1 : -1;
-                changed = 1;
-            }
-        }
+        for (i = 0; i < NH * NU; i++)
+            changed |= update_row(&q->held_u[i], q->mu_u[i], q->ric.usol[i], tu);
         for (k = 1; k <= NH; k++)
-            for (i = 0; i < NW; i++) {
-                const int j = k * NW + i;
-                const double w = wheel_speed(s, q->ric.zsol + k * NZ, i);
-                if (q->held_w[j] != 0 && q->mu_w[j] < -HELD_DUAL_TOL) {
-                    q->held_w[j] = 0;
-                    changed = 1;
-                } else if (q->held_w[j] == 0 && fabs(w) > tw) {
-                    q->held_w[j] = w > 0.0 ? 1 : -1;
-                    changed = 1;
-                }
-            }
+            for (i = 0; i < NW; i++)
+                changed |= update_row(&q->held_w[k * NW + i], q->mu_w[k * NW + i],
+                                      wheel_speed(s, q->ric.zsol + k * NZ, i), tw);
         if (!changed)
             break;
         /* a stage holding more rows than inputs (its torques and the wheel rows of its next node) is degenerate:

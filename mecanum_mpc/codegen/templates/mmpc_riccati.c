@@ -65,11 +65,30 @@ void mmpc_stage_q(const mmpc_solver *s, int k, const double *P, const double *p,
             Huu[i + NU * j] = Huu[j + NU * i] = 0.5 * (Huu[i + NU * j] + Huu[j + NU * i]);
 }
 
+int mmpc_lq_policy(const double *Huu, const double *Hux, const double *gu, double *Li, double *K, double *kf)
+{
+    double Lit[NU * NU], Hinv[NU * NU];
+    int i;
+    if (!mmpc_chol_inv_nu(Huu, Li))
+        return 0;
+    /* Huu^-1 = Li' Li; K = -Huu^-1 Hux, kff = -Huu^-1 gu */
+    mmpc_transpose(NU, NU, Li, Lit);
+    memset(Hinv, 0, sizeof(Hinv));
+    mmpc_gemm_acc(NU, NU, NU, Lit, Li, Hinv);
+    for (i = 0; i < NU * NU; i++)
+        Hinv[i] = -Hinv[i];
+    memset(K, 0, NU * NZ * sizeof(double));
+    mmpc_gemm_acc(NU, NZ, NU, Hinv, Hux, K);
+    memset(kf, 0, NU * sizeof(double));
+    mmpc_gemm_acc(NU, 1, NU, Hinv, gu, kf);
+    return 1;
+}
+
 /* Riccati recursion of the QP without inequalities, and its solution from z0. 0 if Huu is not positive. */
 int mmpc_riccati_solve(mmpc_riccati *q, const mmpc_solver *s)
 {
     double P[NZ * NZ], p[NZ];
-    double At[NZ * NZ], Bt[NU * NZ], Huxt[NZ * NU], Lit[NU * NU], Hinv[NU * NU];
+    double At[NZ * NZ], Bt[NU * NZ], Huxt[NZ * NU];
     double PA[NZ * NZ], Pb[NZ], Huu[NU * NU], Hux[NU * NZ], gu[NU];
     int k, i, j;
     memcpy(P, s->QzN, sizeof(P));
@@ -81,18 +100,8 @@ int mmpc_riccati_solve(mmpc_riccati *q, const mmpc_solver *s)
         mmpc_transpose(NZ, NZ, A, At);
         mmpc_transpose(NZ, NU, B, Bt);
         mmpc_stage_q(s, k, P, p, PA, Pb, Huu, Hux, gu);
-        if (!mmpc_chol_inv_nu(Huu, Li))
+        if (!mmpc_lq_policy(Huu, Hux, gu, Li, K, kf))
             return 0;
-        /* Huu^-1 = Li' Li; K = -Huu^-1 Hux, kff = -Huu^-1 gu */
-        mmpc_transpose(NU, NU, Li, Lit);
-        memset(Hinv, 0, sizeof(Hinv));
-        mmpc_gemm_acc(NU, NU, NU, Lit, Li, Hinv);
-        for (i = 0; i < NU * NU; i++)
-            Hinv[i] = -Hinv[i];
-        memset(K, 0, NU * NZ * sizeof(double));
-        mmpc_gemm_acc(NU, NZ, NU, Hinv, Hux, K);
-        memset(kf, 0, NU * sizeof(double));
-        mmpc_gemm_acc(NU, 1, NU, Hinv, gu, kf);
         /* closed loop Acl = A + B K */
         memcpy(Acl, A, NZ * NZ * sizeof(double));
         mmpc_gemm_acc(NZ, NZ, NU, B, K, Acl);

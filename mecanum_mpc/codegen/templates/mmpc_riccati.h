@@ -65,4 +65,8 @@ static inline void mmpc_transpose(int m, int n, const double *A, double *T)
 /* Li = L^-1 for the Cholesky factor L of an NU x NU matrix (0 if it is not positive definite). */
 int mmpc_chol_inv_nu(const double *H, double *Li);
 
+/* A stage's stationary policy with no row held: K = -Huu^-1 Hux (NU x NZ), kf = -Huu^-1 gu (overwritten), and
+ * Li = L^-1 for Huu = L L'. 0 if Huu is not positive definite. */
+int mmpc_lq_policy(const double *Huu, const double *Hux, const double *gu, double *Li, double *K, double *kf);
+
 #endif
